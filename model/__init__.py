@@ -1,0 +1,43 @@
+"""pmbc.model -- physics and signals of the charge-driven piezo tube (no I/O, no solver).
+
+The paper: "Physical-Model-Based Control of a Piezoelectric Tube Scanner".
+Start with :data:`PAPER_TUBE` (Table 1, eq. 4), :data:`PAPER_DESIGN`
+(g = 1.6, r_c = 40 r, alpha = 10, c_t = 10 nF) and :class:`ClosedLoop`::
+
+    import model
+    K = model.controller(model.PAPER_DESIGN, model.PAPER_PHYSICAL)      # eq. (10)
+    loop = model.ClosedLoop(model.PAPER_TUBE, K, sign=+1)
+    loop.stable, loop.metrics().damping_db
+"""
+
+from ._checks import ConfigError, check_keys, json_safe
+from .controller import PAPER_DESIGN, Design, augment, controller, controller_chain, shunt, shunt_as_printed
+from .loop import OUTPUTS, STABILITY_TOL, ClosedLoop, LoopMetrics
+from .margins import Margins, peak_gain, peak_gains
+from .params import PAPER_EMPIRICAL, PAPER_PHYSICAL, PAPER_TUBE, EmpiricalFit, PhysicalParams, Tube
+from .plant import TubeTF, bending_impedance, g_dq, g_vi, g_vq_empirical, g_vq_full, tube_tf
+from .poly import Rational, routh_column, to_tf
+from .scan import (
+    PAPER_SCAN,
+    Scan,
+    Tracking,
+    harmonic_response,
+    raw_reference,
+    shaped_reference,
+    simulate,
+    tracking_metrics,
+    triangle_harmonics,
+    waveforms,
+)
+
+__all__ = [
+    "ConfigError", "check_keys", "json_safe",
+    "Design", "PAPER_DESIGN", "augment", "controller", "controller_chain", "shunt", "shunt_as_printed",
+    "ClosedLoop", "LoopMetrics", "OUTPUTS", "STABILITY_TOL",
+    "Margins", "peak_gain", "peak_gains",
+    "EmpiricalFit", "PhysicalParams", "Tube", "PAPER_EMPIRICAL", "PAPER_PHYSICAL", "PAPER_TUBE",
+    "TubeTF", "bending_impedance", "g_dq", "g_vi", "g_vq_empirical", "g_vq_full", "tube_tf",
+    "Rational", "routh_column", "to_tf",
+    "Scan", "PAPER_SCAN", "Tracking", "harmonic_response", "raw_reference", "shaped_reference",
+    "simulate", "tracking_metrics", "triangle_harmonics", "waveforms",
+]

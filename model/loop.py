@@ -1,0 +1,280 @@
+"""The closed loop of eq. (11), with an explicit feedback sign, for one tube or a batch.
+
+Feedback sign. The charge applied to the tube is
+
+    q = r + sign * K(s) v2,
+
+so ``sign = -1`` is eq. (11) as printed, ``G/(1 + K G)``, and ``sign = +1`` is
+``G/(1 - K G)``. With K of eq. (10) and the tube of Table 1 only
+``sign = +1`` gives a stable loop (see ``pmbc reproduce``); pmbc never
+assumes either sign.
+
+With ``G_v = Nv/D``, ``G_d = Nd/D`` (one system, two outputs) and
+``K = NK/DK``::
+
+    char = D DK - sign Nv NK                    closed-loop characteristic polynomial
+    T_v  = Nv DK / char                         r -> v2
+    T_d  = Nd DK / char                         r -> d (tip displacement)
+    S    = D DK / char = 1/(1 + L)              r -> q, with L = -sign K G_v
+    KS   = NK D / char                          sensor noise -> q (controller effort)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from ._checks import check_choice, json_safe
+from .margins import Margins, loop_margins, peak_gains
+from .params import Tube
+from .plant import tube_tf
+from .poly import Rational, padd, pmul, polyval_rows, pscale, roots_rows, stack, to_tf
+
+__all__ = ["ClosedLoop", "LoopMetrics", "STABILITY_TOL", "OUTPUTS"]
+
+#: A closed-loop pole counts as stable only if Re(p) < -STABILITY_TOL * w_ref
+#: (w_ref: the tube's bending frequency). Poles on the axis, e.g. from a
+#: cancelled integrator, are marginal, hence not stable.
+STABILITY_TOL = 1e-10
+
+#: Named transfer functions of the loop.
+OUTPUTS = ("d", "v2", "S", "KS", "L", "open_d", "open_v2", "K")
+
+
+def _as_rows(p, n: int) -> np.ndarray:
+    return np.atleast_2d(stack(p, n))
+
+
+def _cols(C: np.ndarray) -> list:
+    return [C[:, j] for j in range(C.shape[1])]
+
+
+def _mul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    return stack(pmul(_cols(A), _cols(B)), A.shape[0])
+
+
+def _add(A: np.ndarray, B: np.ndarray, b: float = 1.0) -> np.ndarray:
+    return stack(padd(_cols(A), pscale(_cols(B), b)), A.shape[0])
+
+
+@dataclass(frozen=True)
+class LoopMetrics:
+    """Closed-loop figures of one loop or a batch (fields are scalars or ``(n,)`` arrays).
+
+    Every figure comes with the verdict ``stable`` taken from the closed-loop
+    poles; margins and damping are NaN where ``stable`` is False.
+
+    Attributes
+    ----------
+    sign : feedback sign used (``q = r + sign K v2``).
+    stable : all closed-loop poles strictly in the left half plane.
+    max_real_pole : largest real part of the closed-loop poles (rad/s).
+    damping_ratio : damping ratio of the least-damped closed-loop pole.
+    damping_db : resonance-peak reduction of the tip displacement,
+        ``20 log10(max|G_dq| / max|T_d|)``.
+    damping_v2_db : the same for the sensor voltage (what Fig. 8 shows).
+    peak_open_hz, peak_closed_hz : frequencies of those displacement peaks.
+    dc_gain_change_db : ``20 log10 |T_d(0) / G_dq(0)|``.
+    controller_effort : ``max |K S|`` (C/V), charge per volt of sensor noise.
+    margins : :class:`~model.margins.Margins`.
+    """
+
+    sign: int
+    stable: Any
+    max_real_pole: Any
+    damping_ratio: Any
+    damping_db: Any
+    damping_v2_db: Any
+    peak_open_hz: Any
+    peak_closed_hz: Any
+    dc_gain_change_db: Any
+    controller_effort: Any
+    margins: Margins
+
+    def to_dict(self) -> dict:
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "margins"}
+        out.update({f.name: getattr(self.margins, f.name) for f in fields(self.margins)})
+        return json_safe(out)
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """A tube (or batch of tubes) in feedback with a controller.
+
+    Parameters
+    ----------
+    tube : Tube
+        The plant the loop acts on (perturbed or nominal; possibly batched).
+    controller : Rational
+        ``K(s)`` with numpy coefficients, usually
+        :func:`model.controller.controller` of the *nominal* tube.
+    sign : {+1, -1}
+        Feedback sign, ``q = r + sign K(s) v2``. Required: the paper prints
+        -1 but only +1 stabilises its design.
+    """
+
+    tube: Tube
+    controller: Rational
+    sign: int
+    _p: dict = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        if not isinstance(self.tube, Tube):
+            raise ValueError(f"tube must be a Tube, got {type(self.tube).__name__}")
+        if not isinstance(self.controller, Rational):
+            raise ValueError(
+                f"controller must be a Rational (e.g. model.controller(design, nominal)), "
+                f"got {type(self.controller).__name__}"
+            )
+        check_choice("sign", self.sign, (1, -1))
+        object.__setattr__(self, "sign", int(self.sign))
+        n_t = self.tube.batch_size
+        try:
+            NK0 = stack(self.controller.num)
+            DK0 = stack(self.controller.den)
+        except ValueError as exc:
+            raise ValueError(f"controller coefficients are not numeric: {exc}") from None
+        n_k = NK0.shape[0] if NK0.ndim == 2 else None
+        if n_t is not None and n_k is not None and n_t != n_k:
+            raise ValueError(f"the tube batch has {n_t} samples but the controller batch has {n_k}")
+        n = n_t or n_k or 1
+        tf = tube_tf(self.tube)
+        D, Nv, Nd = (_as_rows(tf.den, n), _as_rows(tf.num_v, n), _as_rows(tf.num_d, n))
+        NK, DK = _as_rows(self.controller.num, n), _as_rows(self.controller.den, n)
+        char = _add(_mul(D, DK), _mul(Nv, NK), -float(self.sign))
+        w_ref = np.broadcast_to(np.asarray(self.tube.resonance_rad_s, float), (n,)).copy()
+        object.__setattr__(self, "_p", dict(
+            n=n, batched=(n_t is not None or n_k is not None), D=D, Nv=Nv, Nd=Nd, NK=NK, DK=DK,
+            char=char, w_ref=w_ref,
+        ))
+
+    # ------------------------------------------------------------------ shape
+    @property
+    def batch_size(self) -> int | None:
+        return self._p["n"] if self._p["batched"] else None
+
+    def _out(self, v):
+        return v if self._p["batched"] else (v[0] if np.ndim(v) else v)
+
+    # ------------------------------------------------------------ polynomials
+    def _rows(self, output: str) -> tuple[np.ndarray, np.ndarray]:
+        p = self._p
+        check_choice("output", output, OUTPUTS)
+        D, Nv, Nd, NK, DK, char = p["D"], p["Nv"], p["Nd"], p["NK"], p["DK"], p["char"]
+        if output == "d":
+            return _mul(Nd, DK), char
+        if output == "v2":
+            return _mul(Nv, DK), char
+        if output == "S":
+            return _mul(D, DK), char
+        if output == "KS":
+            return _mul(NK, D), char
+        if output == "L":
+            return -float(self.sign) * _mul(NK, Nv), _mul(DK, D)
+        if output == "open_d":
+            return Nd, D
+        if output == "open_v2":
+            return Nv, D
+        return NK, DK
+
+    def transfer(self, output: str) -> Rational:
+        """Closed-loop (or open-loop) transfer function named by ``output``.
+
+        ``"d"``/``"v2"``: r -> tip displacement / sensor voltage; ``"S"``: r ->
+        q; ``"KS"``: sensor noise -> q; ``"L"``: loop gain ``-sign K G_v``;
+        ``"open_d"``/``"open_v2"``: the tube alone; ``"K"``: the controller.
+        Coefficients are ``(n,)`` arrays for a batch.
+        """
+        num, den = self._rows(output)
+        pick = (lambda C: [C[:, j] for j in range(C.shape[1])]) if self._p["batched"] else (lambda C: list(C[0]))
+        return Rational.of(pick(num), pick(den))
+
+    def to_control(self, output: str = "d", index: int | None = None):
+        """One transfer function as ``control.TransferFunction`` (pick ``index`` in a batch)."""
+        H = self.transfer(output)
+        return to_tf(H.num, H.den, index=index if self._p["batched"] else None)
+
+    def freqresp(self, output: str, w_rad_s) -> np.ndarray:
+        """Complex frequency response at ``w_rad_s`` (1-D), shape ``(n, m)`` or ``(m,)``."""
+        w = np.asarray(w_rad_s, dtype=float)
+        if w.ndim != 1 or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError("w_rad_s must be a 1-D array of finite, non-negative frequencies in rad/s")
+        num, den = self._rows(output)
+        s = 1j * w[None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            H = polyval_rows(num, s) / polyval_rows(den, s)
+        return H if self._p["batched"] else H[0]
+
+    # ------------------------------------------------------------------ poles
+    def _poles_rows(self) -> np.ndarray:
+        p = self._p
+        if "poles" not in p:
+            w_ref = p["w_ref"]
+            z = roots_rows(stack(_scaled_cols(p["char"], w_ref), p["n"]))
+            p["poles"] = z * w_ref[:, None]
+        return p["poles"]
+
+    @property
+    def poles(self) -> np.ndarray:
+        """Closed-loop poles (rad/s): ``(n, deg)`` for a batch, ``(deg,)`` otherwise."""
+        return self._out(self._poles_rows())
+
+    @property
+    def stable(self):
+        """Stability verdict from the closed-loop poles (bool or bool array)."""
+        return self._out(self._stable_rows())
+
+    def _stable_rows(self) -> np.ndarray:
+        P = self._poles_rows()
+        with np.errstate(invalid="ignore"):
+            ok = np.all(P.real < -STABILITY_TOL * self._p["w_ref"][:, None], axis=1)
+        return ok & np.all(np.isfinite(P), axis=1)
+
+    # ---------------------------------------------------------------- metrics
+    def metrics(self) -> LoopMetrics:
+        """Poles, stability, damping and all five margins, vectorised over the batch."""
+        p = self._p
+        n, w_ref = p["n"], p["w_ref"]
+        P = self._poles_rows()
+        stable = self._stable_rows()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            zeta = np.min(np.where(np.abs(P) > 0, -P.real / np.abs(P), 1.0), axis=1)
+        D = p["D"]
+        open_poles = roots_rows(stack(_scaled_cols(D, w_ref), n)) * w_ref[:, None]
+        (pk_od, w_od), (pk_ov, _) = peak_gains([p["Nd"], p["Nv"]], D, w_ref, poles=open_poles)
+        num_d, char = self._rows("d")
+        (pk_cd, w_cd), (pk_cv, _), (pk_ks, _) = peak_gains(
+            [num_d, self._rows("v2")[0], self._rows("KS")[0]], char, w_ref, poles=P)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            damping = 20 * np.log10(pk_od / pk_cd)
+            damping_v = 20 * np.log10(pk_ov / pk_cv)
+            dc = 20 * np.log10(np.abs((num_d[:, -1] / char[:, -1]) / (p["Nd"][:, -1] / D[:, -1])))
+        num_L, den_L = self._rows("L")
+        num_dm = _add(_mul(D, p["DK"]), _mul(p["Nv"], p["NK"]), float(self.sign))
+        m = loop_margins(num_L, den_L, w_ref, stable, char, P, self._rows("S")[0], num_dm)
+
+        def nan_unstable(v):
+            return np.where(stable, v, np.nan)
+
+        margins = Margins(**{f.name: self._out(getattr(m, f.name)) for f in fields(m)})
+        return LoopMetrics(
+            sign=self.sign,
+            stable=self._out(stable),
+            max_real_pole=self._out(np.max(P.real, axis=1)),
+            damping_ratio=self._out(zeta),
+            damping_db=self._out(nan_unstable(damping)),
+            damping_v2_db=self._out(nan_unstable(damping_v)),
+            peak_open_hz=self._out(w_od / (2 * np.pi)),
+            peak_closed_hz=self._out(nan_unstable(w_cd / (2 * np.pi))),
+            dc_gain_change_db=self._out(nan_unstable(dc)),
+            controller_effort=self._out(nan_unstable(pk_ks)),
+            margins=margins,
+        )
+
+
+def _scaled_cols(C: np.ndarray, w_ref: np.ndarray) -> list:
+    """Columns of ``p(w_ref z)`` in ``z`` (well-conditioned companion matrices)."""
+    d = C.shape[1] - 1
+    return [C[:, j] * w_ref ** (d - j) for j in range(C.shape[1])]

@@ -1,0 +1,362 @@
+"""Batched frequency-domain analysis: peak gains, crossovers and stability margins.
+
+Everything works on stacked coefficient arrays ``(n, deg + 1)`` (one row per
+sample) in frequency normalised by a per-sample reference ``w_ref`` (the
+tube's bending-mode frequency), which keeps companion matrices well
+conditioned even though the physical frequencies are ~5e3 rad/s.
+
+Crossovers are exact: they are the positive real roots of polynomials in
+``y = (w/w_ref)^2``, so a crossover far outside the 10 Hz-2.5 kHz band, or
+several of them, are found like any other (the same idea as python-control's
+``stability_margins`` for transfer functions, but for a whole batch at once).
+
+Peaks are found on a log grid over six decades around the resonance, plus a
+candidate at the frequency of every pole of the function (a narrow peak
+needs a lightly damped pole next to it, so it cannot hide between grid
+points), each refined by a bracketed golden-section search. Every returned
+value is an actual evaluation of the function, so it can only err low, by
+the tolerance of the final bracket (relative 1e-9 in frequency).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .poly import pabs2_jw, pjw_parts, pmul, pneg_s, polyval_rows, pscale_s, roots_rows, stack
+
+__all__ = ["peak_gain", "peak_gains", "gain_crossovers", "phase_crossovers", "Margins", "loop_margins"]
+
+_GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+# Grid in normalised frequency: eight decades (the piston pole and the
+# designer's alpha sit near 1e-3 w_ref) at 10 points per decade, plus 1.6 %
+# spacing over the resonance band (0.5-2 w_ref) where peaks of the loop crowd.
+# The best few grid maxima and the least-damped poles seed the refinement.
+_GRID = np.unique(np.concatenate([np.logspace(-5, 3, 81), np.geomspace(0.5, 2.0, 90)]))
+_N_GRID_CANDIDATES = 3
+_N_POLE_CANDIDATES = 3
+
+
+def _cols(C: np.ndarray) -> list:
+    return [C[:, j] for j in range(C.shape[1])]
+
+
+def _normalise(C: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
+    """Rows of ``p(w_ref z)`` as polynomials in ``z``."""
+    return stack(pscale_s(_cols(C), w_ref), C.shape[0])
+
+
+def _abs2(C: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
+    """``|p(j w_ref sqrt(y))|^2`` as a polynomial in ``y`` (rows)."""
+    return stack(pabs2_jw(_cols(_normalise(C, w_ref))), C.shape[0])
+
+
+def _limit_at_infinity(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """``lim_{y->inf} P/Q`` per row (polynomials of structural degree)."""
+    dp = P.shape[1] - 1
+    dq = Q.shape[1] - 1
+    if dp < dq:
+        return np.zeros(P.shape[0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if dp == dq:
+            return P[:, 0] / Q[:, 0]
+        return np.where(np.all(P[:, : dp - dq] == 0, axis=1), P[:, dp - dq] / Q[:, 0], np.inf)
+
+
+def _pole_brackets(poles: np.ndarray, w_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Brackets (normalised frequency) around the least-damped poles' frequencies."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nu = np.abs(poles.imag) / w_ref[:, None]
+        zeta = np.where(np.abs(poles) > 0, -poles.real / np.abs(poles), 1.0)
+    usable = np.isfinite(nu) & np.isfinite(zeta) & (poles.imag > 0)
+    key = np.where(usable, np.abs(zeta), np.inf)
+    k = min(_N_POLE_CANDIDATES, poles.shape[1])
+    order = np.argsort(key, axis=1)[:, :k]
+    rows = np.arange(poles.shape[0])[:, None]
+    nu = np.where(usable[rows, order], nu[rows, order], 1.0)
+    half = np.minimum(2.0 * np.abs(zeta[rows, order]) + 1e-2, 0.9)
+    half = np.where(usable[rows, order], half, 0.5)
+    return nu * (1.0 - half), nu * (1.0 + half)
+
+
+def peak_gains(nums: list[np.ndarray], den: np.ndarray, w_ref: np.ndarray,
+               poles: np.ndarray | None = None, iterations: int = 26) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Peaks ``max_w |num(jw)/den(jw)|`` of several numerators over one denominator.
+
+    Parameters
+    ----------
+    nums : list of ndarray (n, deg + 1)
+        Stacked numerator coefficients, highest power first.
+    den : ndarray (n, deg + 1)
+        Common denominator (e.g. the closed-loop characteristic polynomial).
+    w_ref : ndarray (n,)
+        Frequency scale (rad/s) of each row.
+    poles : ndarray (n, p), complex, optional
+        Roots of ``den`` if known (saves an eigenvalue call).
+
+    Returns
+    -------
+    list of (peak, w_peak)
+        Per numerator: the largest gain, ``inf`` if ``den`` has a root on the
+        imaginary axis, and its frequency in rad/s (0 for DC, ``inf`` for the
+        high-frequency limit).
+    """
+    n = den.shape[0]
+    scale = np.max(np.abs(_normalise(den, w_ref)), axis=1, keepdims=True) ** 2
+    scale[scale == 0] = 1.0
+    Q = _abs2(den, w_ref) / scale
+    if poles is None:
+        poles = roots_rows(den)
+    on_axis = np.any(np.abs(poles.real) <= 1e-12 * np.maximum(np.abs(poles), w_ref[:, None]), axis=1)
+    y_grid = (_GRID**2)[None, :]
+    Q_grid = polyval_rows(Q, y_grid)
+    lo_p, hi_p = _pole_brackets(poles, w_ref)
+    rows = np.arange(n)
+    out = []
+    for num in nums:
+        P = _abs2(num, w_ref) / scale
+        with np.errstate(divide="ignore", invalid="ignore"):
+            F_grid = polyval_rows(P, y_grid) / Q_grid
+        F_grid = np.where(np.isfinite(F_grid), F_grid, -np.inf)
+        i_top = _top_local_maxima(F_grid, _N_GRID_CANDIDATES)
+        lo = np.concatenate([_GRID[np.maximum(i_top - 1, 0)], lo_p], axis=1)
+        hi = np.concatenate([_GRID[np.minimum(i_top + 1, _GRID.size - 1)], hi_p], axis=1)
+        nu_best, F_best = _golden_max(P, Q, lo, hi, iterations)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f0 = P[:, -1] / Q[:, -1]
+        cand_nu = np.concatenate([nu_best, np.zeros((n, 1)), np.full((n, 1), np.inf)], axis=1)
+        cand_F = np.concatenate([F_best, f0[:, None], _limit_at_infinity(P, Q)[:, None]], axis=1)
+        cand_F = np.where(np.isnan(cand_F), -np.inf, cand_F)
+        j = np.argmax(cand_F, axis=1)
+        peak = np.where(on_axis, np.inf, np.sqrt(np.maximum(cand_F[rows, j], 0.0)))
+        out.append((peak, cand_nu[rows, j] * w_ref))
+    return out
+
+
+def peak_gain(num: np.ndarray, den: np.ndarray, w_ref: np.ndarray,
+              poles: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Peak of one ``num/den`` per row; see :func:`peak_gains`."""
+    return peak_gains([num], den, w_ref, poles)[0]
+
+
+def _top_local_maxima(F: np.ndarray, k: int) -> np.ndarray:
+    """Indices ``(n, k)`` of the ``k`` largest local maxima of each row (grid ends included).
+
+    Rows with fewer than ``k`` maxima repeat their best one.
+    """
+    score = F.copy()
+    inner = score[:, 1:-1]
+    inner[(F[:, 1:-1] < F[:, :-2]) | (F[:, 1:-1] < F[:, 2:])] = -np.inf
+    score[F[:, 0] < F[:, 1], 0] = -np.inf
+    score[F[:, -1] < F[:, -2], -1] = -np.inf
+    rows = np.arange(F.shape[0])
+    out = np.empty((F.shape[0], k), dtype=np.intp)
+    for j in range(k):
+        i = np.argmax(score, axis=1)
+        out[:, j] = np.where(np.isfinite(score[rows, i]), i, out[:, 0] if j else i)
+        score[rows, i] = -np.inf
+    return out
+
+
+def _golden_max(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int):
+    """Golden-section search for the maximum of ``P/Q`` in each bracket (log frequency).
+
+    Returns the best abscissa (normalised frequency) and value per bracket.
+    """
+    def f(u):
+        y = np.exp(2.0 * u)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            v = polyval_rows(P, y) / polyval_rows(Q, y)
+        return np.where(np.isnan(v), -np.inf, v)
+
+    a, b = np.log(lo), np.log(hi)
+    c = b - _GOLDEN * (b - a)
+    d = a + _GOLDEN * (b - a)
+    fc, fd = f(c), f(d)
+    for _ in range(iterations):
+        left = fc >= fd
+        b = np.where(left, d, b)
+        a = np.where(left, a, c)
+        probe = np.where(left, b - _GOLDEN * (b - a), a + _GOLDEN * (b - a))
+        fp = f(probe)
+        c_new, fc_new = np.where(left, probe, d), np.where(left, fp, fd)
+        d, fd = np.where(left, c, probe), np.where(left, fc, fp)
+        c, fc = c_new, fc_new
+    take_c = fc >= fd
+    return np.exp(np.where(take_c, c, d)), np.where(take_c, fc, fd)
+
+
+def _positive_real_roots(C: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    """Positive real roots of every row (NaN-padded), shape ``(n, deg)``."""
+    if C.shape[1] < 2:
+        return np.full((C.shape[0], 0), np.nan)
+    r = roots_rows(C)
+    ok = (np.abs(r.imag) <= tol * np.maximum(np.abs(r), 1e-12)) & (r.real > 0)
+    return np.where(ok, r.real, np.nan)
+
+
+def _loop_polys(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
+    n = num_L.shape[0]
+    nz = _cols(_normalise(num_L, w_ref))
+    dz = _cols(_normalise(den_L, w_ref))
+    s = np.max(np.abs(stack(dz, n)), axis=1)
+    s[s == 0] = 1.0
+    nz = [c / s for c in nz]
+    dz = [c / s for c in dz]
+    return nz, dz
+
+
+def _eval_loop(nz: list, dz: list, nu: np.ndarray) -> np.ndarray:
+    """``L(j w_ref nu)`` as complex numbers, shape of ``nu`` (n, m)."""
+    jn = 1j * nu
+    Nn = polyval_rows(np.stack(nz, axis=1), jn)
+    Dn = polyval_rows(np.stack(dz, axis=1), jn)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return Nn / Dn
+
+
+def gain_crossovers(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
+    """Frequencies (rad/s, NaN-padded) where ``|L(jw)| = 1`` and ``L`` there."""
+    nz, dz = _loop_polys(num_L, den_L, w_ref)
+    n = num_L.shape[0]
+    Pn = stack(pabs2_jw(nz), n)
+    Qd = stack(pabs2_jw(dz), n)
+    width = max(Pn.shape[1], Qd.shape[1])
+    C = np.zeros((n, width))
+    C[:, width - Pn.shape[1]:] += Pn
+    C[:, width - Qd.shape[1]:] -= Qd
+    y = _positive_real_roots(C)
+    nu = np.sqrt(y)
+    L = _eval_loop(nz, dz, np.nan_to_num(nu, nan=1.0))
+    good = np.isfinite(nu) & (np.abs(np.abs(L) - 1.0) < 1e-5)
+    return np.where(good, nu * w_ref[:, None], np.nan), np.where(good, L, np.nan)
+
+
+def phase_crossovers(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
+    """Frequencies (rad/s, NaN-padded) where ``L(jw)`` is real and negative.
+
+    Includes ``w = 0`` when ``L(0)`` is finite and negative, and the
+    high-frequency limit when it is a nonzero negative real number.
+    """
+    nz, dz = _loop_polys(num_L, den_L, w_ref)
+    n = num_L.shape[0]
+    _, O = pjw_parts(pmul(nz, pneg_s(dz)))
+    y = _positive_real_roots(stack(O, n))
+    nu = np.sqrt(y)
+    L = _eval_loop(nz, dz, np.nan_to_num(nu, nan=1.0))
+    ok = np.isfinite(nu) & (L.real < 0) & (np.abs(L.imag) <= 1e-7 * np.abs(L))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        L0 = nz[-1] / dz[-1]
+    ok0 = np.isfinite(L0) & (L0 < 0)
+    Linf = _limit_at_infinity(stack(nz, n), stack(dz, n))
+    okinf = np.isfinite(Linf) & (Linf < 0)
+    w = np.concatenate([np.where(ok0, 0.0, np.nan)[:, None], np.where(ok, nu * w_ref[:, None], np.nan),
+                        np.where(okinf, np.inf, np.nan)[:, None]], axis=1)
+    Lv = np.concatenate([np.where(ok0, L0, np.nan)[:, None], np.where(ok, L.real, np.nan),
+                         np.where(okinf, Linf, np.nan)[:, None]], axis=1)
+    return w, Lv
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Stability margins of a batch of loops (arrays of shape ``(n,)``).
+
+    Attributes
+    ----------
+    gain_margin : ratio by which the loop gain may change before instability;
+        the crossing nearest to 1 in log scale. ``> 1``: an increase
+        destabilises; ``< 1``: a decrease does. ``inf`` when no phase
+        crossover exists.
+    gain_margin_db : ``20 log10(gain_margin)`` (signed).
+    gain_margin_hz : frequency of that phase crossover.
+    phase_margin_deg : the smallest-magnitude phase margin over all gain
+        crossovers, in degrees, with its sign (python-control's convention).
+    phase_margin_hz : frequency of that gain crossover.
+    modulus_margin : ``1 / max |S|``, the distance of the Nyquist curve to -1.
+    disk_margin : symmetric disk margin alpha (Seiler, Packard & Gahinet 2020,
+        sigma = 0): ``1 / max |S - 1/2|``.
+    disk_gain_margin_db, disk_phase_margin_deg : the gain and phase
+        variations the disk guarantees together.
+    delay_margin_s : smallest pure delay that destabilises the loop.
+    n_gain_crossovers, n_phase_crossovers : how many crossings were found.
+
+    All are NaN for an unstable loop (a margin of an unstable loop is not a
+    margin).
+    """
+
+    gain_margin: np.ndarray
+    gain_margin_db: np.ndarray
+    gain_margin_hz: np.ndarray
+    phase_margin_deg: np.ndarray
+    phase_margin_hz: np.ndarray
+    modulus_margin: np.ndarray
+    disk_margin: np.ndarray
+    disk_gain_margin_db: np.ndarray
+    disk_phase_margin_deg: np.ndarray
+    delay_margin_s: np.ndarray
+    n_gain_crossovers: np.ndarray
+    n_phase_crossovers: np.ndarray
+
+
+def _nanargmin_rows(v: np.ndarray) -> np.ndarray:
+    filled = np.where(np.isnan(v), np.inf, v)
+    return np.argmin(filled, axis=1)
+
+
+def loop_margins(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray, stable: np.ndarray,
+                 char: np.ndarray, char_poles: np.ndarray, num_S: np.ndarray, num_dm: np.ndarray) -> Margins:
+    """All five margins of ``L = num_L/den_L`` for a batch (negative-feedback form).
+
+    ``S = num_S / char`` is the sensitivity ``1/(1 + L)`` and
+    ``num_dm / (2 char)`` is ``S - 1/2``; ``char_poles`` are the closed-loop
+    poles (used as peak candidates).
+    """
+    n = num_L.shape[0]
+    rows = np.arange(n)
+    # gain margin: nearest destabilising gain factor in log scale
+    w_pc, L_pc = phase_crossovers(num_L, den_L, w_ref)
+    with np.errstate(divide="ignore"):
+        k = 1.0 / np.abs(L_pc)
+        dist = np.abs(np.log(k))
+    has_pc = np.any(np.isfinite(dist), axis=1)
+    i = _nanargmin_rows(dist)
+    gm = np.where(has_pc, k[rows, i], np.inf)
+    gm_w = np.where(has_pc, w_pc[rows, i], np.nan)
+    # phase and delay margins over every gain crossover
+    w_gc, L_gc = gain_crossovers(num_L, den_L, w_ref)
+    pm = np.remainder(np.angle(L_gc), 2 * np.pi) - np.pi  # in [-pi, pi)
+    has_gc = np.any(np.isfinite(w_gc), axis=1)
+    j = _nanargmin_rows(np.abs(pm))
+    pm_min = np.where(has_gc, pm[rows, j], np.inf)
+    pm_w = np.where(has_gc, w_gc[rows, j], np.nan)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tau = np.remainder(pm, 2 * np.pi) / w_gc
+    dm = np.where(has_gc, np.nanmin(np.where(np.isfinite(tau), tau, np.inf), axis=1), np.inf)
+    # modulus and disk margins from the peaks of S and S - 1/2
+    (s_peak, _), (dm_peak, _) = peak_gains([num_S, num_dm], char, w_ref, poles=char_poles)
+    mod = 1.0 / s_peak
+    disk = 2.0 / dm_peak
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disk_gm = np.where(disk < 2, 20 * np.log10((2 + disk) / (2 - disk)), np.inf)
+    disk_pm = np.degrees(2 * np.arctan(disk / 2))
+
+    def unstable_nan(v):
+        return np.where(stable, v, np.nan)
+
+    with np.errstate(divide="ignore"):
+        gm_db = 20 * np.log10(gm)
+    return Margins(
+        gain_margin=unstable_nan(gm),
+        gain_margin_db=unstable_nan(gm_db),
+        gain_margin_hz=unstable_nan(gm_w / (2 * np.pi)),
+        phase_margin_deg=unstable_nan(np.degrees(pm_min)),
+        phase_margin_hz=unstable_nan(pm_w / (2 * np.pi)),
+        modulus_margin=unstable_nan(mod),
+        disk_margin=unstable_nan(disk),
+        disk_gain_margin_db=unstable_nan(disk_gm),
+        disk_phase_margin_deg=unstable_nan(disk_pm),
+        delay_margin_s=unstable_nan(dm),
+        n_gain_crossovers=np.sum(np.isfinite(w_gc), axis=1),
+        n_phase_crossovers=np.sum(np.isfinite(w_pc), axis=1),
+    )

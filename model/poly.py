@@ -1,0 +1,344 @@
+"""Polynomial and rational algebra written once over "any scalar".
+
+A polynomial is a sequence of coefficients, highest power first, exactly as in
+``numpy.polyval`` and ``control.TransferFunction``. Each coefficient may be a
+Python float, a numpy array of shape ``(n_samples,)`` (one entry per
+Monte-Carlo sample) or a CasADi ``SX``/``MX`` expression: every function in the
+first half of this module uses only ``+ - * /`` on coefficients, so the same
+formula serves the numpy batch and the CasADi optimiser (DESIGN.md, "One
+formula, three number types").
+
+Evaluation at ``s = j w`` is done in real arithmetic (CasADi has no complex
+numbers): the complex Horner step ``(re, im) <- (re, im) * (j w) + c`` is
+``(c - w im, w re)``.
+
+The second half holds numpy-only helpers for batches: stacking coefficient
+lists into ``(n, deg + 1)`` arrays, batched polynomial roots through companion
+matrices, and conversion to python-control at the edges.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+Poly = list  # list of coefficients, highest power first
+
+__all__ = [
+    "Poly",
+    "Rational",
+    "padd",
+    "psub",
+    "pmul",
+    "pscale",
+    "pneg_s",
+    "pscale_s",
+    "pshift",
+    "peval",
+    "peval_jw",
+    "pabs2_jw",
+    "pjw_parts",
+    "pderiv",
+    "routh_column",
+    "stack",
+    "polyval_rows",
+    "roots_rows",
+    "to_tf",
+]
+
+
+# --------------------------------------------------------------------------
+# any-scalar algebra
+# --------------------------------------------------------------------------
+
+
+def _pad(p: Sequence[Any], n: int) -> list:
+    return [0.0] * (n - len(p)) + list(p)
+
+
+def padd(p: Sequence[Any], q: Sequence[Any]) -> Poly:
+    """Sum of two polynomials (coefficients aligned at the constant term)."""
+    n = max(len(p), len(q))
+    return [a + b for a, b in zip(_pad(p, n), _pad(q, n))]
+
+
+def psub(p: Sequence[Any], q: Sequence[Any]) -> Poly:
+    """Difference ``p - q``."""
+    n = max(len(p), len(q))
+    return [a - b for a, b in zip(_pad(p, n), _pad(q, n))]
+
+
+def pmul(p: Sequence[Any], q: Sequence[Any]) -> Poly:
+    """Product of two polynomials (a convolution of the coefficients)."""
+    out: list = [0.0] * (len(p) + len(q) - 1)
+    for i, a in enumerate(p):
+        for j, b in enumerate(q):
+            out[i + j] = out[i + j] + a * b
+    return out
+
+
+def pscale(p: Sequence[Any], c: Any) -> Poly:
+    """``c * p(s)``."""
+    return [c * a for a in p]
+
+
+def pneg_s(p: Sequence[Any]) -> Poly:
+    """``p(-s)``: flip the sign of the odd-power coefficients."""
+    n = len(p) - 1
+    return [a if (n - i) % 2 == 0 else -a for i, a in enumerate(p)]
+
+
+def pscale_s(p: Sequence[Any], w0: Any) -> Poly:
+    """Coefficients of ``p(w0 * z)`` in ``z``: normalise frequency by ``w0``."""
+    n = len(p) - 1
+    return [a * w0 ** (n - i) for i, a in enumerate(p)]
+
+
+def pshift(p: Sequence[Any], sigma: Any) -> Poly:
+    """Coefficients of ``p(z - sigma)`` in ``z`` (repeated synthetic division).
+
+    All roots of ``p`` lie left of ``-sigma`` exactly when ``p(z - sigma)`` is
+    Hurwitz, which is how a minimum decay rate becomes a Routh-Hurwitz test.
+    """
+    c = list(p)
+    n = len(c) - 1
+    for k in range(n):
+        for i in range(1, n - k + 1):
+            c[i] = c[i] - sigma * c[i - 1]
+    return c
+
+
+def peval(p: Sequence[Any], s: Any) -> Any:
+    """Horner evaluation of ``p`` at a real (or symbolic) ``s``."""
+    acc: Any = 0.0
+    for a in p:
+        acc = acc * s + a
+    return acc
+
+
+def peval_jw(p: Sequence[Any], w: Any) -> tuple[Any, Any]:
+    """Real and imaginary parts of ``p(j w)`` in real arithmetic."""
+    re: Any = 0.0
+    im: Any = 0.0
+    for a in p:
+        re, im = a - w * im, w * re
+    return re, im
+
+
+def pabs2_jw(p: Sequence[Any]) -> Poly:
+    """Polynomial ``q`` in ``x = w**2`` with ``|p(j w)|**2 == q(w**2)``."""
+    re_x, _ = pjw_parts(pmul(p, pneg_s(p)))
+    return re_x
+
+
+def pjw_parts(r: Sequence[Any]) -> tuple[Poly, Poly]:
+    """Split ``r(j w)`` into polynomials in ``x = w**2``.
+
+    Returns ``(E, O)`` with ``r(j w) = E(w**2) + j w O(w**2)``. Applied to
+    ``N(s) D(-s)`` this gives the real and imaginary parts of ``N(jw)/D(jw)``
+    up to the positive factor ``|D(jw)|**2``, so phase crossovers are the
+    roots of ``O``.
+    """
+    n = len(r) - 1
+    even: dict[int, Any] = {}
+    odd: dict[int, Any] = {}
+    for i, a in enumerate(r):
+        power = n - i
+        m = power // 2
+        sign = -1.0 if m % 2 else 1.0
+        if power % 2 == 0:
+            even[m] = sign * a
+        else:
+            odd[m] = sign * a
+    def _poly(d: dict[int, Any]) -> Poly:
+        if not d:
+            return [0.0]
+        top = max(d)
+        return [d.get(k, 0.0) for k in range(top, -1, -1)]
+    return _poly(even), _poly(odd)
+
+
+def pderiv(p: Sequence[Any]) -> Poly:
+    """Derivative ``dp/ds``."""
+    n = len(p) - 1
+    if n == 0:
+        return [0.0 * p[0]]
+    return [a * (n - i) for i, a in enumerate(p[:-1])]
+
+
+def routh_column(p: Sequence[Any]) -> Poly:
+    """First column of the Routh array of ``p`` (any scalar type).
+
+    For a polynomial with positive leading coefficient, all roots lie in the
+    open left half plane iff every returned entry is positive. Entries are
+    rational, smooth functions of the coefficients away from zero, which is
+    what a gradient-based optimiser needs.
+    """
+    n = len(p) - 1
+    row_a = list(p[0::2])
+    row_b = list(p[1::2])
+    col = [row_a[0]]
+    for _ in range(n):
+        if not row_b:
+            break
+        col.append(row_b[0])
+        new = []
+        for j in range(len(row_a) - 1):
+            b_next = row_b[j + 1] if j + 1 < len(row_b) else 0.0
+            new.append(row_a[j + 1] - row_a[0] * b_next / row_b[0])
+        row_a, row_b = row_b, new
+    return col
+
+
+@dataclass(frozen=True)
+class Rational:
+    """A ratio ``num(s) / den(s)`` of any-scalar polynomials.
+
+    Arithmetic never cancels common factors: the degrees are structural, so
+    that the same formula has the same shape for every number type.
+    """
+
+    num: tuple
+    den: tuple
+
+    @classmethod
+    def of(cls, num: Sequence[Any], den: Sequence[Any]) -> Rational:
+        return cls(tuple(num), tuple(den))
+
+    def __mul__(self, other: Rational) -> Rational:
+        return Rational.of(pmul(self.num, other.num), pmul(self.den, other.den))
+
+    def __add__(self, other: Rational) -> Rational:
+        return Rational.of(
+            padd(pmul(self.num, other.den), pmul(other.num, self.den)),
+            pmul(self.den, other.den),
+        )
+
+    def __sub__(self, other: Rational) -> Rational:
+        return self + other.scaled(-1.0)
+
+    def scaled(self, c: Any) -> Rational:
+        return Rational.of(pscale(self.num, c), self.den)
+
+    def eval_jw(self, w: Any) -> tuple[Any, Any, Any, Any]:
+        """``(num_re, num_im, den_re, den_im)`` at ``s = j w``."""
+        nr, ni = peval_jw(self.num, w)
+        dr, di = peval_jw(self.den, w)
+        return nr, ni, dr, di
+
+    def abs2_jw(self, w: Any) -> Any:
+        """``|num(jw)/den(jw)|**2`` in real arithmetic."""
+        nr, ni, dr, di = self.eval_jw(w)
+        return (nr * nr + ni * ni) / (dr * dr + di * di)
+
+    def stacked(self, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Numerator and denominator as numpy arrays ``(..., deg + 1)``."""
+        return stack(self.num, n), stack(self.den, n)
+
+
+# --------------------------------------------------------------------------
+# numpy-only batch helpers
+# --------------------------------------------------------------------------
+
+
+def stack(p: Sequence[Any], n: int | None = None) -> np.ndarray:
+    """Stack a coefficient list into an array of shape ``(n, deg + 1)``.
+
+    Scalars are broadcast against per-sample arrays; with every coefficient a
+    scalar and ``n`` None, the result has shape ``(deg + 1,)``.
+    """
+    cols = [np.asarray(a, dtype=float) for a in p]
+    shapes = [c.shape for c in cols]
+    if n is None:
+        sizes = {c.size for c in cols if c.ndim == 1}
+        if len(sizes) > 1:
+            raise ValueError(f"coefficients have inconsistent batch sizes {sorted(sizes)}")
+        n = sizes.pop() if sizes else None
+    if n is None:
+        return np.array([float(c) for c in cols])
+    out = np.empty((n, len(cols)))
+    for j, c in enumerate(cols):
+        if c.ndim not in (0, 1) or (c.ndim == 1 and c.size != n):
+            raise ValueError(f"coefficient {j} has shape {shapes[j]}, expected () or ({n},)")
+        out[:, j] = c
+    return out
+
+
+def polyval_rows(C: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Evaluate row-wise polynomials ``C (n, d+1)`` at points ``x (n, m)`` (Horner, in place)."""
+    C = np.asarray(C)
+    x = np.asarray(x)
+    shape = np.broadcast_shapes(C.shape[:-1] + (1,), x.shape)
+    acc = np.empty(shape, dtype=np.result_type(C, x))
+    acc[...] = C[..., 0, None]
+    for j in range(1, C.shape[-1]):
+        acc *= x
+        acc += C[..., j, None]
+    return acc
+
+
+def roots_rows(C: np.ndarray, polish: int = 2) -> np.ndarray:
+    """Roots of every row of ``C (n, d+1)`` as a complex array ``(n, d)``.
+
+    Eigenvalues of the batched companion matrices (what ``numpy.roots`` does
+    for one polynomial), followed by ``polish`` Newton steps on the original
+    coefficients. Rows whose leading coefficient vanishes get ``nan`` roots in
+    the lost positions instead of a division by zero.
+    """
+    C = np.atleast_2d(np.asarray(C, dtype=float))
+    n, d1 = C.shape
+    d = d1 - 1
+    if d < 1:
+        return np.empty((n, 0), dtype=complex)
+    scale = np.max(np.abs(C), axis=1, keepdims=True)
+    scale[scale == 0] = 1.0
+    Cs = C / scale
+    lead = Cs[:, :1]
+    degenerate = np.abs(lead[:, 0]) < 1e-300
+    lead = np.where(np.abs(lead) < 1e-300, 1.0, lead)
+    comp = np.zeros((n, d, d))
+    comp[:, 0, :] = -Cs[:, 1:] / lead
+    if d > 1:
+        idx = np.arange(d - 1)
+        comp[:, idx + 1, idx] = 1.0
+    with np.errstate(all="ignore"):
+        r = np.linalg.eigvals(comp).astype(complex)
+        dC = Cs[:, :-1] * np.arange(d, 0, -1)
+        for _ in range(polish):
+            pv = polyval_rows(Cs, r)
+            dv = polyval_rows(dC, r)
+            step = np.where(dv != 0, pv / np.where(dv != 0, dv, 1.0), 0.0)
+            # a Newton step is kept only where it improves the residual
+            r_new = r - step
+            better = np.abs(polyval_rows(Cs, r_new)) < np.abs(pv)
+            r = np.where(better & np.isfinite(r_new), r_new, r)
+    if np.any(degenerate):
+        r[degenerate] = np.nan
+    return r
+
+
+def to_tf(num: Sequence[Any], den: Sequence[Any], index: int | None = None):
+    """Convert (one sample of) a rational function to ``control.TransferFunction``.
+
+    Parameters
+    ----------
+    num, den : coefficient lists, highest power first
+    index : int, optional
+        Sample to take when the coefficients are batched.
+    """
+    import control
+
+    def pick(p):
+        a = stack(p)
+        if a.ndim == 2:
+            if index is None:
+                raise ValueError(
+                    f"the polynomial is batched over {a.shape[0]} samples; pass index= to pick one"
+                )
+            a = a[index]
+        return a
+
+    return control.TransferFunction(pick(num), pick(den))

@@ -1,0 +1,371 @@
+"""Raster scan: the triangle wave, input shaping (eq. 5) and tracking metrics.
+
+A triangle of amplitude ``A`` and fundamental ``w0`` is the sine series
+
+    f_d(t) = sum_{k odd} a_k sin(k w0 t),  a_k = 8 A (-1)^((k-1)/2) / (pi k)^2,
+
+truncated at the harmonic order ``max_harmonic`` (the paper's ``N``). A signal
+``sum Im(c_k exp(j k w0 t))`` is represented by its complex harmonic
+amplitudes ``c_k``; an LTI system maps ``c_k`` to ``c_k H(j k w0)``, which
+gives the periodic steady state exactly, one harmonic at a time. Waveforms on
+a uniform time grid come from one inverse real FFT per sample (vectorised
+over the batch).
+
+Scan conventions (identical for every method, so that they compare):
+
+- the *desired* tip motion is ``f_d`` truncated at ``max_harmonic``; errors
+  are relative to its amplitude ``A``;
+- a "raw" scan applies the triangle scaled by the *nominal* static gain
+  (``r = f_d / H_nom(0)``: the usual static calibration of a scanner);
+- a "shaped" scan applies eq. (5) designed on the nominal model
+  (``r_k = a_k / H_nom(j w_k)``) -- exact on the nominal tube, and only as
+  good as the model on a drifted one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+import scipy.fft
+import scipy.linalg
+
+from ._checks import check_choice, check_int, check_real, json_safe
+from .poly import Rational, polyval_rows, stack
+
+__all__ = [
+    "Scan",
+    "PAPER_SCAN",
+    "triangle_harmonics",
+    "shaped_reference",
+    "raw_reference",
+    "Tracking",
+    "tracking_metrics",
+    "waveforms",
+    "simulate",
+    "harmonic_response",
+]
+
+
+@dataclass(frozen=True)
+class Scan:
+    """A triangle raster scan.
+
+    Parameters
+    ----------
+    frequency_hz : float
+        Fundamental of the triangle, > 0 (40 Hz in Figs. 5 and 10).
+    amplitude : float
+        Desired tip-displacement amplitude in the units of the tube's
+        displacement output, > 0. The default 5.5e-6 is the 5.5 uC triangle
+        of Fig. 5 in static-equivalent units (displacement gain 1 m/C).
+    max_harmonic : int
+        Highest (odd) harmonic order kept, >= 1 (the paper's ``N``). The
+        default 127 reaches 5.1 kHz, six times the resonance; the neglected
+        coefficients are below 6e-5 A.
+    samples_per_period : int
+        Time grid of the metrics; a power of two > 2 * max_harmonic.
+    central_fraction : float
+        Fraction of each ramp, centred, used by the "central" metrics (0.8).
+    """
+
+    frequency_hz: float = 40.0
+    amplitude: float = 5.5e-6
+    max_harmonic: int = 127
+    samples_per_period: int = 1024
+    central_fraction: float = 0.8
+
+    def __post_init__(self):
+        object.__setattr__(self, "frequency_hz", check_real("frequency_hz", self.frequency_hz, lo=0.0))
+        object.__setattr__(self, "amplitude", check_real("amplitude", self.amplitude, lo=0.0))
+        check_int("max_harmonic", self.max_harmonic, lo=1, hi=100_000)
+        check_int("samples_per_period", self.samples_per_period, lo=8, hi=2**22)
+        n = self.samples_per_period
+        if n & (n - 1):
+            raise ValueError(f"samples_per_period = {n} is not allowed; it must be a power of two (e.g. 1024)")
+        if n <= 2 * self.max_harmonic:
+            raise ValueError(
+                f"samples_per_period = {n} is too small for max_harmonic = {self.max_harmonic}; "
+                f"it must exceed 2 * max_harmonic = {2 * self.max_harmonic}"
+            )
+        object.__setattr__(
+            self, "central_fraction", check_real("central_fraction", self.central_fraction, lo=0.0, hi=1.0)
+        )
+
+    @property
+    def orders(self) -> np.ndarray:
+        """Odd harmonic orders 1, 3, ..., max_harmonic."""
+        return np.arange(1, self.max_harmonic + 1, 2)
+
+    @property
+    def harmonic_rad_s(self) -> np.ndarray:
+        return 2 * np.pi * self.frequency_hz * self.orders
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.frequency_hz
+
+    @property
+    def time_s(self) -> np.ndarray:
+        """One period of the metric time grid."""
+        return np.arange(self.samples_per_period) * (self.period_s / self.samples_per_period)
+
+    @property
+    def central_mask(self) -> np.ndarray:
+        """Samples within the central ``central_fraction`` of each ramp.
+
+        Ramps are centred at t = 0, T/2 and T; each lasts T/2.
+        """
+        t = self.time_s / self.period_s  # in [0, 1)
+        half = 0.5 * self.central_fraction * 0.5
+        u = np.mod(t, 0.5)
+        return (u <= half) | (u >= 0.5 - half)
+
+    def to_dict(self) -> dict:
+        return {f.name: json_safe(getattr(self, f.name)) for f in fields(self)}
+
+
+#: The scan of Figs. 5 and 10.
+PAPER_SCAN = Scan()
+
+
+def triangle_harmonics(scan: Scan) -> np.ndarray:
+    """Sine-series coefficients ``a_k`` of the desired triangle (odd ``k`` only)."""
+    k = scan.orders
+    return 8 * scan.amplitude * np.where((k - 1) // 2 % 2 == 0, 1.0, -1.0) / (np.pi * k) ** 2
+
+
+def harmonic_response(H: Rational, scan: Scan) -> np.ndarray:
+    """``H(j k w0)`` at the scan harmonics: ``(n, n_h)`` for batched ``H``, else ``(n_h,)``."""
+    num, den = stack(H.num), stack(H.den)
+    s = 1j * scan.harmonic_rad_s
+    batched = num.ndim == 2 or den.ndim == 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = polyval_rows(np.atleast_2d(num), s[None, :]) / polyval_rows(np.atleast_2d(den), s[None, :])
+    return out if batched else out[0]
+
+
+def _dc(H: Rational) -> Any:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.asarray(H.num[-1], float) / np.asarray(H.den[-1], float)
+
+
+def raw_reference(H_nominal: Rational, scan: Scan) -> np.ndarray:
+    """Harmonics of the statically calibrated triangle ``f_d / H_nom(0)``."""
+    dc = _dc(H_nominal)
+    if not np.all(np.isfinite(dc)) or np.any(dc == 0):
+        raise ValueError("the nominal transfer function has no finite, nonzero static gain to calibrate the scan")
+    a = triangle_harmonics(scan)
+    return a / dc if np.ndim(dc) == 0 else a[None, :] / dc[:, None]
+
+
+def shaped_reference(H_nominal: Rational, scan: Scan) -> np.ndarray:
+    """Eq. (5): ``r_k = a_k / H_nom(j w_k)`` as complex harmonic amplitudes.
+
+    ``a_k/|H| sin(w_k t - phi_k)`` with ``phi_k = angle H(j w_k)`` is
+    ``Im(a_k / H(j w_k) exp(j w_k t))``. Works for any transfer function,
+    open loop (G_dq) or closed loop (G_dq^cl).
+    """
+    Hk = harmonic_response(H_nominal, scan)
+    if np.any(Hk == 0) or not np.all(np.isfinite(Hk)):
+        raise ValueError("the nominal transfer function vanishes or is infinite at a scan harmonic; "
+                         "eq. (5) cannot invert it")
+    return triangle_harmonics(scan) / Hk
+
+
+def _waveform(c: np.ndarray, scan: Scan) -> np.ndarray:
+    """Time samples of ``sum Im(c_k exp(j k w0 t))`` over one period, batched."""
+    c = np.atleast_2d(c)
+    N = scan.samples_per_period
+    X = np.zeros((c.shape[0], N // 2 + 1), dtype=complex)
+    X[:, scan.orders] = -0.5j * N * c
+    return scipy.fft.irfft(X, n=N, axis=1)
+
+
+@dataclass(frozen=True)
+class Tracking:
+    """Periodic-steady-state tracking figures (scalars or ``(n,)`` arrays).
+
+    Errors are relative to the scan amplitude; ``peak_charge`` is in C.
+    """
+
+    rms_error: Any
+    peak_error: Any
+    rms_error_central: Any
+    peak_error_central: Any
+    peak_charge: Any
+
+    def to_dict(self) -> dict:
+        return {f.name: json_safe(getattr(self, f.name)) for f in fields(self)}
+
+
+def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | None,
+                     scan: Scan, valid: Any = True) -> Tracking:
+    """Tracking figures of a scan, exactly in periodic steady state.
+
+    Parameters
+    ----------
+    reference : ndarray (n_h,) or (n, n_h), complex
+        Harmonics of the applied reference (:func:`raw_reference`,
+        :func:`shaped_reference`).
+    H_out : ndarray, complex
+        Reference -> tip displacement of the *actual* (perturbed) system at
+        the scan harmonics (:func:`harmonic_response`).
+    H_charge : ndarray, complex, or None
+        Reference -> tube charge (the closed loop's ``S``); None for open
+        loop, where the charge is the reference itself.
+    valid : bool or bool array
+        Samples to evaluate (e.g. the stable loops); others get NaN, because
+        the steady state of an unstable loop does not exist.
+    """
+    ref = np.atleast_2d(reference)
+    Ho = np.atleast_2d(H_out)
+    batched = max(np.ndim(reference), np.ndim(H_out), np.ndim(valid) + 1) >= 2
+    n = max(ref.shape[0], Ho.shape[0], np.size(valid) if np.ndim(valid) else 1)
+    ref = np.broadcast_to(ref, (n, ref.shape[1]))
+    Ho = np.broadcast_to(Ho, (n, Ho.shape[1]))
+    Hq = None if H_charge is None else np.broadcast_to(np.atleast_2d(H_charge), (n, Ho.shape[1]))
+    ok = np.broadcast_to(np.asarray(valid, bool), (n,))
+    a = triangle_harmonics(scan)
+    out = {k: np.full(n, np.nan) for k in ("rms_error", "peak_error", "rms_error_central",
+                                            "peak_error_central", "peak_charge")}
+    idx = np.flatnonzero(ok)
+    if idx.size:
+        e = _waveform(ref[idx] * Ho[idx] - a[None, :], scan) / scan.amplitude
+        q = _waveform(ref[idx] if Hq is None else ref[idx] * Hq[idx], scan)
+        mask = scan.central_mask
+        out["rms_error"][idx] = np.sqrt(np.mean(e * e, axis=1))
+        out["peak_error"][idx] = np.max(np.abs(e), axis=1)
+        out["rms_error_central"][idx] = np.sqrt(np.mean(e[:, mask] ** 2, axis=1))
+        out["peak_error_central"][idx] = np.max(np.abs(e[:, mask]), axis=1)
+        out["peak_charge"][idx] = np.max(np.abs(q), axis=1)
+    if not batched:
+        out = {k: float(v[0]) for k, v in out.items()}
+    return Tracking(**out)
+
+
+def waveforms(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | None,
+              scan: Scan) -> dict[str, np.ndarray]:
+    """One period of the desired, actual and charge waveforms (for plots).
+
+    Returns ``time_s``, ``desired``, ``output``, ``error`` (absolute) and
+    ``charge``, each shaped ``(n, N)`` for batched input or ``(N,)``.
+    """
+    ref = np.atleast_2d(reference)
+    Ho = np.atleast_2d(H_out)
+    n = max(ref.shape[0], Ho.shape[0])
+    ref = np.broadcast_to(ref, (n, ref.shape[1]))
+    batched = max(np.ndim(reference), np.ndim(H_out)) >= 2
+    desired = _waveform(triangle_harmonics(scan), scan)
+    out = _waveform(ref * Ho, scan)
+    q = _waveform(ref if H_charge is None else ref * np.atleast_2d(H_charge), scan)
+    res = {"time_s": scan.time_s, "desired": desired[0], "output": out, "error": out - desired, "charge": q}
+    if not batched:
+        res = {k: (v[0] if np.ndim(v) == 2 else v) for k, v in res.items()}
+    return res
+
+
+# ---------------------------------------------------------------------------
+# time-domain simulation
+# ---------------------------------------------------------------------------
+
+
+def _realise(H: Rational, w_ref: np.ndarray):
+    """Controllable canonical realisation of ``H(w_ref z)`` in normalised time."""
+    num = np.atleast_2d(stack(H.num))
+    den = np.atleast_2d(stack(H.den))
+    n = max(num.shape[0], den.shape[0], w_ref.size)
+    num = np.broadcast_to(num, (n, num.shape[1]))
+    den = np.broadcast_to(den, (n, den.shape[1]))
+    d = den.shape[1] - 1
+    if num.shape[1] > den.shape[1]:
+        raise ValueError("simulate needs a proper transfer function (numerator degree <= denominator degree)")
+    if d < 1:
+        raise ValueError("simulate needs a dynamic transfer function (denominator degree >= 1)")
+    pw_d = w_ref[:, None] ** np.arange(d, -1, -1)[None, :]
+    den_z = den * pw_d
+    num_z = np.zeros((n, d + 1))
+    num_z[:, d + 1 - num.shape[1]:] = num
+    num_z = num_z * pw_d
+    lead = den_z[:, :1]
+    if np.any(lead == 0):
+        raise ValueError("simulate: the denominator's leading coefficient vanishes")
+    den_z = den_z / lead
+    num_z = num_z / lead
+    Dff = num_z[:, 0]
+    b = num_z[:, 1:] - Dff[:, None] * den_z[:, 1:]  # strictly proper remainder
+    A = np.zeros((n, d, d))
+    A[:, 0, :] = -den_z[:, 1:]
+    if d > 1:
+        i = np.arange(d - 1)
+        A[:, i + 1, i] = 1.0
+    B = np.zeros((n, d))
+    B[:, 0] = 1.0
+    C = b
+    return A, B, C, Dff
+
+
+def simulate(H: Rational, u: np.ndarray, dt: float, *, w_ref: Any = None, hold: str = "zoh") -> np.ndarray:
+    """Time response from rest of ``H`` (batched over plants) to sampled input ``u``.
+
+    State-space realisation, exact discretisation by the matrix exponential
+    with a zero-order (``"zoh"``) or first-order (``"foh"``, exact for
+    piecewise-linear input) hold, then the recursion over time steps
+    vectorised over plants.
+
+    Parameters
+    ----------
+    H : Rational
+        Proper transfer function, coefficients scalars or ``(n,)`` arrays.
+    u : ndarray (m,) or (n, m)
+        Input samples at ``t = 0, dt, 2 dt, ...``.
+    dt : float
+        Sample time in s, > 0.
+    w_ref : float or array, optional
+        Frequency scale (rad/s) for conditioning; defaults to the
+        denominator's root-mean magnitude.
+    hold : {"zoh", "foh"}
+
+    Returns
+    -------
+    ndarray (n, m) or (m,)
+    """
+    dt = check_real("dt", dt, lo=0.0)
+    check_choice("hold", hold, ("zoh", "foh"))
+    den = np.atleast_2d(stack(H.den))
+    if w_ref is None:
+        d = den.shape[1] - 1
+        w_ref = np.abs(den[:, -1] / den[:, 0]) ** (1.0 / max(d, 1))
+        w_ref = np.where(w_ref > 0, w_ref, 1.0)
+    w_ref = np.atleast_1d(np.asarray(w_ref, float))
+    A, B, C, Dff = _realise(H, w_ref)
+    n, d = B.shape
+    w_ref = np.broadcast_to(w_ref, (n,))
+    u = np.asarray(u, float)
+    batched_u = u.ndim == 2
+    U = np.broadcast_to(np.atleast_2d(u), (n, u.shape[-1]))
+    h = (dt * w_ref)[:, None, None]
+    if hold == "zoh":
+        M = np.zeros((n, d + 1, d + 1))
+        M[:, :d, :d] = A
+        M[:, :d, d] = B
+        E = scipy.linalg.expm(M * h)
+        Phi, G0, G1 = E[:, :d, :d], E[:, :d, d], np.zeros((n, d))
+    else:
+        M = np.zeros((n, d + 2, d + 2))
+        M[:, :d, :d] = A
+        M[:, :d, d] = B
+        M[:, d, d + 1] = 1.0
+        E = scipy.linalg.expm(M * h)
+        Phi, F1, F2 = E[:, :d, :d], E[:, :d, d], E[:, :d, d + 1] / h[:, :, 0]
+        G0, G1 = F1 - F2, F2
+    m = U.shape[1]
+    y = np.empty((n, m))
+    x = np.zeros((n, d))
+    for k in range(m):
+        y[:, k] = np.einsum("ij,ij->i", C, x) + Dff * U[:, k]
+        nxt = U[:, k + 1] if k + 1 < m else U[:, k]
+        x = np.einsum("nij,nj->ni", Phi, x) + G0 * U[:, k:k + 1] + G1 * nxt[:, None]
+    batched = batched_u or max(np.ndim(np.asarray(c)) for c in list(H.num) + list(H.den)) == 1
+    return y if batched else y[0]

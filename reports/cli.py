@@ -1,0 +1,100 @@
+"""The ``pmbc`` command line.
+
+Each subcommand lives in its own module ``reports/cmd_<name>.py`` exposing
+
+- ``HELP``: one line for ``pmbc --help``;
+- ``add_arguments(parser)``: its flags (with examples in ``parser.epilog``);
+- ``run(args) -> int``: the work, returning the exit code.
+
+Errors a user can fix (bad input, bad config, missing file) surface as one
+line on stderr and exit code 2, never a traceback. Ctrl-C exits with 130 and
+leaves what was written (sweeps and studies are resumable).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from model import ConfigError
+
+#: subcommand -> module; order is the order of ``pmbc --help``.
+COMMANDS = {
+    "reproduce": "reports.cmd_reproduce",
+    "identify": "reports.cmd_identify",
+    "tune": "reports.cmd_tune",
+    "sweep": "reports.cmd_sweep",
+    "study": "reports.cmd_study",
+    "report": "reports.cmd_report",
+    "config": "reports.cmd_config",
+}
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class UserError(Exception):
+    """An error whose message is meant for the user as it stands (exit code 2)."""
+
+
+def _available() -> dict:
+    mods = {}
+    for name, path in COMMANDS.items():
+        try:
+            mods[name] = importlib.import_module(path)
+        except ModuleNotFoundError as exc:
+            if exc.name != path:
+                raise
+    return mods
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``pmbc sweep: error: ...``) and exit code 2."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="pmbc",
+        description="Tune and stress-test physical-model-based controllers of piezo tube scanners.",
+        epilog="Run 'pmbc <command> --help' for the flags and examples of one command.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"pmbc {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="<command>", parser_class=_Parser)
+    for name, mod in _available().items():
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        print(f"pmbc {args.command}: interrupted; finished work is kept and can be resumed", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except (UserError, ConfigError, ValueError, FileNotFoundError, IsADirectoryError,
+            PermissionError, NotADirectoryError) as exc:
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if isinstance(exc, (FileNotFoundError, IsADirectoryError, PermissionError, NotADirectoryError)) \
+                and exc.filename and str(exc.filename) not in msg:
+            msg = f"{msg}: {exc.filename}"
+        print(f"pmbc {args.command}: error: {msg}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
