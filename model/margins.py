@@ -53,15 +53,17 @@ def _abs2(C: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
 
 
 def _limit_at_infinity(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """``lim_{y->inf} P/Q`` per row (polynomials of structural degree)."""
-    dp = P.shape[1] - 1
-    dq = Q.shape[1] - 1
-    if dp < dq:
-        return np.zeros(P.shape[0])
+    """``lim_{y->inf} P(y)/Q(y)`` per row, ignoring leading zero coefficients."""
+    def lead(C):
+        nz = C != 0
+        first = np.argmax(nz, axis=1)
+        deg = np.where(nz.any(axis=1), C.shape[1] - 1 - first, -1)
+        return deg, C[np.arange(C.shape[0]), first]
+
+    dp, lp = lead(P)
+    dq, lq = lead(Q)
     with np.errstate(divide="ignore", invalid="ignore"):
-        if dp == dq:
-            return P[:, 0] / Q[:, 0]
-        return np.where(np.all(P[:, : dp - dq] == 0, axis=1), P[:, dp - dq] / Q[:, 0], np.inf)
+        return np.where(dp < dq, 0.0, np.where(dp == dq, lp / lq, np.inf))
 
 
 def _pole_brackets(poles: np.ndarray, w_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -81,7 +83,7 @@ def _pole_brackets(poles: np.ndarray, w_ref: np.ndarray) -> tuple[np.ndarray, np
 
 
 def peak_gains(nums: list[np.ndarray], den: np.ndarray, w_ref: np.ndarray,
-               poles: np.ndarray | None = None, iterations: int = 26) -> list[tuple[np.ndarray, np.ndarray]]:
+               poles: np.ndarray | None = None, iterations: int = 20) -> list[tuple[np.ndarray, np.ndarray]]:
     """Peaks ``max_w |num(jw)/den(jw)|`` of several numerators over one denominator.
 
     Parameters
@@ -183,8 +185,20 @@ def _golden_max(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, it
         c_new, fc_new = np.where(left, probe, d), np.where(left, fp, fd)
         d, fd = np.where(left, c, probe), np.where(left, fc, fp)
         c, fc = c_new, fc_new
-    take_c = fc >= fd
-    return np.exp(np.where(take_c, c, d)), np.where(take_c, fc, fd)
+    # one parabolic step through c, (c + d)/2, d: golden section converges linearly,
+    # a parabola through three points at a smooth maximum gains several digits
+    m = 0.5 * (c + d)
+    fm = f(m)
+    h = 0.5 * (d - c)
+    curv = fc - 2.0 * fm + fd
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = m + np.where(curv < 0, h * (fc - fd) / (2.0 * curv), 0.0)
+    v = np.clip(np.where(np.isfinite(v), v, m), c - h, d + h)
+    fv = f(v)
+    us = np.stack([c, d, m, v])
+    fs = np.stack([fc, fd, fm, fv])
+    k = np.argmax(fs, axis=0)
+    return np.exp(np.take_along_axis(us, k[None], 0)[0]), np.take_along_axis(fs, k[None], 0)[0]
 
 
 def _positive_real_roots(C: np.ndarray, tol: float = 1e-6) -> np.ndarray:

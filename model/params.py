@@ -245,9 +245,10 @@ class Tube:
                 )
             piston_pole = self.piston_pole
         e = self.empirical
-        fit = EmpiricalFit(K=gam * lam * lam * e.K, a1=dam * lam * e.a1, a2=lam * lam * e.a2, d=gam * fdt * e.d)
+        # check the lengths before any arithmetic, so that a mismatch is named, not a numpy error
         n = common_batch(resonance_factor=lam, gain_factor=gam, damping_factor=dam,
-                         feedthrough_factor=fdt, K=fit.K, a2=fit.a2)
+                         feedthrough_factor=fdt, tube=e.K, piston_pole=piston_pole)
+        fit = EmpiricalFit(K=gam * lam * lam * e.K, a1=dam * lam * e.a1, a2=lam * lam * e.a2, d=gam * fdt * e.d)
         return Tube.from_empirical(_broadcast_fit(fit, n), piston_pole=piston_pole,
                                    displacement_gain=gam * self.displacement_gain)
 
