@@ -29,7 +29,7 @@ import numpy as np
 from ._checks import check_choice, json_safe
 from .margins import Margins, loop_margins, peak_gains
 from .params import Tube
-from .plant import tube_tf
+from .plant import g_dq_peak, tube_tf
 from .poly import Rational, padd, pmul, polyval_rows, pscale, roots_rows, stack, to_tf
 
 __all__ = ["ClosedLoop", "LoopMetrics", "STABILITY_TOL", "OUTPUTS"]
@@ -74,10 +74,12 @@ class LoopMetrics:
     damping_ratio : damping ratio of the least-damped closed-loop pole.
     damping_db : resonance-peak reduction of the tip displacement,
         ``20 log10(max|G_dq| / max|T_d|)``.
-    damping_v2_db : the same for the sensor voltage (what Fig. 8 shows).
+    damping_v2_db : the same for the sensor voltage (what Fig. 8 shows);
+        None when not computed (``metrics(extended=False)``).
     peak_open_hz, peak_closed_hz : frequencies of those displacement peaks.
     dc_gain_change_db : ``20 log10 |T_d(0) / G_dq(0)|``.
-    controller_effort : ``max |K S|`` (C/V), charge per volt of sensor noise.
+    controller_effort : ``max |K S|`` (C/V), charge per volt of sensor noise;
+        None when not computed.
     margins : :class:`~model.margins.Margins`.
     """
 
@@ -198,14 +200,32 @@ class ClosedLoop:
 
     def freqresp(self, output: str, w_rad_s) -> np.ndarray:
         """Complex frequency response at ``w_rad_s`` (1-D), shape ``(n, m)`` or ``(m,)``."""
+        return self.freqresps((output,), w_rad_s)[output]
+
+    def freqresps(self, outputs, w_rad_s) -> dict[str, np.ndarray]:
+        """Several frequency responses at once, from one evaluation of the five
+        building blocks (tube numerators and denominator, controller)."""
         w = np.asarray(w_rad_s, dtype=float)
         if w.ndim != 1 or not np.all(np.isfinite(w)) or np.any(w < 0):
             raise ValueError("w_rad_s must be a 1-D array of finite, non-negative frequencies in rad/s")
-        num, den = self._rows(output)
+        for o in outputs:
+            check_choice("output", o, OUTPUTS)
+        p = self._p
         s = 1j * w[None, :]
+        D, Nv, Nd, NK, DK = (polyval_rows(p[k], s) for k in ("D", "Nv", "Nd", "NK", "DK"))
+        sg = float(self.sign)
+        char = D * DK - sg * Nv * NK
+        ratios = {
+            "d": (Nd * DK, char), "v2": (Nv * DK, char), "S": (D * DK, char), "KS": (NK * D, char),
+            "L": (-sg * NK * Nv, DK * D), "open_d": (Nd, D), "open_v2": (Nv, D), "K": (NK, DK),
+        }
+        out = {}
         with np.errstate(divide="ignore", invalid="ignore"):
-            H = polyval_rows(num, s) / polyval_rows(den, s)
-        return H if self._p["batched"] else H[0]
+            for o in outputs:
+                num, den = ratios[o]
+                H = num / den
+                out[o] = H if p["batched"] else H[0]
+        return out
 
     # ------------------------------------------------------------------ poles
     def _poles_rows(self) -> np.ndarray:
@@ -233,8 +253,16 @@ class ClosedLoop:
         return ok & np.all(np.isfinite(P), axis=1)
 
     # ---------------------------------------------------------------- metrics
-    def metrics(self) -> LoopMetrics:
-        """Poles, stability, damping and all five margins, vectorised over the batch."""
+    def metrics(self, extended: bool = True) -> LoopMetrics:
+        """Poles, stability, damping and all five margins, vectorised over the batch.
+
+        Parameters
+        ----------
+        extended : bool
+            Also compute ``damping_v2_db`` and ``controller_effort`` (two more
+            peak searches). With False they are None: not computed, which is
+            what the Monte-Carlo hot path wants.
+        """
         p = self._p
         n, w_ref = p["n"], p["w_ref"]
         P = self._poles_rows()
@@ -242,34 +270,41 @@ class ClosedLoop:
         with np.errstate(invalid="ignore", divide="ignore"):
             zeta = np.min(np.where(np.abs(P) > 0, -P.real / np.abs(P), 1.0), axis=1)
         D = p["D"]
-        open_poles = roots_rows(stack(_scaled_cols(D, w_ref), n)) * w_ref[:, None]
-        (pk_od, w_od), (pk_ov, _) = peak_gains([p["Nd"], p["Nv"]], D, w_ref, poles=open_poles)
+        pk_od, w_od = (np.broadcast_to(v, (n,)) for v in g_dq_peak(self.tube))
         num_d, char = self._rows("d")
-        (pk_cd, w_cd), (pk_cv, _), (pk_ks, _) = peak_gains(
-            [num_d, self._rows("v2")[0], self._rows("KS")[0]], char, w_ref, poles=P)
+        num_S = self._rows("S")[0]
+        num_dm = _add(_mul(D, p["DK"]), _mul(p["Nv"], p["NK"]), float(self.sign))
+        nums = [num_d, num_S, num_dm] + ([self._rows("v2")[0], self._rows("KS")[0]] if extended else [])
+        peaks = peak_gains(nums, char, w_ref, poles=P)
+        (pk_cd, w_cd), (pk_S, _), (pk_dm, _) = peaks[:3]
         with np.errstate(divide="ignore", invalid="ignore"):
             damping = 20 * np.log10(pk_od / pk_cd)
-            damping_v = 20 * np.log10(pk_ov / pk_cv)
             dc = 20 * np.log10(np.abs((num_d[:, -1] / char[:, -1]) / (p["Nd"][:, -1] / D[:, -1])))
         num_L, den_L = self._rows("L")
-        num_dm = _add(_mul(D, p["DK"]), _mul(p["Nv"], p["NK"]), float(self.sign))
-        m = loop_margins(num_L, den_L, w_ref, stable, char, P, self._rows("S")[0], num_dm)
+        m = loop_margins(num_L, den_L, w_ref, stable, pk_S, pk_dm)
 
         def nan_unstable(v):
-            return np.where(stable, v, np.nan)
+            return self._out(np.where(stable, v, np.nan))
 
+        damping_v = effort = None
+        if extended:
+            open_poles = roots_rows(stack(_scaled_cols(D, w_ref), n)) * w_ref[:, None]
+            (pk_ov, _), = peak_gains([p["Nv"]], D, w_ref, poles=open_poles)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                damping_v = nan_unstable(20 * np.log10(pk_ov / peaks[3][0]))
+            effort = nan_unstable(peaks[4][0])
         margins = Margins(**{f.name: self._out(getattr(m, f.name)) for f in fields(m)})
         return LoopMetrics(
             sign=self.sign,
             stable=self._out(stable),
             max_real_pole=self._out(np.max(P.real, axis=1)),
             damping_ratio=self._out(zeta),
-            damping_db=self._out(nan_unstable(damping)),
-            damping_v2_db=self._out(nan_unstable(damping_v)),
+            damping_db=nan_unstable(damping),
+            damping_v2_db=damping_v,
             peak_open_hz=self._out(w_od / (2 * np.pi)),
-            peak_closed_hz=self._out(nan_unstable(w_cd / (2 * np.pi))),
-            dc_gain_change_db=self._out(nan_unstable(dc)),
-            controller_effort=self._out(nan_unstable(pk_ks)),
+            peak_closed_hz=nan_unstable(w_cd / (2 * np.pi)),
+            dc_gain_change_db=nan_unstable(dc),
+            controller_effort=effort,
             margins=margins,
         )
 

@@ -34,8 +34,8 @@ _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 # spacing over the resonance band (0.5-2 w_ref) where peaks of the loop crowd.
 # The best few grid maxima and the least-damped poles seed the refinement.
 _GRID = np.unique(np.concatenate([np.logspace(-5, 3, 81), np.geomspace(0.5, 2.0, 90)]))
-_N_GRID_CANDIDATES = 3
-_N_POLE_CANDIDATES = 3
+_N_GRID_CANDIDATES = 2
+_N_POLE_CANDIDATES = 2
 
 
 def _cols(C: np.ndarray) -> list:
@@ -162,17 +162,19 @@ def _top_local_maxima(F: np.ndarray, k: int) -> np.ndarray:
 
 
 def _golden_max(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int):
-    """Golden-section search for the maximum of ``P/Q`` in each bracket (log frequency).
+    """Golden-section search for the maximum of ``P(y)/Q(y)`` in each bracket.
 
-    Returns the best abscissa (normalised frequency) and value per bracket.
+    Brackets are given in normalised frequency and searched in ``y = nu^2``
+    (no transcendental functions in the loop). Returns the best abscissa
+    (normalised frequency) and value per bracket.
     """
-    def f(u):
-        y = np.exp(2.0 * u)
+    def f(y):
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             v = polyval_rows(P, y) / polyval_rows(Q, y)
-        return np.where(np.isnan(v), -np.inf, v)
+        v[np.isnan(v)] = -np.inf
+        return v
 
-    a, b = np.log(lo), np.log(hi)
+    a, b = lo * lo, hi * hi
     c = b - _GOLDEN * (b - a)
     d = a + _GOLDEN * (b - a)
     fc, fd = f(c), f(d)
@@ -195,10 +197,10 @@ def _golden_max(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, it
         v = m + np.where(curv < 0, h * (fc - fd) / (2.0 * curv), 0.0)
     v = np.clip(np.where(np.isfinite(v), v, m), c - h, d + h)
     fv = f(v)
-    us = np.stack([c, d, m, v])
+    ys = np.stack([c, d, m, v])
     fs = np.stack([fc, fd, fm, fv])
     k = np.argmax(fs, axis=0)
-    return np.exp(np.take_along_axis(us, k[None], 0)[0]), np.take_along_axis(fs, k[None], 0)[0]
+    return np.sqrt(np.take_along_axis(ys, k[None], 0)[0]), np.take_along_axis(fs, k[None], 0)[0]
 
 
 def _positive_real_roots(C: np.ndarray, tol: float = 1e-6) -> np.ndarray:
@@ -319,12 +321,12 @@ def _nanargmin_rows(v: np.ndarray) -> np.ndarray:
 
 
 def loop_margins(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray, stable: np.ndarray,
-                 char: np.ndarray, char_poles: np.ndarray, num_S: np.ndarray, num_dm: np.ndarray) -> Margins:
+                 peak_S: np.ndarray, peak_S_half: np.ndarray) -> Margins:
     """All five margins of ``L = num_L/den_L`` for a batch (negative-feedback form).
 
-    ``S = num_S / char`` is the sensitivity ``1/(1 + L)`` and
-    ``num_dm / (2 char)`` is ``S - 1/2``; ``char_poles`` are the closed-loop
-    poles (used as peak candidates).
+    ``peak_S`` is ``max |S|`` of the sensitivity ``S = 1/(1 + L)`` and
+    ``peak_S_half`` is ``max |(1 - L)/(1 + L)| = 2 max |S - 1/2|`` (from
+    :func:`peak_gains` over the closed-loop characteristic polynomial).
     """
     n = num_L.shape[0]
     rows = np.arange(n)
@@ -348,9 +350,8 @@ def loop_margins(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray, stable
         tau = np.remainder(pm, 2 * np.pi) / w_gc
     dm = np.where(has_gc, np.nanmin(np.where(np.isfinite(tau), tau, np.inf), axis=1), np.inf)
     # modulus and disk margins from the peaks of S and S - 1/2
-    (s_peak, _), (dm_peak, _) = peak_gains([num_S, num_dm], char, w_ref, poles=char_poles)
-    mod = 1.0 / s_peak
-    disk = 2.0 / dm_peak
+    mod = 1.0 / peak_S
+    disk = 2.0 / peak_S_half
     with np.errstate(divide="ignore", invalid="ignore"):
         disk_gm = np.where(disk < 2, 20 * np.log10((2 + disk) / (2 - disk)), np.inf)
     disk_pm = np.degrees(2 * np.arctan(disk / 2))

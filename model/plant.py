@@ -36,6 +36,7 @@ __all__ = [
     "g_vq_empirical",
     "g_dq",
     "tube_tf",
+    "g_dq_peak",
 ]
 
 
@@ -127,3 +128,22 @@ def tube_tf(tube: Tube | None = None, *, k=None, k0=None, m=None, r=None,
         return TubeTF(v.num, disp.num, v.den)
     v = g_vq_full(k, k0, m, r, piston_pole)
     return TubeTF(v.num, tuple(pmul(disp.num, [1.0, piston_pole])), v.den)
+
+
+def g_dq_peak(tube: Tube):
+    """Peak gain of the displacement output and its frequency (rad/s), in closed form.
+
+    ``c_d a2/(s^2 + a1 s + a2)`` peaks at ``c_d / (2 zeta sqrt(1 - zeta^2))``,
+    ``w = sqrt(a2) sqrt(1 - 2 zeta^2)`` when ``zeta < 1/sqrt(2)``, and at DC
+    (gain ``c_d``) otherwise. numpy only (scalars or batches).
+    """
+    import numpy as np
+
+    e = tube.empirical
+    zeta = np.asarray(e.damping_ratio, float)
+    c_d = tube.displacement_gain
+    resonant = zeta < np.sqrt(0.5)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        peak = np.where(resonant, c_d / (2 * zeta * np.sqrt(np.abs(1 - zeta**2))), c_d)
+        w = np.where(resonant, np.sqrt(e.a2) * np.sqrt(np.abs(1 - 2 * zeta**2)), 0.0)
+    return peak, w

@@ -200,9 +200,23 @@ class Tracking:
         return {f.name: json_safe(getattr(self, f.name)) for f in fields(self)}
 
 
+def _ramp_slices(scan: Scan) -> list[slice]:
+    """The central part of each ramp as contiguous index ranges of the time grid."""
+    mask = scan.central_mask
+    edges = np.flatnonzero(np.diff(np.concatenate([[False], mask, [False]]).astype(int)))
+    return [slice(int(lo), int(hi)) for lo, hi in zip(edges[::2], edges[1::2])]
+
+
+# rows per inverse FFT block: keeps the (block, samples_per_period) arrays in cache
+_BLOCK = 512
+
+
 def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | None,
                      scan: Scan, valid: Any = True) -> Tracking:
     """Tracking figures of a scan, exactly in periodic steady state.
+
+    The whole-period RMS error follows from the harmonics by Parseval; peaks
+    and the central-ramp figures from one inverse FFT per sample, in blocks.
 
     Parameters
     ----------
@@ -219,27 +233,41 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
         Samples to evaluate (e.g. the stable loops); others get NaN, because
         the steady state of an unstable loop does not exist.
     """
-    ref = np.atleast_2d(reference)
-    Ho = np.atleast_2d(H_out)
     batched = max(np.ndim(reference), np.ndim(H_out), np.ndim(valid) + 1) >= 2
-    n = max(ref.shape[0], Ho.shape[0], np.size(valid) if np.ndim(valid) else 1)
-    ref = np.broadcast_to(ref, (n, ref.shape[1]))
-    Ho = np.broadcast_to(Ho, (n, Ho.shape[1]))
-    Hq = None if H_charge is None else np.broadcast_to(np.atleast_2d(H_charge), (n, Ho.shape[1]))
+    n = max(np.atleast_2d(reference).shape[0], np.atleast_2d(H_out).shape[0],
+            np.size(valid) if np.ndim(valid) else 1)
+    n_h = scan.orders.size
+    ref = np.broadcast_to(np.atleast_2d(reference), (n, n_h))
+    Ho = np.broadcast_to(np.atleast_2d(H_out), (n, n_h))
+    Hq = None if H_charge is None else np.broadcast_to(np.atleast_2d(H_charge), (n, n_h))
     ok = np.broadcast_to(np.asarray(valid, bool), (n,))
     a = triangle_harmonics(scan)
-    out = {k: np.full(n, np.nan) for k in ("rms_error", "peak_error", "rms_error_central",
-                                            "peak_error_central", "peak_charge")}
+    names = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "peak_charge")
+    out = {k: np.full(n, np.nan) for k in names}
+    slices = _ramp_slices(scan)
+    n_central = sum(s.stop - s.start for s in slices)
     idx = np.flatnonzero(ok)
-    if idx.size:
-        e = _waveform(ref[idx] * Ho[idx] - a[None, :], scan) / scan.amplitude
-        q = _waveform(ref[idx] if Hq is None else ref[idx] * Hq[idx], scan)
-        mask = scan.central_mask
-        out["rms_error"][idx] = np.sqrt(np.mean(e * e, axis=1))
-        out["peak_error"][idx] = np.max(np.abs(e), axis=1)
-        out["rms_error_central"][idx] = np.sqrt(np.mean(e[:, mask] ** 2, axis=1))
-        out["peak_error_central"][idx] = np.max(np.abs(e[:, mask]), axis=1)
-        out["peak_charge"][idx] = np.max(np.abs(q), axis=1)
+    # open loop with one reference for every sample: the charge is that reference, once
+    shared_q = None
+    if Hq is None and np.ndim(reference) == 1 and idx.size:
+        q = _waveform(np.asarray(reference), scan)
+        shared_q = float(np.max(np.abs(q)))
+    for start in range(0, idx.size, _BLOCK):
+        rows = idx[start:start + _BLOCK]
+        r = ref[rows]
+        b = r * Ho[rows] - a[None, :]
+        out["rms_error"][rows] = np.sqrt(0.5 * np.sum(b.real**2 + b.imag**2, axis=1)) / scan.amplitude
+        e = _waveform(b, scan)
+        out["peak_error"][rows] = np.maximum(e.max(axis=1), -e.min(axis=1)) / scan.amplitude
+        sq = sum(np.einsum("ij,ij->i", e[:, s], e[:, s]) for s in slices)
+        out["rms_error_central"][rows] = np.sqrt(sq / n_central) / scan.amplitude
+        out["peak_error_central"][rows] = np.max(
+            [np.maximum(e[:, s].max(axis=1), -e[:, s].min(axis=1)) for s in slices], axis=0) / scan.amplitude
+        if shared_q is not None:
+            out["peak_charge"][rows] = shared_q
+            continue
+        q = _waveform(r if Hq is None else r * Hq[rows], scan)
+        out["peak_charge"][rows] = np.maximum(q.max(axis=1), -q.min(axis=1))
     if not batched:
         out = {k: float(v[0]) for k, v in out.items()}
     return Tracking(**out)
