@@ -86,11 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"pmbc {args.command}: interrupted; finished work is kept and can be resumed", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except (UserError, ConfigError, ValueError, FileNotFoundError, IsADirectoryError,
-            PermissionError, NotADirectoryError) as exc:
+    except (UserError, ConfigError, ValueError, OSError) as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        if isinstance(exc, (FileNotFoundError, IsADirectoryError, PermissionError, NotADirectoryError)) \
-                and exc.filename and str(exc.filename) not in msg:
+        if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in msg:
             msg = f"{msg}: {exc.filename}"
         print(f"pmbc {args.command}: error: {msg}", file=sys.stderr)
         return EXIT_USAGE
