@@ -48,7 +48,7 @@ from scipy.optimize import least_squares
 
 from ._checks import check_choice, check_int, check_real, json_safe
 from .params import PAPER_TUBE, EmpiricalFit, PhysicalParams, Tube
-from .plant import tube_tf
+from .plant import g_vq_empirical, g_vq_full, tube_tf
 
 __all__ = [
     "FRFData",
@@ -374,19 +374,34 @@ def synthetic_frf(tube: Tube | EmpiricalFit = PAPER_TUBE, freq_hz: Any = None, *
 # --------------------------------------------------------------------------
 
 
+def _at_jw(H, w: np.ndarray) -> np.ndarray:
+    re_n, im_n, re_d, im_d = H.eval_jw(w)
+    return (re_n + 1j * im_n) / (re_d + 1j * im_d)
+
+
+def _physical(K, a2, a1, d):
+    """Table 2 from Table 1 without validation (the solver may try any value)."""
+    k = K / a2
+    m = k / a2
+    return k, k - d, m, m * a1
+
+
 def eq4_response(theta: Sequence[float], w: np.ndarray) -> np.ndarray:
-    """Eq. (4) at ``s = j w``: ``K / (a2 - w^2 + j a1 w) - d``; ``theta = (K, a1, a2, d)``."""
+    """Eq. (4) at ``s = j w``: ``K / (a2 - w^2 + j a1 w) - d``; ``theta = (K, a1, a2, d)``.
+
+    Evaluated through the model core's formula (:func:`model.plant.g_vq_empirical`).
+    """
     K, a1, a2, d = theta[:4]
-    return K / (a2 - w * w + 1j * a1 * w) - d
+    return _at_jw(g_vq_empirical(*_physical(K, a2, a1, d)), np.asarray(w, float))
 
 
 def eq3_response(theta: Sequence[float], w: np.ndarray) -> np.ndarray:
     """Corrected eq. (3): eq. (4) ``- k0 alpha/(j w + alpha)``, ``k0 = K/a2 - d``.
 
-    ``theta = (K, a1, a2, d, alpha)``.
+    ``theta = (K, a1, a2, d, alpha)``; the model core's :func:`model.plant.g_vq_full`.
     """
     K, a1, a2, d, alpha = theta
-    return eq4_response(theta, w) - (K / a2 - d) * alpha / (1j * w + alpha)
+    return _at_jw(g_vq_full(*_physical(K, a2, a1, d), alpha), np.asarray(w, float))
 
 
 def _eq4_jac(theta: np.ndarray, w: np.ndarray) -> np.ndarray:

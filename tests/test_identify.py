@@ -119,12 +119,14 @@ def test_analytic_jacobian_matches_finite_differences(jac, resp, theta):
     w = 2 * np.pi * np.linspace(10, 2500, 200)
     J = jac(theta, w)
     for j in range(theta.size):
-        h = 1e-6 * theta[j]
+        # the response goes through the model core's polynomial form, whose rounding near the
+        # resonance limits central differences to about 1e-5 (a wrong Jacobian is off by O(1))
+        h = 1e-5 * theta[j]
         tp, tm = theta.copy(), theta.copy()
         tp[j] += h
         tm[j] -= h
         fd = (resp(tp, w) - resp(tm, w)) / (2 * h)
-        np.testing.assert_allclose(J[:, j], fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+        np.testing.assert_allclose(J[:, j], fd, rtol=1e-5, atol=1e-5 * np.abs(fd).max())
 
 
 # --------------------------------------------------------------------------
