@@ -1,0 +1,237 @@
+"""Speed of the Monte-Carlo sweep against a plain python-control loop (same run, same metric set).
+
+Baseline (named): for each sample, one at a time, python-control builds the
+perturbed tube and the loop (``control.tf``, ``control.feedback``), takes
+the closed-loop poles (``control.poles``), the gain/phase margins
+(``control.stability_margins``), the damping, modulus and disk margins from
+``control.frequency_response`` on a 4000-point grid, and the tracking
+figures of the four methods from the responses at the scan harmonics (one
+inverse FFT per waveform). That is the "obvious" way to get the same table.
+
+pmbc: :func:`robustness.evaluate` on whole chunks (one numpy pass per
+method), and :func:`robustness.run_sweep` with ``--jobs`` loky workers into
+a Parquet run directory, in a subprocess whose process tree is sampled for
+its peak resident memory (psutil; ``ru_maxrss`` of the largest process as a
+cross-check).
+
+Run::
+
+    python benchmarks/bench_sweep.py                  # 1e5 and 1e6 samples, --jobs 2
+    python benchmarks/bench_sweep.py --big 0          # skip the 1e6 run
+    python benchmarks/bench_sweep.py --profile        # where the time goes in one chunk
+
+Targets (issue 5): >= 100x the python-control loop per sample on one core;
+1e6 samples in <= 30 s wall on 2 cores; memory bounded by the chunk size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import os
+import pstats
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+import model
+import robustness as rb
+
+
+# ----------------------------------------------------------------------------- baseline
+def _baseline_sample(lam, gam, zeta, pole, Kc, refs, scan, grid):
+    import control
+
+    e = model.PAPER_EMPIRICAL
+    s = control.tf("s")
+    Kp, a1, a2, d = gam * lam**2 * e.K, zeta * lam * e.a1, lam**2 * e.a2, gam * e.d
+    den = s**2 + a1 * s + a2
+    Gv = Kp / den - d
+    if not np.isnan(pole):
+        Gv = Gv - (Kp / a2 - d) * pole / (s + pole)
+    Gd = gam * a2 / den
+    cl = control.feedback(Gv, Kc, sign=+1)
+    stable = bool(np.all(control.poles(cl).real < 0))
+    out = {"stable": stable}
+    L = -Kc * Gv
+    Sens = control.feedback(1, -L, sign=+1)  # 1 / (1 + L)
+    Td = Gd * Sens
+    if stable:
+        gm, pm, _, _, _, _ = control.stability_margins(L, returnall=True)
+        out["gm"], out["pm"] = gm, pm
+        mag = lambda H: np.abs(control.frequency_response(H, grid).complex).ravel()  # noqa: E731
+        out["damping_db"] = 20 * np.log10(mag(Gd).max() / mag(Td).max())
+        s_abs = mag(Sens)
+        out["modulus_margin"] = 1 / s_abs.max()
+        out["disk_margin"] = 1 / np.abs(control.frequency_response(Sens, grid).complex.ravel() - 0.5).max()
+    w = scan.harmonic_rad_s
+    a = model.triangle_harmonics(scan)
+    N = scan.samples_per_period
+    for m, r in refs.items():
+        if m.startswith("feedback") and not stable:
+            continue
+        H = (Td if m.startswith("feedback") else Gd)(1j * w)
+        X = np.zeros(N // 2 + 1, complex)
+        X[scan.orders] = -0.5j * N * (r * H - a)
+        err = np.fft.irfft(X, n=N) / scan.amplitude
+        Xq = np.zeros(N // 2 + 1, complex)
+        Xq[scan.orders] = -0.5j * N * (r * (Sens(1j * w) if m.startswith("feedback") else 1.0))
+        q = np.fft.irfft(Xq, n=N)
+        mask = scan.central_mask
+        out[m] = (np.sqrt(np.mean(err**2)), np.abs(err).max(), np.sqrt(np.mean(err[mask] ** 2)),
+                  np.abs(err[mask]).max(), np.abs(q).max())
+    return out
+
+
+def baseline_seconds_per_sample(n: int, repeats: int) -> float:
+    import control
+
+    cfg = rb.SweepConfig()
+    ev = rb.Evaluator(cfg)
+    K = ev.controller
+    Kc = control.tf(np.asarray(K.num, float), np.asarray(K.den, float))
+    p = rb.DEFAULT_UNCERTAINTY.sample(n, seed=1)
+    grid = np.concatenate([[0.0], np.logspace(-1, 5, 4000)])
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for i in range(n):
+            _baseline_sample(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i],
+                             Kc, ev.references, cfg.scan, grid)
+        times.append((time.perf_counter() - t0) / n)
+    return statistics.median(times)
+
+
+# --------------------------------------------------------------------------------- pmbc
+def pmbc_seconds_per_sample(chunk: int, repeats: int) -> float:
+    cfg = rb.SweepConfig(chunk_size=chunk)
+    ev = rb.Evaluator(cfg)
+    p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
+    rb.evaluate(ev, p)  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        rb.evaluate(ev, p)
+        times.append((time.perf_counter() - t0) / chunk)
+    return statistics.median(times)
+
+
+def profile_chunk(chunk: int) -> str:
+    cfg = rb.SweepConfig(chunk_size=chunk)
+    ev = rb.Evaluator(cfg)
+    p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
+    rb.evaluate(ev, p)
+    prof = cProfile.Profile()
+    prof.enable()
+    t0 = time.perf_counter()
+    rb.evaluate(ev, p)
+    total = time.perf_counter() - t0
+    prof.disable()
+    st = pstats.Stats(prof)
+    groups = {
+        "ClosedLoop.metrics (poles, peaks, margins)": ("loop.py", "metrics"),
+        "tracking_metrics (4 methods; waveforms, stats)": ("scan.py", "tracking_metrics"),
+        "  of which inverse FFTs": ("scan.py", "_waveform"),
+        "freqresps (d, S, open_d at 64 harmonics)": ("loop.py", "freqresps"),
+        "ClosedLoop construction (2 loops)": ("loop.py", "__post_init__"),
+        "Tube.perturbed": ("params.py", "perturbed"),
+    }
+    lines = [f"profile of one chunk of {chunk} samples: {1e6 * total / chunk:.1f} us/sample "
+             "(cProfile overhead included)"]
+    for label, (fname, func) in groups.items():
+        cum = sum(v[3] for k, v in st.stats.items() if k[0].endswith(fname) and k[2] == func)
+        lines.append(f"  {label:<50} {1e6 * cum / chunk:7.1f} us/sample  {100 * cum / total:5.1f} %")
+    s = io.StringIO()
+    pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(8)
+    lines.append("  top functions by own time:")
+    lines += ["    " + ln for ln in s.getvalue().splitlines() if ln.strip() and ("/" in ln or "{" in ln)][:8]
+    return "\n".join(lines)
+
+
+_CHILD = r"""
+import json, sys, time
+import robustness as rb
+out, samples, jobs, chunk = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+cfg = rb.SweepConfig(samples=samples, chunk_size=chunk, seed=1, worst_case=False)
+t0 = time.perf_counter()
+run = rb.run_sweep(cfg, out=out, n_jobs=jobs, progress=False)
+print(json.dumps({"seconds": time.perf_counter() - t0, "complete": run.complete}))
+"""
+
+
+def sweep_subprocess(samples: int, jobs: int, chunk: int) -> dict:
+    """Run a stored sweep in a subprocess; wall time and peak RSS of its process tree."""
+    try:
+        import psutil
+    except ImportError:  # pragma: no cover
+        psutil = None
+    with tempfile.TemporaryDirectory(prefix="pmbc-bench-") as tmp:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen([sys.executable, "-c", _CHILD, os.path.join(tmp, "run"), str(samples), str(jobs),
+                                 str(chunk)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        peak_tree = 0
+        if psutil is not None:
+            root = psutil.Process(proc.pid)
+            while proc.poll() is None:
+                try:
+                    procs = [root] + root.children(recursive=True)
+                    peak_tree = max(peak_tree, sum(p.memory_info().rss for p in procs if p.is_running()))
+                except psutil.Error:
+                    pass
+                time.sleep(0.05)
+        out, err = proc.communicate()
+        wall = time.perf_counter() - t0
+        if proc.returncode:
+            raise RuntimeError(f"sweep subprocess failed: {err[-2000:]}")
+        res = json.loads(out.strip().splitlines()[-1])
+        size = sum(os.path.getsize(os.path.join(dp, f)) for dp, _, fs in os.walk(tmp) for f in fs)
+    maxrss_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return {"samples": samples, "sweep_seconds": res["seconds"], "wall_seconds": wall,
+            "samples_per_second": samples / res["seconds"], "peak_tree_rss_mb": peak_tree / 2**20,
+            "max_process_rss_mb": maxrss_kb / 1024, "store_mb": size / 2**20}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=100_000, help="samples of the main sweep (default 1e5)")
+    ap.add_argument("--big", type=int, default=1_000_000, help="samples of the large sweep (0 skips; default 1e6)")
+    ap.add_argument("--jobs", type=int, default=2, help="loky workers (default 2)")
+    ap.add_argument("--chunk-size", type=int, default=2048)
+    ap.add_argument("--baseline-samples", type=int, default=40, help="python-control subset (default 40)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--profile", action="store_true", help="print where the time goes in one chunk")
+    args = ap.parse_args(argv)
+
+    print(f"pmbc sweep benchmark: {os.cpu_count()} cores, chunk {args.chunk_size}, methods {', '.join(rb.METHODS)}")
+    base = baseline_seconds_per_sample(args.baseline_samples, args.repeats)
+    ours = pmbc_seconds_per_sample(args.chunk_size, args.repeats)
+    print(f"python-control loop, one core ({args.baseline_samples} samples, median of {args.repeats}): "
+          f"{1e6 * base:9.1f} us/sample = {1 / base:9.1f} samples/s")
+    print(f"pmbc batched evaluate, one core (chunk of {args.chunk_size}, median of {args.repeats}): "
+          f"{1e6 * ours:9.1f} us/sample = {1 / ours:9.1f} samples/s")
+    print(f"ratio per sample on one core: {base / ours:.1f}x  (target >= 100x)")
+    if args.profile:
+        print(profile_chunk(args.chunk_size))
+    runs = [args.samples] + ([args.big] if args.big else [])
+    for n in runs:
+        r = sweep_subprocess(n, args.jobs, args.chunk_size)
+        print(f"sweep of {n:.0e} samples, --jobs {args.jobs}: {r['samples_per_second']:9.0f} samples/s, "
+              f"sweep {r['sweep_seconds']:.1f} s (wall incl. start-up {r['wall_seconds']:.1f} s), "
+              f"ratio vs python-control loop {r['samples_per_second'] * base:.0f}x; "
+              f"peak RSS of the process tree {r['peak_tree_rss_mb']:.0f} MB, largest process "
+              f"{r['max_process_rss_mb']:.0f} MB; store {r['store_mb']:.0f} MB")
+        if n >= 1_000_000:
+            verdict = "meets" if r["wall_seconds"] <= 30 else "misses"
+            print(f"  1e6 target (<= 30 s wall on 2 cores): {verdict} ({r['wall_seconds']:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,209 @@
+"""The ``[sweep]`` configuration: what is swept, how, and against which controller.
+
+A sweep evaluates, for every sample of the :class:`~robustness.uncertainty.Uncertainty`,
+the methods of section 4 of the paper:
+
+``shaping``
+    pure input shaping: eq. (5) designed on the *nominal* open-loop ``G_dq``,
+    applied to the perturbed open-loop tube (no feedback);
+``feedback_shaping``
+    the given controller closes the loop on the perturbed tube, and eq. (5)
+    is designed on the *nominal* closed loop ``G_dq^cl`` (section 6, Fig. 10);
+``feedback_raw``
+    the same loop driven by the statically calibrated triangle;
+``open_loop_raw``
+    the statically calibrated triangle on the open-loop tube (Fig. 5).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+import model
+from model import ConfigError, check_keys, json_safe
+from model._checks import check_bool, check_choice, check_int
+
+from .uncertainty import SAMPLERS
+
+__all__ = ["METHODS", "FEEDBACK_METHODS", "SweepConfig", "config_hash"]
+
+#: Methods, in the order of the sample table.
+METHODS = ("shaping", "feedback_shaping", "feedback_raw", "open_loop_raw")
+#: Methods that close the loop (their margins and damping exist).
+FEEDBACK_METHODS = ("feedback_shaping", "feedback_raw")
+
+_DESIGN_KEYS = tuple(f.name for f in fields(model.Design))
+_SCAN_KEYS = tuple(f.name for f in fields(model.Scan))
+_TUBE_KEYS = ("K", "a1", "a2", "d", "piston_pole")
+_NOT_HASHED = ("worst_case", "worst_case_budget")
+
+
+def _wrap(path: str, fn, *args, **kw):
+    """Run a validating constructor; re-raise its ValueError as a ConfigError under ``path``."""
+    try:
+        return fn(*args, **kw)
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(f"{path}: {exc}" if path else str(exc), key=path or None) from None
+    except TypeError as exc:  # e.g. a string where a number belongs
+        raise ConfigError(f"{path}: {exc}", key=path) from None
+
+
+def _tube_to_dict(tube: model.Tube) -> dict:
+    e = tube.empirical
+    return json_safe({"K": e.K, "a1": e.a1, "a2": e.a2, "d": e.d, "piston_pole": tube.piston_pole,
+                      "displacement_gain": tube.displacement_gain})
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """Everything that determines the numbers of a sweep (not how it is run).
+
+    Parameters
+    ----------
+    samples : int
+        Number of Monte-Carlo samples, >= 1.
+    seed : int
+        Root of ``SeedSequence(seed).spawn``, >= 0.
+    chunk_size : int
+        Samples per chunk (the unit of parallelism, storage and resumption),
+        >= 1. Memory per worker grows linearly with it.
+    sampler : {"random", "lhs", "sobol"}
+        How each chunk fills the unit cube.
+    feedback_sign : {+1, -1}
+        ``q = r + sign K v2``. +1 stabilises the paper's design; -1 is eq.
+        (11) as printed.
+    design : model.Design
+        The controller knobs (default: the paper's, section 5). The controller
+        is designed on the nominal ``tube``, never on the perturbed one.
+    tube : model.Tube
+        The nominal tube (the designer's model): default Table 1, eq. (4).
+    scan : model.Scan
+        The raster scan (default 40 Hz triangle, Figs. 5 and 10).
+    methods : tuple of str
+        Subset of :data:`METHODS`, evaluated in that table order.
+    worst_case : bool
+        Run the bounded worst-case search after the Monte-Carlo sweep.
+    worst_case_budget : int
+        Model evaluations per worst-case objective (differential evolution).
+    """
+
+    samples: int = 10_000
+    seed: int = 0
+    chunk_size: int = 2048
+    sampler: str = "random"
+    feedback_sign: int = 1
+    design: model.Design = model.PAPER_DESIGN
+    tube: model.Tube = model.PAPER_TUBE
+    scan: model.Scan = model.PAPER_SCAN
+    methods: tuple = METHODS
+    worst_case: bool = True
+    worst_case_budget: int = 1500
+
+    def __post_init__(self):
+        check_int("samples", self.samples, lo=1, hi=10**10)
+        check_int("seed", self.seed, lo=0)
+        check_int("chunk_size", self.chunk_size, lo=1, hi=10**7)
+        check_choice("sampler", self.sampler, SAMPLERS)
+        check_choice("feedback_sign", self.feedback_sign, (1, -1))
+        object.__setattr__(self, "feedback_sign", int(self.feedback_sign))
+        for name, cls in (("design", model.Design), ("tube", model.Tube), ("scan", model.Scan)):
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"{name} must be a model.{cls.__name__}, got {type(getattr(self, name)).__name__}")
+        if self.tube.batch_size is not None:
+            raise ValueError("tube must be a single nominal tube, not a batch")
+        methods = (self.methods,) if isinstance(self.methods, str) else tuple(self.methods)
+        if not methods:
+            raise ValueError(f"methods must name at least one of {', '.join(METHODS)}")
+        for m in methods:
+            check_choice("methods", m, METHODS)
+        if len(set(methods)) != len(methods):
+            raise ValueError(f"methods lists a method twice: {list(methods)}")
+        object.__setattr__(self, "methods", tuple(m for m in METHODS if m in methods))
+        check_bool("worst_case", self.worst_case)
+        check_int("worst_case_budget", self.worst_case_budget, lo=10, hi=10**7)
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.samples // self.chunk_size)
+
+    def with_overrides(self, **kw: Any) -> SweepConfig:
+        """A copy with some fields replaced (None values are ignored), validated."""
+        kw = {k: v for k, v in kw.items() if v is not None}
+        return _wrap("sweep", replace, self, **kw) if kw else self
+
+    def to_dict(self) -> dict:
+        return json_safe({
+            "samples": self.samples, "seed": self.seed, "chunk_size": self.chunk_size,
+            "sampler": self.sampler, "feedback_sign": self.feedback_sign,
+            "design": self.design.to_dict(), "tube": _tube_to_dict(self.tube),
+            "scan": self.scan.to_dict(), "methods": list(self.methods),
+            "worst_case": self.worst_case, "worst_case_budget": self.worst_case_budget,
+        })
+
+    @classmethod
+    def from_dict(cls, table: dict | None) -> SweepConfig:
+        """The ``[sweep]`` table of a TOML file (every key validated).
+
+        Keys: ``samples``, ``seed``, ``chunk_size``, ``sampler``,
+        ``feedback_sign``, ``methods``, ``worst_case``, ``worst_case_budget``
+        and the sub-tables ``[sweep.design]`` (g, r_c_over_r, alpha, c_t,
+        integrator; default the paper's), ``[sweep.tube]`` (the nominal eq.
+        (4) fit K, a1, a2, d and an optional piston_pole; default Table 1) and
+        ``[sweep.scan]`` (model.Scan fields).
+
+        Raises
+        ------
+        ConfigError
+            For the first unknown key (with a did-you-mean hint) or bad value.
+        """
+        table = dict(table or {})
+        allowed = [f.name for f in fields(cls)]
+        check_keys("sweep", table, allowed)
+        kw: dict[str, Any] = {}
+        if "design" in table:
+            d = table.pop("design")
+            check_keys("sweep.design", d, _DESIGN_KEYS)
+            base = model.PAPER_DESIGN.to_dict()
+            base.update(d)
+            kw["design"] = _wrap("sweep.design", model.Design, **base)
+        if "scan" in table:
+            s = table.pop("scan")
+            check_keys("sweep.scan", s, _SCAN_KEYS)
+            kw["scan"] = _wrap("sweep.scan", replace, model.PAPER_SCAN, **s)
+        if "tube" in table:
+            t = dict(table.pop("tube"))
+            check_keys("sweep.tube", t, _TUBE_KEYS)
+            missing = [k for k in ("K", "a1", "a2", "d") if k not in t]
+            if missing:
+                raise ConfigError(f"sweep.tube needs K, a1, a2 and d (eq. 4); missing {', '.join(missing)}",
+                                  key="sweep.tube")
+            pole = t.pop("piston_pole", None)
+            fit = _wrap("sweep.tube", model.EmpiricalFit, **t)
+            kw["tube"] = _wrap("sweep.tube", model.Tube.from_empirical, fit, piston_pole=pole)
+        if "methods" in table:
+            m = table.pop("methods")
+            if isinstance(m, str):
+                m = [m]
+            if not isinstance(m, (list, tuple)):
+                raise ConfigError(f"sweep.methods must be a list of method names, got {type(m).__name__}",
+                                  key="sweep.methods")
+            kw["methods"] = tuple(m)
+        kw.update(table)
+        return _wrap("sweep", cls, **kw)
+
+
+def config_hash(config: SweepConfig, source_dict: dict) -> str:
+    """SHA-256 of the canonical JSON of everything that determines the sample table.
+
+    The worst-case settings are left out: they change the summary, not the
+    table, so a sweep may be resumed with another worst-case budget.
+    """
+    table_fields = {k: v for k, v in config.to_dict().items() if k not in _NOT_HASHED}
+    blob = json.dumps({"sweep": table_fields, "source": source_dict}, sort_keys=True,
+                      separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(blob.encode()).hexdigest()

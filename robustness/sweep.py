@@ -1,0 +1,295 @@
+"""The sweep engine: fixed-size chunks, computed in any order on any backend, identically.
+
+Chunk ``i`` holds samples ``[i * chunk_size, (i + 1) * chunk_size)`` and draws
+them with the generator ``SeedSequence(seed).spawn(n_chunks)[i]``; nothing
+else enters its numbers. So the sample table is bit-identical whatever
+``n_jobs``, the order in which chunks complete, and the backend:
+
+``loky`` (default)
+    joblib's process pool on this machine (``n_jobs`` workers; ``n_jobs=1``
+    runs in this process).
+``dask``
+    joblib's Dask backend (``joblib.parallel_config(backend="dask")``) on a
+    ``dask.distributed`` scheduler at ``scheduler`` (e.g.
+    ``"tcp://10.0.0.5:8786"``), or on a local cluster of ``n_jobs`` worker
+    processes started (and stopped) here.
+
+Workers receive plain frozen dataclasses (:class:`~robustness.config.SweepConfig`,
+:class:`~robustness.uncertainty.Uncertainty` or explicit
+:class:`~robustness.uncertainty.Perturbations`) and a chunk index, and return
+numpy arrays; only this process writes files (through
+:class:`~robustness.store.RunStore`), so remote workers need no shared disk.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+import pyarrow as pa
+
+from model._checks import check_choice, check_int
+
+from .config import SweepConfig, config_hash
+from .evaluate import Evaluator, evaluate
+from .store import RunStore, arrow_to_columns, now_iso, to_arrow
+from .uncertainty import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty, chunk_bounds
+
+__all__ = ["BACKENDS", "ChunkResult", "SweepRun", "compute_chunk", "run_sweep", "source_dict"]
+
+BACKENDS = ("loky", "dask")
+
+
+@dataclass(frozen=True)
+class ChunkResult:
+    """What a worker returns: the chunk's columns (``method`` as indices) and its cost."""
+
+    chunk: int
+    columns: dict
+    seconds: float
+
+    @property
+    def n_samples(self) -> int:
+        return int(np.unique(self.columns["sample"]).size)
+
+
+def _chunk_perturbations(config: SweepConfig, source, chunk: int) -> Perturbations:
+    if isinstance(source, Perturbations):
+        start, stop = chunk_bounds(chunk, len(source), config.chunk_size)
+        return source.take(slice(start, stop))
+    return source.sample_chunk(chunk, config.samples, config.chunk_size, config.seed, config.sampler)
+
+
+def compute_chunk(config: SweepConfig, source: Uncertainty | Perturbations, chunk: int) -> ChunkResult:
+    """Evaluate one chunk (the unit of work sent to a worker)."""
+    t0 = time.perf_counter()
+    cols = evaluate(Evaluator(config), _chunk_perturbations(config, source, chunk))
+    return ChunkResult(chunk, cols, time.perf_counter() - t0)
+
+
+def source_dict(source: Uncertainty | Perturbations) -> dict:
+    """The sample source as hashed into the manifest."""
+    if isinstance(source, Perturbations):
+        return {"explicit": {"samples": len(source), "sha256": source.digest()}}
+    return {"uncertainty": source.to_dict()}
+
+
+@dataclass
+class SweepRun:
+    """The outcome of :func:`run_sweep`.
+
+    Attributes
+    ----------
+    config, source : what was swept.
+    store : RunStore or None (in-memory run).
+    computed, skipped : chunk indices computed now / found finished on disk.
+    seconds : wall time of this call.
+    nominal_stable : whether the design stabilises the nominal tube.
+    """
+
+    config: SweepConfig
+    source: Any
+    store: RunStore | None
+    computed: list = field(default_factory=list)
+    skipped: list = field(default_factory=list)
+    seconds: float = 0.0
+    nominal_stable: bool = True
+    _memory: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def complete(self) -> bool:
+        done = set(self.computed) | set(self.skipped)
+        return done == set(range(self.config.n_chunks))
+
+    @property
+    def samples_per_second(self) -> float:
+        n = sum(_chunk_len(self.config, c) for c in self.computed)
+        return n / self.seconds if self.seconds > 0 else float("nan")
+
+    def arrow(self, columns: Iterable[str] | None = None):
+        """The sample table (finished chunks in chunk order) as an Arrow table."""
+        if self.store is not None:
+            return self.store.read_arrow(columns)
+        if not self._memory:
+            raise ValueError("this sweep has no finished chunks")
+        tables = [to_arrow(self._memory[c], self.config.methods) for c in sorted(self._memory)]
+        t = pa.concat_tables(tables)
+        return t if columns is None else t.select(list(columns))
+
+    def table(self, columns: Iterable[str] | None = None):
+        """The sample table as a pandas DataFrame (``method``/``status`` categorical)."""
+        return self.arrow(columns).to_pandas()
+
+    def columns(self, columns: Iterable[str]) -> dict:
+        """Some columns as numpy arrays (``method``/``status`` as strings)."""
+        return arrow_to_columns(self.arrow(columns))
+
+
+def _chunk_len(config: SweepConfig, chunk: int) -> int:
+    start, stop = chunk_bounds(chunk, config.samples, config.chunk_size)
+    return stop - start
+
+
+@contextlib.contextmanager
+def _dask_client(scheduler: str | None, n_jobs: int):
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError as exc:  # pragma: no cover - dask[distributed] is a dependency
+        raise ValueError(f"the dask backend needs dask.distributed ({exc})") from None
+    cluster = None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise ValueError(f"cannot reach the Dask scheduler at {scheduler!r}: {exc}") from None
+    else:
+        cluster = LocalCluster(n_workers=max(n_jobs, 1), threads_per_worker=1, processes=True,
+                               dashboard_address=None, host="127.0.0.1")
+        client = Client(cluster)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:  # ours to stop; a user's scheduler keeps running
+            cluster.close()
+
+
+def _results(config, source, todo: list[int], n_jobs: int, backend: str, scheduler: str | None):
+    """Yield ChunkResults as they complete (any order)."""
+    if backend == "loky" and n_jobs == 1:
+        for c in todo:
+            yield compute_chunk(config, source, c)
+        return
+    from joblib import Parallel, delayed, parallel_config
+
+    tasks = (delayed(compute_chunk)(config, source, c) for c in todo)
+    if backend == "loky":
+        yield from Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(tasks)
+        return
+    with _dask_client(scheduler, n_jobs), parallel_config(backend="dask"):
+        yield from Parallel(return_as="generator_unordered")(tasks)
+
+
+def _progress(total: int, initial: int, enabled: bool | None):
+    from tqdm.auto import tqdm
+
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    return tqdm(total=total, initial=initial, unit="sample", unit_scale=True, desc="sweep",
+                file=sys.stderr, disable=not enabled, smoothing=0.1, dynamic_ncols=True)
+
+
+def run_sweep(config: SweepConfig, source: Uncertainty | Perturbations = DEFAULT_UNCERTAINTY,
+              out: str | Path | None = None, *, n_jobs: int = 1, backend: str = "loky",
+              scheduler: str | None = None, resume: bool = False, force: bool = False,
+              progress: bool | None = None, chunks: Iterable[int] | None = None,
+              on_chunk: Callable[[ChunkResult], None] | None = None) -> SweepRun:
+    """Run (or resume) a Monte-Carlo sweep.
+
+    Parameters
+    ----------
+    config : SweepConfig
+        What to sweep. With explicit ``Perturbations`` its ``samples`` is
+        replaced by their number.
+    source : Uncertainty or Perturbations
+        Distributions to sample, or the explicit perturbed tubes.
+    out : path or None
+        Run directory (manifest and Parquet chunks); None keeps the table in
+        memory (nothing is written).
+    n_jobs : int
+        Worker processes (loky) or local Dask workers; ``-1``: all cores.
+    backend : {"loky", "dask"}
+    scheduler : str, optional
+        Address of a running ``dask.distributed`` scheduler (implies dask).
+    resume : bool
+        Reuse the finished chunks of ``out`` (verified); recompute missing
+        or corrupt ones. Refuses a directory of a different config.
+    force : bool
+        Discard whatever sweep ``out`` holds.
+    progress : bool or None
+        tqdm bar on stderr (samples/s and ETA); None: only on a terminal.
+    chunks : iterable of int, optional
+        Compute only these chunks, in this order (default: all, ascending).
+    on_chunk : callable, optional
+        Called in this process with each ChunkResult after it is stored.
+
+    Returns
+    -------
+    SweepRun
+    """
+    if not isinstance(config, SweepConfig):
+        raise ValueError(f"config must be a SweepConfig, got {type(config).__name__}")
+    if isinstance(source, Perturbations):
+        config = config.with_overrides(samples=len(source))
+    elif not isinstance(source, Uncertainty):
+        raise ValueError(f"source must be an Uncertainty or Perturbations, got {type(source).__name__}")
+    check_int("n_jobs", n_jobs, lo=-1)
+    if n_jobs == 0:
+        raise ValueError("n_jobs = 0 is not allowed; use 1 (this process), N workers or -1 (all cores)")
+    check_choice("backend", backend, BACKENDS)
+    if scheduler:
+        backend = "dask"
+    if n_jobs == -1:
+        n_jobs = os.cpu_count() or 1
+    n_chunks = config.n_chunks
+    order = list(range(n_chunks)) if chunks is None else [int(c) for c in chunks]
+    for c in order:
+        chunk_bounds(c, config.samples, config.chunk_size)  # validates the index
+    if len(set(order)) != len(order):
+        raise ValueError("chunks lists a chunk twice")
+    n_methods = len(config.methods)
+    t0 = time.perf_counter()
+    src = source_dict(source)
+    chash = config_hash(config, src)
+    ev = Evaluator(config)  # validates the design once, before any worker starts
+    store = None
+    skipped: list[int] = []
+    if out is not None:
+        store = RunStore.open(out, config={"sweep": config.to_dict(), "source": src}, config_hash=chash,
+                              n_chunks=n_chunks, resume=resume, force=force)
+        store.manifest.update(seed=config.seed, samples=config.samples, chunk_size=config.chunk_size,
+                              methods=list(config.methods), nominal_stable=ev.nominal_stable)
+        expected = {c: _chunk_len(config, c) * n_methods for c in order}
+        done = store.finished_chunks(expected) if resume else set()
+        skipped = [c for c in order if c in done]
+    todo = [c for c in order if c not in set(skipped)]
+    run = SweepRun(config, source, store, skipped=skipped, nominal_stable=ev.nominal_stable)
+    record = {"started": now_iso(), "finished": None, "backend": backend, "n_jobs": n_jobs,
+              "scheduler": scheduler, "computed": 0, "skipped": len(skipped), "status": "running"}
+    if store is not None:
+        store.manifest["runs"].append(record)
+        store.write_manifest()
+    bar = _progress(sum(_chunk_len(config, c) for c in order),
+                    sum(_chunk_len(config, c) for c in skipped), progress)
+    status = "failed"
+    try:
+        for res in _results(config, source, todo, n_jobs, backend, scheduler):
+            if store is not None:
+                store.write_chunk(res.chunk, res.columns, config.methods)
+            else:
+                run._memory[res.chunk] = res.columns
+            run.computed.append(res.chunk)
+            bar.update(_chunk_len(config, res.chunk))
+            if on_chunk is not None:
+                on_chunk(res)
+        status = "complete" if run.complete else "partial"
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    finally:
+        bar.close()
+        run.seconds = time.perf_counter() - t0
+        if store is not None:
+            record.update(finished=now_iso(), computed=len(run.computed), status=status,
+                          seconds=round(run.seconds, 3))
+            store.manifest["status"] = status
+            if status == "complete":
+                store.manifest["finished"] = record["finished"]
+            store.write_manifest()
+    return run

@@ -1,0 +1,105 @@
+"""``pmbc sweep``: run directory, summary.json, readable output and one-line errors (exit 2)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from reports.cli import main
+
+SMALL = """
+[sweep]
+samples = 48
+chunk_size = 16
+seed = 3
+worst_case_budget = 45
+"""
+
+
+def _strict_json(path):
+    def reject(c):
+        raise ValueError(f"non-standard JSON constant {c}")
+    return json.loads(path.read_text(), parse_constant=reject)
+
+
+@pytest.fixture
+def config(tmp_path):
+    p = tmp_path / "sweep.toml"
+    p.write_text(SMALL)
+    return p
+
+
+def test_sweep_writes_run_directory_and_summary(tmp_path, config, capsys):
+    out = tmp_path / "run"
+    assert main(["sweep", "--config", str(config), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    for word in ("shaping", "feedback_shaping", "P(unstable)", "worst case", "summary.json"):
+        assert word in text
+    s = _strict_json(out / "summary.json")
+    assert s["samples"] == 48 and set(s["per_method"]) == {"shaping", "feedback_shaping", "feedback_raw",
+                                                            "open_loop_raw"}
+    assert s["run"]["computed_chunks"] == 3 and s["run"]["complete"]
+    assert s["worst_case"]
+    m = _strict_json(out / "manifest.json")
+    assert m["status"] == "complete" and m["config_hash"] == s["run"]["config_hash"]
+    assert len(list((out / "chunks").glob("*.parquet"))) == 3
+
+
+def test_resume_reuses_every_chunk_and_overrides_apply(tmp_path, config, capsys):
+    out = tmp_path / "run"
+    args = ["sweep", "--config", str(config), "--out", str(out), "--quiet", "--no-worst-case", "--seed", "9"]
+    assert main(args) == 0
+    assert main(args + ["--resume"]) == 0
+    s = _strict_json(out / "summary.json")
+    assert s["run"]["computed_chunks"] == 0 and s["run"]["skipped_chunks"] == 3
+    assert "worst_case" not in s
+    assert _strict_json(out / "manifest.json")["config"]["sweep"]["seed"] == 9
+    assert capsys.readouterr().out.strip().startswith("wrote")
+
+
+def _error(capsys, argv):
+    code = main(argv)
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("pmbc sweep: error:")
+    return err
+
+
+@pytest.mark.parametrize("toml, fragment", [
+    ('[uncertainty.gain_factr]\ndistribution = "uniform"\nlow = 0.8\nhigh = 1.2\n', "did you mean 'gain_factor'"),
+    ('[uncertainty.gain_factor]\ndistribution = "uniform"\nlow = 1.2\nhigh = 0.8\n', "inverted"),
+    ("[sweep]\nsamples = 0\n", "samples = 0"),
+    ('[uncertainty.gain_factor]\ndistribution = "normal"\nmean = 1.0\nstd = -0.05\n', "std = -0.05"),
+    ("[sweeep]\nsamples = 10\n", "did you mean [sweep]"),
+    ("[sweep]\nsamples = \n", "invalid TOML"),
+    ("[sweep]\nfeedback_sign = 2\n", "feedback_sign"),
+])
+def test_bad_configs_give_one_line_and_exit_2(tmp_path, capsys, toml, fragment):
+    p = tmp_path / "bad.toml"
+    p.write_text(toml)
+    err = _error(capsys, ["sweep", "--config", str(p), "--out", str(tmp_path / "o"), "--quiet"])
+    assert fragment in err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["--samples", "0"], "samples = 0"),
+    (["--jobs", "0"], "n_jobs = 0"),
+    (["--config", "/nonexistent/sweep.toml"], "not found"),
+])
+def test_bad_flags(tmp_path, capsys, argv, fragment):
+    err = _error(capsys, ["sweep", "--out", str(tmp_path / "o"), "--quiet"] + argv)
+    assert fragment in err
+
+
+def test_resume_with_another_config_is_refused_naming_both_hashes(tmp_path, config, capsys):
+    out = tmp_path / "run"
+    assert main(["sweep", "--config", str(config), "--out", str(out), "--quiet", "--no-worst-case"]) == 0
+    first = _strict_json(out / "manifest.json")["config_hash"]
+    err = _error(capsys, ["sweep", "--config", str(config), "--out", str(out), "--quiet", "--resume",
+                          "--seed", "4"])
+    assert first[:12] in err and "hashes to" in err and "--out" in err
+    err = _error(capsys, ["sweep", "--config", str(config), "--out", str(out), "--quiet"])
+    assert "--resume" in err

@@ -1,0 +1,245 @@
+"""robustness.evaluate: batched per-sample figures against python-control, one sample at a time.
+
+Reference: every figure of 200 random perturbed tubes recomputed from
+transfer functions built here from eqs. (3)-(4) and the perturbation
+definitions (not from model.tube_tf), with python-control for the poles and
+the crossover margins, a dense frequency grid (including w = 0, which
+python-control's modulus margin ignores) refined by a bounded scalar search
+for the peaks, and the scan waveforms by direct summation of the harmonic
+sines (not by FFT).
+
+Tolerances: stability exactly; peaks, modulus and disk margins rtol 1e-6;
+gain/phase/delay margins rtol 1e-6; tracking figures rtol 1e-8.
+"""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+from scipy.optimize import minimize_scalar
+
+import model
+import robustness as rb
+from robustness.evaluate import LOOP_COLUMNS, TRACKING_COLUMNS
+
+N_CHECK = 200
+SIGN = 1
+E = model.PAPER_EMPIRICAL
+S = control.tf("s")
+
+
+def _plant(lam, gam, zeta, pole, fdt=1.0):
+    """(G_v, G_d) of one perturbed tube from eq. (4) / corrected eq. (3) and the perturbation rules."""
+    Kp, a1, a2, d = gam * lam**2 * E.K, zeta * lam * E.a1, lam**2 * E.a2, gam * fdt * E.d
+    den = S**2 + a1 * S + a2
+    Gv = Kp / den - d
+    if not math.isnan(pole):
+        k0 = Kp / a2 - d
+        Gv = Gv - k0 * pole / (S + pole)
+    Gd = gam * a2 / den
+    return Gv, Gd
+
+
+def _peak(H, lo=-3.0, hi=5.5):
+    """max_w |H(jw)| on a dense grid (w = 0 included), refined by a bounded search in log w."""
+    w = np.concatenate([[0.0], np.logspace(lo, hi, 12000)])
+    mag = np.abs(H(1j * w))
+    i = int(np.argmax(mag))
+    if i == 0:
+        return mag[0]
+    a, b = np.log(w[max(i - 1, 1)]), np.log(w[min(i + 1, w.size - 1)])
+    r = minimize_scalar(lambda u: -abs(H(1j * np.exp(u))), bounds=(a, b), method="bounded",
+                        options={"xatol": 1e-12})
+    return max(mag[i], -r.fun)
+
+
+def _scan_reference(scan):
+    k = scan.orders
+    a = 8 * scan.amplitude * (-1.0) ** ((k - 1) // 2) / (np.pi * k) ** 2
+    w = 2 * np.pi * scan.frequency_hz * k
+    t = np.arange(scan.samples_per_period) / scan.samples_per_period / scan.frequency_hz
+    basis = np.exp(1j * np.outer(w, t))  # (n_h, N)
+    T = 1 / scan.frequency_hz
+    dist = np.min(np.abs(t[:, None] - np.array([0.0, T / 2, T])[None, :]), axis=1)
+    central = dist <= 0.5 * scan.central_fraction * (T / 2)
+    return a, w, basis, central
+
+
+def _wave(c, basis):
+    return np.imag(c @ basis)
+
+
+@pytest.fixture(scope="module")
+def case():
+    unc = rb.Uncertainty(gain_factor=rb.Uniform(0.8, 1.3))  # wider than default: some loops go unstable
+    p = unc.sample(N_CHECK, seed=7)
+    pole = np.array(p.piston_pole)
+    pole[::2] = np.nan  # half of the block has no piston term (eq. 4): both plant structures in one pass
+    p = rb.Perturbations(resonance_factor=p.resonance_factor, gain_factor=p.gain_factor,
+                         damping_factor=p.damping_factor, piston_pole=pole)
+    cfg = rb.SweepConfig()
+    table = rb.evaluate(rb.Evaluator(cfg), p)
+    n_m = len(cfg.methods)
+    cols = {c: np.asarray(v).reshape(N_CHECK, n_m) for c, v in table.items()}
+    return cfg, p, cols
+
+
+@pytest.fixture(scope="module")
+def reference(case):
+    """Every figure recomputed one sample at a time with python-control."""
+    cfg, p, _ = case
+    K = model.controller(cfg.design, cfg.tube.params)
+    Kc = control.tf(np.asarray(K.num, float), np.asarray(K.den, float))
+    a, w, basis, central = _scan_reference(cfg.scan)
+    Gv0, Gd0 = _plant(1.0, 1.0, 1.0, math.nan)
+    T0 = lambda s: Gd0(s) / (1 - SIGN * Kc(s) * Gv0(s))  # noqa: E731
+    refs = {"shaping": a / Gd0(1j * w), "open_loop_raw": a / Gd0(0j),
+            "feedback_shaping": a / T0(1j * w), "feedback_raw": a / T0(0j)}
+    desired = _wave(a.astype(complex), basis)
+    out = {k: np.full((N_CHECK, len(cfg.methods)), np.nan) for k in
+           ("stable",) + LOOP_COLUMNS + TRACKING_COLUMNS}
+    for i in range(N_CHECK):
+        Gv, Gd = _plant(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i])
+        cl_poles = control.poles(control.feedback(Gv, Kc, sign=SIGN))
+        stable = bool(np.all(cl_poles.real < 0))
+        L = -SIGN * Kc * Gv
+        Sens = lambda s, L=L: 1 / (1 + L(s))  # noqa: E731
+        Td = lambda s, Gd=Gd, Sens=Sens: Gd(s) * Sens(s)  # noqa: E731
+        for j, m in enumerate(cfg.methods):
+            fb = m.startswith("feedback")
+            ok = stable if fb else bool(np.all(control.poles(Gd).real < 0))
+            out["stable"][i, j] = ok
+            if not ok:
+                continue
+            if fb:
+                out["damping_db"][i, j] = 20 * np.log10(_peak(Gd) / _peak(Td))
+                gm, pm, _, wpc, wgc, _ = control.stability_margins(L, returnall=True)
+                gm = np.atleast_1d(gm)
+                gm = gm[np.isfinite(gm) & (gm > 0)]
+                out["gain_margin"][i, j] = gm[np.argmin(np.abs(np.log(gm)))] if gm.size else np.inf
+                out["gain_margin_db"][i, j] = 20 * np.log10(out["gain_margin"][i, j])
+                pm = np.atleast_1d(pm)
+                out["phase_margin_deg"][i, j] = pm[np.argmin(np.abs(pm))] if pm.size else np.inf
+                tau = np.remainder(np.radians(pm), 2 * np.pi) / np.atleast_1d(wgc)
+                out["delay_margin_s"][i, j] = np.min(tau) if tau.size else np.inf
+                out["modulus_margin"][i, j] = 1 / _peak(Sens)
+                out["disk_margin"][i, j] = 1 / _peak(lambda s, Sens=Sens: Sens(s) - 0.5)
+                H, Hq = Td(1j * w), Sens(1j * w)
+            else:
+                H, Hq = Gd(1j * w), np.ones_like(w)
+            r = refs[m] * np.ones_like(w)
+            e = (_wave(r * H, basis) - desired) / cfg.scan.amplitude
+            q = _wave(r * Hq, basis)
+            out["rms_error"][i, j] = np.sqrt(np.mean(e**2))
+            out["peak_error"][i, j] = np.max(np.abs(e))
+            out["rms_error_central"][i, j] = np.sqrt(np.mean(e[central] ** 2))
+            out["peak_error_central"][i, j] = np.max(np.abs(e[central]))
+            out["peak_charge"][i, j] = np.max(np.abs(q))
+    return out
+
+
+@pytest.mark.slow
+def test_block_has_both_stable_and_unstable_loops(case, reference):
+    # not a result, a precondition: the comparison below must exercise both verdicts
+    st = reference["stable"][:, 1].astype(bool)
+    assert 0 < st.sum() < N_CHECK
+
+
+@pytest.mark.slow
+def test_stability_matches_python_control_poles_exactly(case, reference):
+    _, _, cols = case
+    np.testing.assert_array_equal(cols["stable"], reference["stable"].astype(bool))
+
+
+def test_status_follows_the_verdict(case):
+    cfg, _, cols = case
+    expected = np.where(cols["stable"], rb.STATUS_OK, rb.STATUS_UNSTABLE)
+    np.testing.assert_array_equal(cols["status"], expected)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("column", ["damping_db", "gain_margin", "gain_margin_db", "phase_margin_deg",
+                                    "modulus_margin", "disk_margin", "delay_margin_s"])
+def test_loop_figures_match_python_control(case, reference, column):
+    cfg, _, cols = case
+    for j, m in enumerate(cfg.methods):
+        got, want = cols[column][:, j], reference[column][:, j]
+        if m.startswith("feedback"):
+            np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9, equal_nan=True, err_msg=f"{m} {column}")
+        else:  # no loop: NaN by definition
+            assert np.all(np.isnan(got)), f"{m} {column} should be NaN (no loop)"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("column", TRACKING_COLUMNS)
+def test_tracking_figures_match_direct_summation(case, reference, column):
+    _, _, cols = case
+    np.testing.assert_allclose(cols[column], reference[column], rtol=1e-8, atol=1e-12, equal_nan=True)
+
+
+def test_unstable_loops_have_no_tracking_figures(case):
+    _, _, cols = case
+    uns = ~cols["stable"]
+    assert uns.any()
+    for c in TRACKING_COLUMNS + LOOP_COLUMNS:
+        assert np.all(np.isnan(cols[c][uns])), c
+    assert np.all(np.isfinite(cols["max_real_pole"][uns]))
+    assert np.all(cols["max_real_pole"][uns] > 0)
+
+
+def test_piston_pole_is_nan_where_absent(case):
+    _, p, cols = case
+    np.testing.assert_array_equal(np.isnan(cols["piston_pole"][:, 0]), np.isnan(p.piston_pole))
+
+
+def test_shaping_error_under_pure_gain_drift_is_the_gain_error():
+    """Eq. (5) inverts the nominal G_dq exactly, so a gain drift gamma alone leaves
+    e = (gamma - 1) f_d: rms = |gamma - 1| sqrt(sum a_k^2 / 2) / A (Parseval)."""
+    gam = np.array([0.8, 0.95, 1.0, 1.07, 1.2])
+    one = np.ones_like(gam)
+    p = rb.Perturbations(resonance_factor=one, gain_factor=gam, damping_factor=one, piston_pole=one * np.nan)
+    cfg = rb.SweepConfig(methods=("shaping",))
+    tab = rb.evaluate(rb.Evaluator(cfg), p)
+    a, *_ = _scan_reference(cfg.scan)
+    expected = np.abs(gam - 1) * np.sqrt(np.sum(a**2) / 2) / cfg.scan.amplitude
+    np.testing.assert_allclose(tab["rms_error"], expected, rtol=1e-9, atol=1e-12)
+
+
+def test_table_layout_sample_major(case):
+    cfg, p, cols = case
+    np.testing.assert_array_equal(cols["sample"], np.repeat(p.sample, len(cfg.methods)).reshape(N_CHECK, -1))
+    np.testing.assert_array_equal(cols["method"][0], np.arange(len(cfg.methods)))
+    assert set(rb.COLUMNS) == set(cols)
+
+
+@pytest.mark.parametrize("field, value, reason", [
+    ("gain_factor", -0.1, "gain_factor <= 0"),
+    ("resonance_factor", 0.0, "resonance_factor <= 0"),
+    ("feedthrough_factor", 5.0, "k0 = k - d <= 0"),
+    ("piston_pole", -3.0, "piston_pole <= 0"),
+])
+def test_impossible_tubes_are_kept_as_failed(field, value, reason):
+    kw = {"resonance_factor": [1.0, 1.01], "gain_factor": [1.0, 1.1], "damping_factor": [1.0, 0.9],
+          "piston_pole": [np.nan, 10.0], "feedthrough_factor": [1.0, 1.0]}
+    kw[field] = [kw[field][0], value]
+    tab = rb.evaluate(rb.Evaluator(rb.SweepConfig()), rb.Perturbations(**kw))
+    n_m = len(rb.METHODS)
+    status = tab["status"].reshape(2, n_m)
+    assert np.all(status[0] == rb.STATUS_OK)
+    assert all(s.startswith("failed:") and reason in s for s in status[1])
+    for c in TRACKING_COLUMNS:
+        assert np.all(np.isnan(tab[c].reshape(2, n_m)[1]))
+
+
+def test_open_loop_methods_report_the_tube_poles():
+    p = rb.Uncertainty().sample(20, seed=3)
+    cfg = rb.SweepConfig(methods=("open_loop_raw",))
+    tab = rb.evaluate(rb.Evaluator(cfg), p)
+    for i in range(len(p)):
+        Gv, Gd = _plant(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i])
+        want = max(np.max(control.poles(Gv).real), np.max(control.poles(Gd).real))
+        assert tab["stable"][i]
+        np.testing.assert_allclose(tab["max_real_pole"][i], want, rtol=1e-6)

@@ -1,0 +1,121 @@
+"""robustness.store: manifest, atomic Parquet chunks and their verification."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+import robustness as rb
+from robustness.store import FORMAT, RunStore
+
+CFG = rb.SweepConfig(samples=40, chunk_size=20, seed=1, worst_case=False)
+
+
+def _columns(n=20):
+    tab = rb.evaluate(rb.Evaluator(CFG), rb.Uncertainty().sample(n, seed=0))
+    return tab
+
+
+def _open(path, **kw):
+    return RunStore.open(path, config={"a": 1}, config_hash="f" * 64, n_chunks=2, **kw)
+
+
+def test_manifest_records_config_hash_versions_and_times(tmp_path):
+    store = _open(tmp_path / "run")
+    m = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert m["format"] == FORMAT and m["config_hash"] == "f" * 64 and m["config"] == {"a": 1}
+    assert m["status"] == "running" and m["started"] and m["finished"] is None
+    for pkg in ("python", "numpy", "scipy", "pyarrow", "joblib"):
+        assert m["versions"][pkg]
+    assert store.config_hash == "f" * 64
+
+
+def test_chunk_round_trip_and_metadata(tmp_path):
+    store = _open(tmp_path / "run")
+    cols = _columns()
+    path = store.write_chunk(1, cols, CFG.methods)
+    assert path.name == "chunk_000001.parquet"
+    meta = pq.ParquetFile(path).schema_arrow.metadata
+    assert meta[b"pmbc.config_hash"] == b"f" * 64 and meta[b"pmbc.chunk"] == b"1"
+    assert store.chunk_ok(1, len(cols["sample"]))
+    back = store.read_columns(["sample", "method", "rms_error", "status"])
+    np.testing.assert_array_equal(back["sample"], cols["sample"])
+    np.testing.assert_array_equal(back["method"], np.array(CFG.methods, dtype=object)[cols["method"]])
+    np.testing.assert_array_equal(back["rms_error"], cols["rms_error"])
+    np.testing.assert_array_equal(back["status"], cols["status"])
+    assert str(store.load_table()["method"].dtype) == "category"
+    assert not list((tmp_path / "run").rglob("*.tmp-*"))
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip_middle", "wrong_rows", "wrong_hash", "missing"])
+def test_damaged_chunks_do_not_count_as_finished(tmp_path, damage):
+    store = _open(tmp_path / "run")
+    cols = _columns()
+    rows = len(cols["sample"])
+    path = store.write_chunk(0, cols, CFG.methods)
+    if damage == "truncate":
+        path.write_bytes(path.read_bytes()[:-100])
+    elif damage == "flip_middle":
+        b = bytearray(path.read_bytes())
+        for i in range(len(b) // 3, len(b) // 3 + 64):
+            b[i] ^= 0xFF
+        path.write_bytes(bytes(b))
+    elif damage == "wrong_rows":
+        rows += 4
+    elif damage == "wrong_hash":
+        other = RunStore(store.path, dict(store.manifest, config_hash="0" * 64))
+        assert not other.chunk_ok(0, rows)
+        return
+    else:
+        path.unlink()
+    assert not store.chunk_ok(0, rows)
+    assert store.finished_chunks({0: rows}) == set()
+    assert not path.exists(), "a bad chunk is removed so that it is recomputed"
+
+
+def test_reopen_rules(tmp_path):
+    _open(tmp_path / "run")
+    with pytest.raises(ValueError, match="already holds a sweep"):
+        _open(tmp_path / "run")
+    with pytest.raises(ValueError, match=r"config hash ffffffffffff .* hashes to 000000000000"):
+        RunStore.open(tmp_path / "run", config={}, config_hash="0" * 64, n_chunks=2, resume=True)
+    again = _open(tmp_path / "run", resume=True)
+    assert again.manifest["status"] == "running"
+
+
+def test_temporaries_of_a_killed_writer_are_removed(tmp_path):
+    store = _open(tmp_path / "run")
+    junk = store.chunk_path(0).with_name("chunk_000000.parquet.tmp-12345")
+    junk.write_bytes(b"partial")
+    _open(tmp_path / "run", resume=True)
+    assert not junk.exists()
+
+
+def test_unreadable_manifest_and_bad_paths(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "manifest.json").write_text("{not json")
+    with pytest.raises(ValueError, match="unreadable"):
+        _open(tmp_path / "run", resume=True)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(NotADirectoryError):
+        _open(tmp_path / "file")
+    store = _open(tmp_path / "ok")
+    for bad in ("../x.json", "manifest.json", "a/b.json"):
+        with pytest.raises(ValueError):
+            store.write_json(bad, {})
+    p = store.write_json("summary.json", {"x": float("nan"), "y": float("inf")})
+    assert json.loads(p.read_text()) == {"x": None, "y": "inf"}
+    with pytest.raises(FileNotFoundError):
+        RunStore.read(tmp_path / "nothing")
+
+
+def test_force_clears_only_sweep_files(tmp_path):
+    store = _open(tmp_path / "run")
+    store.write_chunk(0, _columns(), CFG.methods)
+    (tmp_path / "run" / "notes.txt").write_text("mine")
+    _open(tmp_path / "run", force=True)
+    assert not store.chunk_path(0).exists()
+    assert (tmp_path / "run" / "notes.txt").read_text() == "mine"

@@ -1,0 +1,166 @@
+"""robustness.summary: statistics of a sample table, and the paper's design under drift.
+
+The paper's claim (section 4): shaping alone "suffers from lack of robustness
+towards model uncertainties", feedback plus shaping does not. The second
+half of this module sweeps the paper's tube (eq. 4) and design with +-20 %
+gain and +-5 % resonance drift and checks what the table shows against
+facts derived independently of pmbc: python-control's closed-loop poles for
+every sample, and the DC Nyquist argument (for eq. 4 the loop gain at DC is
+gamma * L_nom(0); once it passes -1 the characteristic polynomial changes
+sign between s = 0 and s -> +inf, so a real closed-loop pole is in the right
+half plane). No figure is typed in.
+"""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+from scipy import stats
+
+import model
+import robustness as rb
+
+
+@pytest.mark.parametrize("k, n", [(0, 10), (3, 10), (10, 10), (52, 3000), (1, 1)])
+def test_wilson_interval_matches_scipy(k, n):
+    ref = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    np.testing.assert_allclose(rb.wilson_interval(k, n), (ref.low, ref.high), rtol=1e-9, atol=1e-12)
+
+
+def test_wilson_interval_of_nothing_is_nan():
+    assert all(math.isnan(v) for v in rb.wilson_interval(0, 0))
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    """A small table with stable, unstable and failed rows."""
+    unc = rb.Uncertainty(gain_factor=rb.Uniform(0.8, 1.4))
+    p = unc.sample(120, seed=5)
+    gain = np.array(p.gain_factor)
+    gain[:3] = -1.0  # impossible tubes: kept as failed samples
+    p = rb.Perturbations(resonance_factor=p.resonance_factor, gain_factor=gain, damping_factor=p.damping_factor,
+                         piston_pole=p.piston_pole)
+    cfg = rb.SweepConfig(chunk_size=50, worst_case=False)
+    run = rb.run_sweep(cfg, p)
+    return cfg, unc, run.table(), rb.summarise(run, cfg, unc)
+
+
+def test_counts_and_failures(mixed):
+    cfg, _, t, s = mixed
+    for m in cfg.methods:
+        sub = t[t["method"] == m]
+        e = s["per_method"][m]
+        assert e["n"] == len(sub) == 120
+        assert e["n_failed"] == 3 == sum(sub["status"].astype(str).str.startswith("failed"))
+        assert e["n_unstable"] == int((sub["status"] == "unstable").sum())
+        assert e["n_ok"] + e["n_unstable"] + e["n_failed"] == e["n"]
+        assert e["p_unstable"]["n"] == 117
+        assert sum(e["failures"].values()) == 3
+    assert s["per_method"]["feedback_raw"]["n_unstable"] > 0
+
+
+def test_quantiles_and_worst_samples_match_pandas(mixed):
+    cfg, _, t, s = mixed
+    for m in ("feedback_shaping", "shaping"):
+        ok = t[(t["method"] == m) & (t["status"] == "ok")]
+        q = s["per_method"][m]["quantiles"]["rms_error"]
+        assert q["n"] == len(ok)
+        assert q["max"] == ok["rms_error"].max() and q["min"] == ok["rms_error"].min()
+        assert q["median"] == ok["rms_error"].quantile(0.5, interpolation="lower") or \
+            q["median"] == ok["rms_error"].quantile(0.5, interpolation="higher")
+        worst = s["per_method"][m]["worst_samples"]["rms_error"]
+        assert worst["sample"] == int(ok.loc[ok["rms_error"].idxmax(), "sample"])
+    uns = t[(t["method"] == "feedback_raw") & (t["status"] == "unstable")]
+    most = s["per_method"]["feedback_raw"]["worst_samples"]["most_unstable"]
+    assert most["sample"] == int(uns.loc[uns["max_real_pole"].idxmax(), "sample"])
+    assert "damping_db" not in s["per_method"]["shaping"]["quantiles"]
+
+
+def test_binned_counts_add_up(mixed):
+    cfg, unc, t, s = mixed
+    for p in unc.random_parameters:
+        b = s["binned"][p]
+        assert len(b["edges"]) == 11
+        for m in cfg.methods:
+            assert sum(b["methods"][m]["n"]) == 120
+    assert s["binned"]["piston_pole"]["scale"] == "log"
+    assert s["binned"]["gain_factor"]["scale"] == "linear"
+
+
+def test_summary_is_strict_json(mixed):
+    import json
+
+    json.dumps(mixed[3], allow_nan=False)
+
+
+# ----------------------------------------------------------------- the paper's design under drift
+
+DRIFT = rb.Uncertainty(resonance_factor=rb.Uniform(0.95, 1.05), gain_factor=rb.Uniform(0.8, 1.2),
+                       damping_factor=rb.Fixed(1.0), piston_pole=None)
+PAPER_CFG = rb.SweepConfig(samples=300, chunk_size=100, seed=2, worst_case=False)
+
+
+@pytest.fixture(scope="module")
+def paper():
+    run = rb.run_sweep(PAPER_CFG, DRIFT)
+    t = run.table()
+    K = model.controller(model.PAPER_DESIGN, model.PAPER_PHYSICAL)
+    Kc = control.tf(np.asarray(K.num, float), np.asarray(K.den, float))
+    e = model.PAPER_EMPIRICAL
+    s = control.tf("s")
+    fb = t[t["method"] == "feedback_shaping"].reset_index(drop=True)
+    stable = []
+    for lam, gam in zip(fb["resonance_factor"], fb["gain_factor"]):
+        Gv = gam * lam**2 * e.K / (s**2 + lam * e.a1 * s + lam**2 * e.a2) - gam * e.d
+        stable.append(bool(np.all(control.poles(control.feedback(Gv, Kc, sign=+1)).real < 0)))
+    Gv0 = e.K / (s**2 + e.a1 * s + e.a2) - e.d
+    L0 = control.dcgain(-Kc * Gv0)
+    return t, np.array(stable), L0, rb.summarise(run, PAPER_CFG, DRIFT)
+
+
+def test_paper_design_stability_flags_are_python_controls(paper):
+    t, stable, _, _ = paper
+    for m in rb.FEEDBACK_METHODS:
+        np.testing.assert_array_equal(t.loc[t["method"] == m, "stable"].to_numpy(), stable)
+
+
+def test_paper_design_instability_region_is_where_the_dc_loop_gain_passes_minus_one(paper):
+    t, stable, L0, s = paper
+    gam = t.loc[t["method"] == "feedback_shaping", "gain_factor"].to_numpy()
+    beyond = gam * L0 < -1
+    if L0 < -1 / 1.2:  # the region intersects the box: it must show in the table
+        assert beyond.any()
+    assert not stable[beyond].any()
+    p = s["per_method"]["feedback_shaping"]["p_unstable"]
+    assert p["k"] == int((~stable).sum()) and p["n"] == len(stable)
+    lo, hi = p["wilson95"]
+    assert lo <= p["estimate"] <= hi
+    bins = s["binned"]["gain_factor"]
+    edges = np.array(bins["edges"])
+    for i, pu in enumerate(bins["methods"]["feedback_shaping"]["p_unstable"]):
+        if pu is not None and edges[i] * L0 < -1:  # the whole bin lies beyond the DC boundary
+            assert pu == 1.0
+    # open loop: a physical tube is never unstable
+    assert s["per_method"]["shaping"]["n_unstable"] == 0
+
+
+def test_paper_design_shaping_vs_feedback_comparison(paper):
+    t, stable, _, s = paper
+    wide = t.pivot(index="sample", columns="method", values="rms_error")
+    st = t.pivot(index="sample", columns="method", values="status").astype(str)
+    fb_ok = st["feedback_shaping"] == "ok"
+    better = fb_ok & (wide["feedback_shaping"] < wide["shaping"])
+    vs = s["feedback_vs_shaping"]
+    assert vs["n_pairs"] == len(wide)
+    assert vs["feedback_better"]["k"] == int(better.sum())
+    assert vs["n_feedback_unstable"] == int((~stable).sum())
+    # where the loop is unstable, pure shaping wins by construction
+    assert vs["shaping_better"]["k"] >= int((~stable).sum())
+    # the nominal point: eq. (5) on the exact model leaves only rounding error
+    nominal = s["nominal"]
+    assert nominal["shaping"]["rms_error"] < 1e-9
+    assert nominal["feedback_shaping"]["stable"]
+    assert nominal["feedback_shaping"]["rms_error"] < 1e-9
