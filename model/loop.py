@@ -211,8 +211,7 @@ class ClosedLoop:
         for o in outputs:
             check_choice("output", o, OUTPUTS)
         p = self._p
-        s = 1j * w[None, :]
-        D, Nv, Nd, NK, DK = (polyval_rows(p[k], s) for k in ("D", "Nv", "Nd", "NK", "DK"))
+        D, Nv, Nd, NK, DK = (_polyval_jw(p[k], w) for k in ("D", "Nv", "Nd", "NK", "DK"))
         sg = float(self.sign)
         char = D * DK - sg * Nv * NK
         ratios = {
@@ -307,6 +306,13 @@ class ClosedLoop:
             controller_effort=effort,
             margins=margins,
         )
+
+
+def _polyval_jw(C: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Rows of ``C`` at ``s = j w`` as two real matrix products with a table of powers."""
+    d = C.shape[1] - 1
+    V = (1j * w[None, :]) ** np.arange(d, -1, -1)[:, None]
+    return C @ V.real + 1j * (C @ V.imag)
 
 
 def _scaled_cols(C: np.ndarray, w_ref: np.ndarray) -> list:

@@ -65,7 +65,9 @@ class Scan:
         default 127 reaches 5.1 kHz, six times the resonance; the neglected
         coefficients are below 6e-5 A.
     samples_per_period : int
-        Time grid of the metrics; a power of two > 2 * max_harmonic.
+        Time grid of the metrics; a power of two > 2 * max_harmonic. Peaks
+        are refined between samples from the harmonics themselves (Newton on
+        the derivative), so they are those of the continuous waveform.
     central_fraction : float
         Fraction of each ramp, centred, used by the "central" metrics (0.8).
     """
@@ -73,7 +75,7 @@ class Scan:
     frequency_hz: float = 40.0
     amplitude: float = 5.5e-6
     max_harmonic: int = 127
-    samples_per_period: int = 1024
+    samples_per_period: int = 512
     central_fraction: float = 0.8
 
     def __post_init__(self):
@@ -200,11 +202,68 @@ class Tracking:
         return {f.name: json_safe(getattr(self, f.name)) for f in fields(self)}
 
 
-def _ramp_slices(scan: Scan) -> list[slice]:
-    """The central part of each ramp as contiguous index ranges of the time grid."""
-    mask = scan.central_mask
+def _ramp_slices(scan: Scan, half: bool = False) -> list[slice]:
+    """The central part of each ramp as contiguous index ranges of the time grid.
+
+    With ``half``, only those in the first half period: a sum of odd harmonics
+    satisfies ``x(t + T/2) = -x(t)``, so ``|x|`` repeats there.
+    """
+    mask = scan.central_mask.copy()
+    if half:
+        mask[scan.samples_per_period // 2:] = False
     edges = np.flatnonzero(np.diff(np.concatenate([[False], mask, [False]]).astype(int)))
     return [slice(int(lo), int(hi)) for lo, hi in zip(edges[::2], edges[1::2])]
+
+
+def _series(c: np.ndarray, t: np.ndarray, scan: Scan):
+    """``x(t) = sum Im(c_k exp(j k w0 t))`` and its first two derivatives, per row.
+
+    ``exp(j k w0 t)`` for the odd orders comes from one complex exponential and
+    a running product with its square (no transcendental per harmonic).
+    """
+    z = np.exp(1j * 2 * np.pi * scan.frequency_hz * t)
+    steps = np.empty(c.shape, dtype=complex)
+    steps[:, 0] = z
+    steps[:, 1:] = (z * z)[:, None]
+    E = c * np.cumprod(steps, axis=1)
+    w = scan.harmonic_rad_s
+    return E.imag.sum(axis=1), E.real @ w, -(E.imag @ (w * w))
+
+
+def _peak_abs(x: np.ndarray, c: np.ndarray, scan: Scan, cols: slice = slice(None),
+              t_range: tuple[float, float] | None = None, newton_steps: int = 3) -> np.ndarray:
+    """``max |x(t)|`` of the band-limited waveform over the time columns ``cols``.
+
+    ``x`` holds the samples of ``sum Im(c_k exp(j k w0 t))``. The largest
+    sample seeds a few Newton steps on ``x'(t) = 0`` evaluated exactly from the
+    harmonics, kept within ``t_range`` (default: the columns' time span), so
+    the peak is that of the continuous waveform and not of its samples.
+    """
+    N = x.shape[1]
+    dt = scan.period_s / N
+    lo = cols.start or 0
+    hi = (cols.stop if cols.stop is not None else N) - 1
+    rows = np.arange(x.shape[0])
+    score = np.abs(x[:, cols])
+    best = score.max(axis=1)
+    # three seeds a few samples apart: sharp corner features of nearly equal
+    # height compete for the maximum
+    seeds = []
+    for _ in range(3):
+        seeds.append(np.argmax(score, axis=1))
+        j = seeds[-1][:, None] + np.arange(-3, 4)[None, :]
+        np.put_along_axis(score, np.clip(j, 0, score.shape[1] - 1), -np.inf, axis=1)
+    t_lo, t_hi = t_range if t_range is not None else (lo * dt, hi * dt)
+    for i in seeds:
+        t = (i + lo) * dt
+        for _ in range(newton_steps):
+            _, d1, d2 = _series(c, t, scan)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                step = np.where(d2 != 0, d1 / d2, 0.0)
+            t = np.clip(t - np.clip(step, -dt, dt), t_lo, t_hi)
+        val = np.abs(_series(c, t, scan)[0])
+        best = np.maximum(best, np.where(np.isfinite(val), val, 0.0))
+    return best
 
 
 # rows per inverse FFT block: keeps the (block, samples_per_period) arrays in cache
@@ -245,29 +304,40 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
     names = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "peak_charge")
     out = {k: np.full(n, np.nan) for k in names}
     slices = _ramp_slices(scan)
+    half_slices = _ramp_slices(scan, half=True)
+    half = 0.25 * scan.central_fraction
+    half_ranges = [(0.0, half * scan.period_s), ((0.5 - half) * scan.period_s, 0.5 * scan.period_s)]
+    if len(half_slices) != 2:
+        raise ValueError("central_fraction leaves no sample of the ramps' centres; raise samples_per_period")
+    first_half = slice(0, scan.samples_per_period // 2)
+    edges_t = scan.period_s * np.array([half, 0.5 - half, 0.5 + half, 1.0 - half])
+    edge_basis = np.exp(1j * np.outer(scan.harmonic_rad_s, edges_t))
     n_central = sum(s.stop - s.start for s in slices)
     idx = np.flatnonzero(ok)
     # open loop with one reference for every sample: the charge is that reference, once
     shared_q = None
     if Hq is None and np.ndim(reference) == 1 and idx.size:
-        q = _waveform(np.asarray(reference), scan)
-        shared_q = float(np.max(np.abs(q)))
+        c0 = np.atleast_2d(np.asarray(reference, dtype=complex))
+        shared_q = float(_peak_abs(_waveform(c0, scan), c0, scan, first_half)[0])
     for start in range(0, idx.size, _BLOCK):
         rows = idx[start:start + _BLOCK]
         r = ref[rows]
         b = r * Ho[rows] - a[None, :]
         out["rms_error"][rows] = np.sqrt(0.5 * np.sum(b.real**2 + b.imag**2, axis=1)) / scan.amplitude
         e = _waveform(b, scan)
-        out["peak_error"][rows] = np.maximum(e.max(axis=1), -e.min(axis=1)) / scan.amplitude
+        out["peak_error"][rows] = _peak_abs(e, b, scan, first_half) / scan.amplitude
         sq = sum(np.einsum("ij,ij->i", e[:, s], e[:, s]) for s in slices)
         out["rms_error_central"][rows] = np.sqrt(sq / n_central) / scan.amplitude
-        out["peak_error_central"][rows] = np.max(
-            [np.maximum(e[:, s].max(axis=1), -e[:, s].min(axis=1)) for s in slices], axis=0) / scan.amplitude
+        # the central peak may sit on a ramp's 10 % mark, between samples: evaluate the ends exactly
+        ends = np.abs(np.imag(b @ edge_basis))
+        out["peak_error_central"][rows] = np.maximum(
+            np.max([_peak_abs(e, b, scan, s, t) for s, t in zip(half_slices, half_ranges)], axis=0),
+            ends.max(axis=1)) / scan.amplitude
         if shared_q is not None:
             out["peak_charge"][rows] = shared_q
             continue
-        q = _waveform(r if Hq is None else r * Hq[rows], scan)
-        out["peak_charge"][rows] = np.maximum(q.max(axis=1), -q.min(axis=1))
+        cq = r if Hq is None else r * Hq[rows]
+        out["peak_charge"][rows] = _peak_abs(_waveform(cq, scan), cq, scan, first_half)
     if not batched:
         out = {k: float(v[0]) for k, v in out.items()}
     return Tracking(**out)

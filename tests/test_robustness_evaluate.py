@@ -15,6 +15,7 @@ gain/phase/delay margins rtol 1e-6; tracking figures rtol 1e-8.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import control
 import numpy as np
@@ -99,6 +100,16 @@ def reference(case):
     refs = {"shaping": a / Gd0(1j * w), "open_loop_raw": a / Gd0(0j),
             "feedback_shaping": a / T0(1j * w), "feedback_raw": a / T0(0j)}
     desired = _wave(a.astype(complex), basis)
+    # peaks are of the continuous waveform: a 64x finer time grid, plus the exact
+    # ends of the central ramp parts (where a central peak often sits)
+    fine = replace(cfg.scan, samples_per_period=64 * cfg.scan.samples_per_period)
+    _, _, basis_f, central_f = _scan_reference(fine)
+    T = 1 / cfg.scan.frequency_hz
+    h = 0.25 * cfg.scan.central_fraction
+    ends = np.exp(1j * np.outer(w, T * np.array([h, 0.5 - h, 0.5 + h, 1 - h])))
+    basis_f = np.concatenate([basis_f, ends], axis=1)
+    central_f = np.concatenate([central_f, np.ones(4, bool)])
+    desired_f = _wave(a.astype(complex), basis_f)
     out = {k: np.full((N_CHECK, len(cfg.methods)), np.nan) for k in
            ("stable",) + LOOP_COLUMNS + TRACKING_COLUMNS}
     for i in range(N_CHECK):
@@ -132,12 +143,13 @@ def reference(case):
                 H, Hq = Gd(1j * w), np.ones_like(w)
             r = refs[m] * np.ones_like(w)
             e = (_wave(r * H, basis) - desired) / cfg.scan.amplitude
-            q = _wave(r * Hq, basis)
+            e_f = (_wave(r * H, basis_f) - desired_f) / cfg.scan.amplitude
+            q_f = _wave(r * Hq, basis_f)
             out["rms_error"][i, j] = np.sqrt(np.mean(e**2))
-            out["peak_error"][i, j] = np.max(np.abs(e))
+            out["peak_error"][i, j] = np.max(np.abs(e_f))
             out["rms_error_central"][i, j] = np.sqrt(np.mean(e[central] ** 2))
-            out["peak_error_central"][i, j] = np.max(np.abs(e[central]))
-            out["peak_charge"][i, j] = np.max(np.abs(q))
+            out["peak_error_central"][i, j] = np.max(np.abs(e_f[central_f]))
+            out["peak_charge"][i, j] = np.max(np.abs(q_f))
     return out
 
 
@@ -176,8 +188,11 @@ def test_loop_figures_match_python_control(case, reference, column):
 @pytest.mark.slow
 @pytest.mark.parametrize("column", TRACKING_COLUMNS)
 def test_tracking_figures_match_direct_summation(case, reference, column):
+    """RMS figures exactly (Parseval / the same samples); peaks against the continuous
+    waveform (pmbc refines them between samples; the reference grid is good to ~1e-4)."""
     _, _, cols = case
-    np.testing.assert_allclose(cols[column], reference[column], rtol=1e-8, atol=1e-12, equal_nan=True)
+    rtol = {"peak_error": 2e-4, "peak_error_central": 2e-4, "peak_charge": 2e-4}.get(column, 1e-8)
+    np.testing.assert_allclose(cols[column], reference[column], rtol=rtol, atol=1e-12, equal_nan=True)
 
 
 def test_unstable_loops_have_no_tracking_figures(case):
