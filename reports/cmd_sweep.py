@@ -158,12 +158,7 @@ def run(args: argparse.Namespace) -> int:
                           scheduler=args.scheduler, resume=args.resume, force=args.force,
                           progress=False if args.quiet else None)
     summary = rb.summarise_run(result, config, uncertainty)
-    summary["run"] = {
-        "directory": str(result.store.path), "config_hash": result.store.config_hash,
-        "seconds": result.seconds, "samples_per_second": result.samples_per_second,
-        "computed_chunks": len(result.computed), "skipped_chunks": len(result.skipped),
-        "complete": result.complete, "backend": "dask" if args.scheduler else args.backend, "n_jobs": args.jobs,
-    }
+    summary["run"] = result.run_info("dask" if args.scheduler else args.backend, args.jobs)
     path = result.store.write_json("summary.json", summary)
     if not args.quiet:
         print(format_summary(summary))

@@ -1,38 +1,32 @@
-"""Writing the study's JSON files atomically (the reports floor owns file output)."""
+"""Writing the study's files atomically (the reports floor owns file output).
+
+Every file goes through :func:`robustness.store.atomic_write` (temporary
+file, fsync, rename), so an interrupted run never leaves half a file.
+"""
 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from model import json_safe
+from robustness.store import atomic_write
 
 __all__ = ["write_json", "write_text", "read_json"]
 
 
 def write_text(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically (temporary file, fsync, rename)."""
+    """Write ``text`` to ``path`` atomically, creating the directory."""
     path = Path(path)
-    if path.exists() and path.is_dir():
+    if path.is_dir():
         raise IsADirectoryError(f"{path} is a directory; give a file path")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-    except FileExistsError:
-        raise NotADirectoryError(f"cannot create the output directory {path.parent}: a file of that name exists") from None
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    except (FileExistsError, NotADirectoryError):
+        raise NotADirectoryError(f"cannot create the output directory {path.parent}: a file is in the way") from None
+    data = text.encode("utf-8")
+    atomic_write(path, lambda fh: fh.write(data))
     return path
 
 

@@ -40,7 +40,7 @@ import pyarrow.parquet as pq
 
 from model import json_safe
 
-__all__ = ["FORMAT", "RunStore", "package_versions", "now_iso", "to_arrow", "arrow_to_columns"]
+__all__ = ["FORMAT", "RunStore", "package_versions", "now_iso", "to_arrow", "arrow_to_columns", "atomic_write"]
 
 FORMAT = "pmbc-sweep/1"
 _MANIFEST = "manifest.json"
@@ -52,10 +52,10 @@ def now_iso() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
-def package_versions() -> dict:
-    """Versions of Python and of every package whose numbers enter a sweep."""
+def package_versions(extra: tuple = ()) -> dict:
+    """Versions of Python and of every package whose numbers enter a sweep (plus ``extra``)."""
     out = {"python": platform.python_version()}
-    for dist in ("pmbc", "numpy", "scipy", "pyarrow", "pandas", "joblib", "control", "dask", "distributed"):
+    for dist in ("pmbc", "numpy", "scipy", "pyarrow", "pandas", "joblib", "control", "dask", "distributed", *extra):
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
@@ -73,8 +73,11 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _atomic_write(path: Path, write) -> None:
-    """Write ``path`` through ``write(fileobj)`` via temp file, fsync and os.replace."""
+def atomic_write(path: Path, write) -> None:
+    """Write ``path`` through ``write(fileobj)`` via temp file, fsync and os.replace.
+
+    The one atomic writer of pmbc (the reports floor writes through it too).
+    """
     tmp = path.with_name(f"{path.name}{_TMP_MARK}{os.getpid()}")
     try:
         with open(tmp, "wb") as f:
@@ -224,7 +227,7 @@ class RunStore:
 
     def write_manifest(self) -> None:
         blob = json.dumps(json_safe(self.manifest), indent=2, allow_nan=False).encode()
-        _atomic_write(self.path / _MANIFEST, lambda f: f.write(blob))
+        atomic_write(self.path / _MANIFEST, lambda f: f.write(blob))
 
     def write_json(self, name: str, data: Any) -> Path:
         """Write ``name`` (e.g. ``summary.json``) atomically into the run directory."""
@@ -232,7 +235,7 @@ class RunStore:
             raise ValueError(f"{name!r} is not a plain file name for the run directory")
         blob = json.dumps(json_safe(data), indent=2, allow_nan=False).encode()
         target = self.path / name
-        _atomic_write(target, lambda f: f.write(blob))
+        atomic_write(target, lambda f: f.write(blob))
         return target
 
     def write_chunk(self, chunk: int, columns: dict[str, np.ndarray], methods: tuple) -> Path:
@@ -241,7 +244,7 @@ class RunStore:
         table = to_arrow(columns, methods, {"pmbc.config_hash": self.config_hash, "pmbc.chunk": chunk,
                                             "pmbc.rows": n_rows})
         target = self.chunk_path(chunk)
-        _atomic_write(target, lambda f: pq.write_table(table, f, compression="zstd",
+        atomic_write(target, lambda f: pq.write_table(table, f, compression="zstd",
                                                        write_page_checksum=True))
         return target
 

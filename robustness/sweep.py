@@ -112,6 +112,16 @@ class SweepRun:
         n = sum(_chunk_len(self.config, c) for c in self.computed)
         return n / self.seconds if self.seconds > 0 else float("nan")
 
+    def run_info(self, backend: str, n_jobs: int) -> dict:
+        """How this call ran (for summary.json and reports): directory, speed, chunks, backend."""
+        return {
+            "directory": str(self.store.path) if self.store is not None else None,
+            "config_hash": self.store.config_hash if self.store is not None else None,
+            "seconds": self.seconds, "samples_per_second": self.samples_per_second,
+            "computed_chunks": len(self.computed), "skipped_chunks": len(self.skipped),
+            "complete": self.complete, "backend": backend, "n_jobs": n_jobs,
+        }
+
     def arrow(self, columns: Iterable[str] | None = None):
         """The sample table (finished chunks in chunk order) as an Arrow table."""
         if self.store is not None:

@@ -1,0 +1,290 @@
+"""The study pipeline: plant -> reproduction -> tuning -> sweeps -> report.
+
+Each stage writes its output into the run directory and records itself in
+``study.json``; ``resume`` reuses every finished stage of the same
+configuration (and the finished chunks of an interrupted sweep), so a study
+stopped with Ctrl-C continues where it stopped. The report is rendered from
+the run directory alone (:func:`reports.report.write_report`).
+
+Run directory::
+
+    study.json          manifest: config, its hash, versions, stage records
+    config.toml         the configuration, all defaults written out
+    plant.json          the nominal tube (and identification.json when identified)
+    reproduction.json   the paper, number by number (pmbc reproduce)
+    tuning.json         paper vs nominal vs robust optimum (pmbc tune)
+    sweeps/<design>/    Monte-Carlo run of each design (pmbc sweep), summary.json
+    report.html         the self-contained report
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+from collections.abc import Callable
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import model
+import robustness as rb
+import tuning
+from robustness.store import package_versions
+
+from .config import StudyConfig, defaults_toml
+from .reproduce import reproduce
+from .store import read_json, write_json, write_text
+from .tuning_doc import tuning_document
+
+__all__ = ["run_study", "STAGES", "StudyError", "config_hash", "versions"]
+
+STAGES = ("plant", "reproduce", "tune", "sweep", "report")
+MANIFEST = "study.json"
+
+
+class StudyError(ValueError):
+    """A study cannot run as asked (e.g. an existing run of another config)."""
+
+
+def config_hash(config: StudyConfig) -> str:
+    """Hash of everything that determines the numbers (not where or how fast they run)."""
+    d = config.to_dict()
+    for key in ("out", "jobs", "backend", "scheduler", "name"):
+        d["study"].pop(key, None)
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def versions() -> dict:
+    return package_versions(extra=("casadi", "cvxpy", "matplotlib", "jinja2"))
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+class _Manifest:
+    def __init__(self, run_dir: Path, config: StudyConfig, resume: bool, force: bool):
+        self.path = run_dir / MANIFEST
+        h = config_hash(config)
+        old = read_json(self.path) if self.path.exists() else None
+        if old is not None and not force:
+            if not resume:
+                raise StudyError(f"{run_dir} already holds a study; add --resume to continue it or "
+                                 "--force to start again, or choose another --out")
+            if old.get("config_hash") != h:
+                raise StudyError(f"{run_dir} holds a study of another configuration (hash {old.get('config_hash')}, "
+                                 f"this one {h}); use --force to replace it or choose another --out")
+        elif old is None and run_dir.exists() and any(run_dir.iterdir()) and not force:
+            raise StudyError(f"{run_dir} exists and is not a pmbc study directory; choose another --out "
+                             "or use --force")
+        self.data = old if (old is not None and not force) else {
+            "pmbc": versions()["pmbc"], "config": config.to_dict(), "config_hash": h, "started": _now(),
+            "stages": {}, "status": "running",
+        }
+        self.data["versions"] = versions()
+        self.data["name"] = config.name
+        self.save()
+
+    def done(self, stage: str) -> bool:
+        return self.data["stages"].get(stage, {}).get("status") == "done"
+
+    def record(self, stage: str, seconds: float, **extra: Any) -> None:
+        self.data["stages"][stage] = {"status": "done", "seconds": round(seconds, 3), "finished": _now(), **extra}
+        self.save()
+
+    def finish(self) -> None:
+        self.data["status"] = "complete"
+        self.data["finished"] = _now()
+        self.save()
+
+    def save(self) -> None:
+        write_json(self.path, self.data)
+
+
+def _say(progress: Callable[[str], None] | None, msg: str) -> None:
+    if progress:
+        progress(msg)
+
+
+def _stage_plant(config: StudyConfig, run_dir: Path) -> dict:
+    p = config.plant
+    if p.frf:
+        from model.identify import fit_empirical, fit_full
+
+        from .frf_io import read_frf
+
+        data = read_frf(p.frf, p.frf_layout, min_points=5 if p.fit_piston_pole else 4)
+        result = (fit_full if p.fit_piston_pole else fit_empirical)(data, loss=p.loss)
+        if result.physical is None:
+            raise StudyError(f"the FRF {p.frf} does not give a physical eq. (4) fit; run "
+                             f"'pmbc identify {p.frf}' for the diagnosis")
+        write_json(run_dir / "identification.json", result.to_dict())
+        fit = result.fit
+        pole = result.to_dict().get("piston_pole") if p.fit_piston_pole and \
+            result.to_dict().get("piston_pole_identified") else p.piston_pole
+        source = f"identified from {Path(p.frf).name}"
+    else:
+        fit, pole, source = p.fit, p.piston_pole, "Table 1 of the paper" if p.fit == model.PAPER_EMPIRICAL \
+            else "the [plant] table of the configuration"
+    tube = model.Tube.from_empirical(fit, piston_pole=pole, displacement_gain=p.displacement_gain)
+    doc = {"source": source, "identified": bool(p.frf), **tube.to_dict(),
+           "resonance_hz": float(fit.resonance_hz), "damping_ratio": float(fit.damping_ratio)}
+    if p.frf:
+        doc["frf_data"] = {"file": p.frf, "freq_hz": data.freq_hz.tolist(), "re": data.response.real.tolist(),
+                           "im": data.response.imag.tolist()}
+    write_json(run_dir / "plant.json", doc)
+    return doc
+
+
+def nominal_tube(plant_doc: dict) -> model.Tube:
+    """The nominal tube saved by the plant stage."""
+    e = plant_doc["empirical"]
+    pole = plant_doc.get("piston_pole")
+    return model.Tube.from_empirical(model.EmpiricalFit(e["K"], e["a1"], e["a2"], e["d"]),
+                                     piston_pole=pole, displacement_gain=plant_doc["displacement_gain"])
+
+
+def scenarios_for(config: StudyConfig, tube: model.Tube) -> tuning.ScenarioSet:
+    """Robust tuning's scenario tubes: the corners (and midpoints) of the swept drift box.
+
+    The box is the support of the ``[uncertainty]`` distributions (their
+    0.1-99.9 % range for unbounded ones), so that the robust design is tuned
+    for the drift the Monte-Carlo stage then samples.
+    """
+    u = config.uncertainty
+
+    def rng(dist):
+        return None if dist is None else tuple(float(v) for v in dist.support)
+
+    return tuning.scenario_box(tube, resonance_factor=rng(u.resonance_factor), gain_factor=rng(u.gain_factor),
+                               piston_pole=rng(u.piston_pole), points_per_axis=3)
+
+
+def _stage_tune(config: StudyConfig, run_dir: Path, tube: model.Tube, progress) -> dict:
+    d = config.designs
+    designs: dict[str, model.Design] = {}
+    results: dict[str, Any] = {}
+    spec = config.tuning
+    if d.paper:
+        designs["paper"] = model.Design(model.PAPER_DESIGN.g, model.PAPER_DESIGN.r_c_over_r,
+                                        model.PAPER_DESIGN.alpha, spec.c_t)
+    scen = scenarios_for(config, tube) if (d.robust or d.nominal) else None
+    for name, fn in (("nominal", lambda: tuning.tune(tube, spec)),
+                     ("robust", lambda: tuning.tune_robust(scen, spec, nominal=tube))):
+        if not getattr(d, name):
+            continue
+        _say(progress, f"  tuning the {name} optimum ...")
+        try:
+            results[name] = fn()
+            designs[name] = results[name].design
+        except tuning.TuningError as exc:
+            results[name] = exc
+    for name, design in d.custom:
+        designs[name] = design
+    doc = tuning_document(tube, spec, designs, results, scen)
+    write_json(run_dir / "tuning.json", doc)
+    return doc
+
+
+def designs_from(tuning_doc: dict) -> dict[str, model.Design]:
+    """The designs of the tuning stage (those that exist) by name, in order."""
+    out = {}
+    for name, row in tuning_doc["designs"].items():
+        if row.get("g") is not None:
+            out[name] = model.Design(row["g"], row["r_c_over_r"], row["alpha"], row["c_t"])
+    return out
+
+
+def _stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: dict[str, model.Design],
+                 progress, resume: bool, force: bool) -> dict:
+    """One sweep per design on the same samples; pure shaping (design-free) runs with the first."""
+    summaries = {}
+    shaping_rows = None
+    for name, design in designs.items():
+        methods = rb.METHODS if shaping_rows is None else rb.FEEDBACK_METHODS
+        cfg = config.sweep_config(design, tube, methods=methods)
+        out = run_dir / "sweeps" / name
+        _say(progress, f"  sweeping {name}: {cfg.samples} samples, methods {', '.join(methods)}")
+        run = rb.run_sweep(cfg, config.uncertainty, out, n_jobs=config.n_jobs, backend=config.backend,
+                           scheduler=config.scheduler or None, resume=resume, force=force,
+                           progress=None if progress else False)
+        summary = rb.summarise_run(run, cfg, config.uncertainty)
+        table = run.table()
+        if shaping_rows is None:
+            shaping_rows = table[table["method"].astype(str) == "shaping"]
+        else:
+            # the same seed and uncertainty give the same tubes, so sample i of every sweep is one tube
+            both = _concat(table[table["method"].astype(str) == "feedback_shaping"], shaping_rows)
+            pair_cfg = cfg.with_overrides(methods=("shaping", "feedback_shaping"))
+            summary["feedback_vs_shaping"] = rb.summarise(both, pair_cfg)["feedback_vs_shaping"]
+        summary["design_name"] = name
+        summary["run"] = run.run_info(config.backend, config.n_jobs)
+        write_json(out / "summary.json", summary)
+        summaries[name] = {"samples": cfg.samples, "methods": list(methods), "seconds": run.seconds}
+    return summaries
+
+
+def _concat(a, b):
+    import pandas as pd
+
+    return pd.concat([a, b], ignore_index=True)
+
+
+def run_study(config: StudyConfig, *, resume: bool = False, force: bool = False,
+              progress: Callable[[str], None] | None = print) -> Path:
+    """Run (or resume) a whole study and write its report.
+
+    Parameters
+    ----------
+    config : StudyConfig
+        What to study (:func:`reports.config.load_config`).
+    resume : bool
+        Reuse the finished stages of the same configuration in ``config.out``.
+    force : bool
+        Discard a previous study in ``config.out``.
+    progress : callable or None
+        Receives one line per stage (and the sweeps show a progress bar on a
+        terminal); None is silent.
+
+    Returns
+    -------
+    Path
+        The run directory (``report.html`` inside).
+    """
+    from .report import write_report
+
+    run_dir = Path(config.out)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise StudyError(f"--out {run_dir} is a file; give a directory")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    man = _Manifest(run_dir, config, resume, force)
+    write_text(run_dir / "config.toml", defaults_toml(config))
+
+    def stage(name: str, fn: Callable[[], Any], reuse: Callable[[], Any]) -> Any:
+        if resume and man.done(name):
+            _say(progress, f"[{name}] reused from {run_dir}")
+            return reuse()
+        _say(progress, f"[{name}] ...")
+        t0 = time.perf_counter()
+        out = fn()
+        man.record(name, time.perf_counter() - t0)
+        _say(progress, f"[{name}] done in {time.perf_counter() - t0:.1f} s")
+        return out
+
+    plant_doc = stage("plant", lambda: _stage_plant(config, run_dir), lambda: read_json(run_dir / "plant.json"))
+    tube = nominal_tube(plant_doc)
+    stage("reproduce", lambda: write_json(run_dir / "reproduction.json", reproduce(scan=config.scan)),
+          lambda: None)
+    tuning_doc = stage("tune", lambda: _stage_tune(config, run_dir, tube, progress),
+                       lambda: read_json(run_dir / "tuning.json"))
+    designs = designs_from(tuning_doc)
+    stage("sweep", lambda: _stage_sweep(config, run_dir, tube, designs, progress, resume, force),
+          lambda: None)
+    t0 = time.perf_counter()
+    man.finish()
+    path = write_report(run_dir)
+    man.record("report", time.perf_counter() - t0, file=path.name)
+    _say(progress, f"report: {path}")
+    return run_dir
