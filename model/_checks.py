@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -22,6 +23,7 @@ __all__ = [
     "check_choice",
     "common_batch",
     "check_keys",
+    "config_call",
     "json_safe",
 ]
 
@@ -192,6 +194,27 @@ def check_keys(section: str, given: Mapping[str, Any], allowed: Iterable[str]) -
             hint = f"; did you mean {close[0]!r}?" if close else f"; allowed keys: {', '.join(allowed)}"
             path = f"{section}.{key}" if section else str(key)
             raise ConfigError(f"unknown key {path!r}{hint}", key=path)
+
+
+def config_call(section: str, fn, *args, **kwargs):
+    """Call a validating constructor for the table ``section`` of a configuration.
+
+    Every validation error of pmbc starts with the field's name (``"g = -1 is
+    not allowed ..."``), so a ``ValueError``/``TypeError`` becomes a
+    :class:`ConfigError` whose key is ``section.field`` -- which lets front
+    ends point at the line of the offending key.
+    """
+    try:
+        return fn(*args, **kwargs)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError) as exc:
+        msg = str(exc)
+        m = re.match(r"([A-Za-z_]\w*)", msg)
+        sub = m.group(1) if m else None
+        last = section.rsplit(".", 1)[-1] if section else None
+        key = f"{section}.{sub}" if section and sub and sub != last else (section or sub)
+        raise ConfigError(f"[{section}] {msg}" if section else msg, key=key) from None
 
 
 def json_safe(value: Any) -> Any:

@@ -28,7 +28,7 @@ from typing import Any
 
 import model
 from model import PAPER_EMPIRICAL, ConfigError, Design, Scan, check_keys, json_safe
-from model._checks import check_bool, check_choice, check_int, check_real
+from model._checks import check_bool, check_choice, check_int, check_real, config_call
 from robustness import DEFAULT_UNCERTAINTY, SweepConfig, Uncertainty
 from tuning import TuningSpec
 
@@ -52,17 +52,7 @@ _SWEEP_OWNED = {  # keys of SweepConfig that the study sets from its own tables
 
 
 def _wrap(key: str, fn, *args, **kw):
-    """Call a validating constructor; its ValueError becomes a ConfigError under ``key``."""
-    try:
-        return fn(*args, **kw)
-    except ConfigError:
-        raise
-    except (ValueError, TypeError) as exc:
-        msg = str(exc)
-        m = re.match(r"(\w+)", msg)
-        sub = m.group(1) if m else None
-        path = f"{key}.{sub}" if sub and sub != key.rsplit(".", 1)[-1] else key
-        raise ConfigError(f"[{key}] {msg}", key=path) from None
+    return config_call(key, fn, *args, **kw)
 
 
 def _string(key: str, value: Any) -> str:
@@ -276,16 +266,16 @@ class StudyConfig:
     scan: Scan = model.PAPER_SCAN
 
     def __post_init__(self):
-        _string("name", self.name)
+        for key in ("name", "out", "scheduler"):
+            if not isinstance(getattr(self, key), str):
+                raise ValueError(f"{key} must be a string (in quotes), got {getattr(self, key)!r}")
         if not self.name.strip() or len(self.name) > 300:
             raise ValueError(f"name must be 1-300 characters, got {len(self.name)}")
-        _string("out", self.out)
         if not self.out.strip():
             raise ValueError("out is empty; give a directory such as \"out/study\"")
         check_int("seed", self.seed, lo=0)
         check_int("jobs", self.jobs, lo=0, hi=4096)
         check_choice("backend", self.backend, BACKENDS)
-        _string("scheduler", self.scheduler)
         if self.scheduler and self.backend != "dask":
             raise ValueError("scheduler is set but backend is not \"dask\"; set backend = \"dask\"")
         if self.tuning.feedback_sign != self.designs.feedback_sign:

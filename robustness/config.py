@@ -24,7 +24,7 @@ from typing import Any
 
 import model
 from model import ConfigError, check_keys, json_safe
-from model._checks import check_bool, check_choice, check_int
+from model._checks import check_bool, check_choice, check_int, config_call
 
 from .uncertainty import SAMPLERS
 
@@ -42,15 +42,8 @@ _NOT_HASHED = ("worst_case", "worst_case_budget")
 
 
 def _wrap(path: str, fn, *args, **kw):
-    """Run a validating constructor; re-raise its ValueError as a ConfigError under ``path``."""
-    try:
-        return fn(*args, **kw)
-    except ConfigError:
-        raise
-    except ValueError as exc:
-        raise ConfigError(f"{path}: {exc}" if path else str(exc), key=path or None) from None
-    except TypeError as exc:  # e.g. a string where a number belongs
-        raise ConfigError(f"{path}: {exc}", key=path) from None
+    """Run a validating constructor; its errors become ConfigErrors naming ``path.field``."""
+    return config_call(path, fn, *args, **kw)
 
 
 def _tube_to_dict(tube: model.Tube) -> dict:

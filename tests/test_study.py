@@ -1,0 +1,138 @@
+"""``pmbc study`` end to end: the defaults with a small sample count, the report's
+sections and figures, escaping, offline loading in a real headless Chromium,
+re-rendering without recomputation, and resuming."""
+
+import json
+import os
+import re
+from dataclasses import replace
+
+import pytest
+
+from reports.cli import main
+from reports.config import StudyConfig
+from reports.report import TIMESTAMP_PREFIX, render_report
+from reports.study import StudyError, run_study
+
+from . import browser
+
+NAME = "<script>alert(1)</script> & tube #7"
+SECTIONS = ("glance", "plant", "reproduction", "bode", "scans", "tuning", "montecarlo", "provenance")
+SAMPLES = 600
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study") / "run"
+    cfg = StudyConfig(name=NAME, out=str(out), jobs=2)
+    cfg = cfg.with_overrides(samples=SAMPLES)
+    run_dir = run_study(cfg, progress=None)
+    return cfg, run_dir, (run_dir / "report.html").read_text(encoding="utf-8")
+
+
+def test_cli_study_runs_with_defaults_and_a_small_sample_count(tmp_path, capsys):
+    assert main(["study", "--samples", "300", "--out", str(tmp_path / "cli"), "--quiet"]) == 0
+    assert (tmp_path / "cli" / "report.html").exists()
+    assert capsys.readouterr().out.strip().endswith("report.html")
+
+
+def test_every_stage_wrote_its_output(study):
+    _, run_dir, _ = study
+    for name in ("study.json", "config.toml", "plant.json", "reproduction.json", "tuning.json", "report.html"):
+        assert (run_dir / name).is_file(), name
+    man = json.loads((run_dir / "study.json").read_text())
+    assert man["status"] == "complete"
+    assert set(man["stages"]) == {"plant", "reproduce", "tune", "sweep", "report"}
+    tun = json.loads((run_dir / "tuning.json").read_text())
+    for name in ("paper", "nominal", "robust"):
+        row = tun["designs"][name]
+        for key in ("g", "r_c_over_r", "alpha", "c_t", "damping_db", "stable", "gain_margin_db",
+                    "phase_margin_deg", "modulus_margin", "disk_margin", "verified", "solver"):
+            assert key in row, (name, key)
+    assert "scenarios" in tun["designs"]["robust"] and "worst_case" in tun["designs"]["robust"]
+    for name in ("paper", "nominal", "robust"):
+        s = json.loads((run_dir / "sweeps" / name / "summary.json").read_text())
+        assert s["samples"] == SAMPLES and "feedback_vs_shaping" in s
+
+
+def test_report_has_every_section_with_non_empty_figures(study):
+    _, _, html = study
+    for sec in SECTIONS:
+        assert f'<section id="{sec}">' in html, sec
+    figs = re.findall(r"<figure>(.*?)</figure>", html, re.S)
+    assert len(figs) >= 12
+    for f in figs:
+        assert "<svg" in f and f.count("<path") >= 3, f[:200]
+    for heading in ("Table 2 from Table 1", "Errata", "Eq. (11)", "P(closed loop unstable)", "Worst cases",
+                    "Constraints of the nominal design", "Worst sampled tube"):
+        assert heading in html, heading
+
+
+def test_report_is_self_contained(study):
+    _, _, html = study
+    assert "<script" not in html  # no scripts at all, so none from a CDN
+    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:)?//""", html)
+    assert "@import" not in html and "url(http" not in html
+
+
+def test_user_text_is_escaped(study):
+    _, _, html = study
+    assert "&lt;script&gt;alert(1)&lt;/script&gt; &amp; tube #7" in html
+    assert "<script>alert(1)" not in html
+
+
+def test_report_rerenders_byte_identical_apart_from_the_timestamp(study, tmp_path):
+    _, run_dir, html = study
+    assert main(["report", str(run_dir)]) == 0
+    again = (run_dir / "report.html").read_text(encoding="utf-8")
+
+    def strip(text):
+        return re.sub(re.escape(TIMESTAMP_PREFIX) + r"\S+", TIMESTAMP_PREFIX, text)
+
+    assert strip(again) == strip(html)
+    assert render_report(run_dir, generated_at="X") == render_report(run_dir, generated_at="X")
+
+
+def test_resume_reuses_every_stage_and_refuses_without_it(study):
+    cfg, run_dir, html = study
+    with pytest.raises(StudyError, match="--resume"):
+        run_study(cfg, progress=None)
+    lines = []
+    run_study(cfg, resume=True, progress=lines.append)
+    assert sum("reused" in line for line in lines) == 4
+    with pytest.raises(StudyError, match="another configuration"):
+        run_study(replace(cfg, seed=cfg.seed + 1), resume=True, progress=None)
+
+
+def test_report_of_an_unfinished_directory_is_one_line(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    assert "no study.json" in capsys.readouterr().err
+
+
+def test_report_opens_offline_in_headless_chromium(study):
+    """Debian's chromium (installed by .ci/run): no console errors, no network, a real page."""
+    if browser.chromium_path() is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is missing; .ci/run installs it")
+        pytest.skip("chromium not installed")
+    _, run_dir, _ = study
+    v = browser.visit((run_dir / "report.html").as_uri())
+    assert v.errors == []
+    assert v.requests == [(run_dir / "report.html").as_uri()]
+    assert NAME in v.title
+    assert 0.05 < 1 - browser.blank_fraction(v.screenshot_png)
+    (run_dir / "screenshot.png").write_bytes(v.screenshot_png)
+
+
+def test_browser_check_can_fail(tmp_path):
+    """The checks above are meaningful: a page with an error and a request is caught."""
+    if browser.chromium_path() is None:
+        pytest.skip("chromium not installed")
+    page = tmp_path / "bad.html"
+    page.write_text("<html><body><script>console.error('boom'); fetch('http://example.invalid/x')</script></body></html>")
+    v = browser.visit(page.as_uri())
+    assert "boom" in " ".join(v.errors)
+    assert any(r.startswith("http://example.invalid") for r in v.requests)
+    assert browser.blank_fraction(v.screenshot_png) > 0.99
