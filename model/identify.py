@@ -374,11 +374,6 @@ def synthetic_frf(tube: Tube | EmpiricalFit = PAPER_TUBE, freq_hz: Any = None, *
 # --------------------------------------------------------------------------
 
 
-def _at_jw(H, w: np.ndarray) -> np.ndarray:
-    re_n, im_n, re_d, im_d = H.eval_jw(w)
-    return (re_n + 1j * im_n) / (re_d + 1j * im_d)
-
-
 def _physical(K, a2, a1, d):
     """Table 2 from Table 1 without validation (the solver may try any value)."""
     k = K / a2
@@ -392,7 +387,7 @@ def eq4_response(theta: Sequence[float], w: np.ndarray) -> np.ndarray:
     Evaluated through the model core's formula (:func:`model.plant.g_vq_empirical`).
     """
     K, a1, a2, d = theta[:4]
-    return _at_jw(g_vq_empirical(*_physical(K, a2, a1, d)), np.asarray(w, float))
+    return g_vq_empirical(*_physical(K, a2, a1, d)).at_jw(np.asarray(w, float))
 
 
 def eq3_response(theta: Sequence[float], w: np.ndarray) -> np.ndarray:
@@ -401,7 +396,7 @@ def eq3_response(theta: Sequence[float], w: np.ndarray) -> np.ndarray:
     ``theta = (K, a1, a2, d, alpha)``; the model core's :func:`model.plant.g_vq_full`.
     """
     K, a1, a2, d, alpha = theta
-    return _at_jw(g_vq_full(*_physical(K, a2, a1, d), alpha), np.asarray(w, float))
+    return g_vq_full(*_physical(K, a2, a1, d), alpha).at_jw(np.asarray(w, float))
 
 
 def _eq4_jac(theta: np.ndarray, w: np.ndarray) -> np.ndarray:

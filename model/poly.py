@@ -229,6 +229,11 @@ class Rational:
         dr, di = peval_jw(self.den, w)
         return nr, ni, dr, di
 
+    def at_jw(self, w: Any) -> Any:
+        """Complex value at ``s = j w`` (numpy; batched coefficients broadcast against ``w``)."""
+        nr, ni, dr, di = self.eval_jw(w)
+        return (nr + 1j * ni) / (dr + 1j * di)
+
     def abs2_jw(self, w: Any) -> Any:
         """``|num(jw)/den(jw)|**2`` in real arithmetic."""
         nr, ni, dr, di = self.eval_jw(w)

@@ -215,9 +215,7 @@ def _plant(run: _Run) -> dict:
         if data:
             f = np.asarray(data["freq_hz"])
             meas = np.asarray(data["re"]) + 1j * np.asarray(data["im"])
-            fit = ClosedLoop(run.tube, run.K(next(iter(run.designs.values()))) if run.designs else
-                             model.controller(model.PAPER_DESIGN, run.tube.params), sign=run.sign)
-            fitted = fit.freqresp("open_v2", 2 * np.pi * f)
+            fitted = model.tube_tf(run.tube).g_vq.at_jw(2 * np.pi * f)
             fig = {"svg": figures.frf_fit(f, meas, fitted, "Measured FRF and the identified eq. (4) model"),
                    "caption": f"{len(f)} points; relative RMS residual {_pct(ident.get('residual_rms'))}."}
     return {"source": f"Nominal tube: {p['source']}.", "table": _table(["parameter", "value", "std. error", "unit"],
@@ -266,9 +264,9 @@ def _bode_and_poles(run: _Run) -> dict:
     w = 2 * np.pi * _FREQ_HZ
     out: dict[str, Any] = {}
     vq, dq, poles = {}, {}, {}
-    base = ClosedLoop(run.tube, model.controller(model.PAPER_DESIGN, run.tube.params), sign=run.sign)
-    vq["open loop"] = base.freqresp("open_v2", w)
-    dq["open loop"] = base.freqresp("open_d", w)
+    plant = model.tube_tf(run.tube)
+    vq["open loop"] = plant.g_vq.at_jw(w)
+    dq["open loop"] = plant.g_dq.at_jw(w)
     unstable = []
     for name, design in run.designs.items():
         loop = ClosedLoop(run.tube, run.K(design), sign=run.sign)
@@ -285,8 +283,8 @@ def _bode_and_poles(run: _Run) -> dict:
     out["bode_dq"] = {"svg": figures.bode(_FREQ_HZ, dq, "Tip displacement d/q: open and closed loop (Fig. 4)",
                                           "|d/q| (dB re 1 m/C)"),
                       "caption": "The displacement output shares the bending-mode poles; the loop acts on both outputs." + note}
-    zeros = {"open loop": np.roots(np.asarray(model.tube_tf(run.tube).num_v, float))}
-    poles_all = {"open loop": np.roots(np.asarray(model.tube_tf(run.tube).den, float)), **poles}
+    zeros = {"open loop": np.roots(np.asarray(plant.num_v, float))}
+    poles_all = {"open loop": np.roots(np.asarray(plant.den, float)), **poles}
     out["pole_zero"] = {"svg": figures.pole_zero(poles_all, zeros, "Poles of the tube and of each closed loop"),
                         "caption": "Open-loop poles and zeros of v₂/q (the piston term, when present, adds a zero in "
                                    "the right half plane) and the closed-loop poles of each design."}
