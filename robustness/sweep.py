@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 import pyarrow as pa
 
 from model._checks import check_choice, check_int
@@ -67,9 +68,15 @@ def _chunk_perturbations(config: SweepConfig, source, chunk: int) -> Perturbatio
 
 
 def compute_chunk(config: SweepConfig, source: Uncertainty | Perturbations, chunk: int) -> ChunkResult:
-    """Evaluate one chunk (the unit of work sent to a worker)."""
+    """Evaluate one chunk (the unit of work sent to a worker).
+
+    BLAS runs single-threaded here: the matrices are tiny (companion matrices,
+    a few harmonics), so BLAS threads only spin, and the parallelism is over
+    chunks (measured: 2.5x less CPU per sample for the tracking figures).
+    """
     t0 = time.perf_counter()
-    cols = evaluate(Evaluator(config), _chunk_perturbations(config, source, chunk))
+    with threadpool_limits(limits=1, user_api="blas"):
+        cols = evaluate(Evaluator(config), _chunk_perturbations(config, source, chunk))
     return ChunkResult(chunk, cols, time.perf_counter() - t0)
 
 
