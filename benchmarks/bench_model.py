@@ -19,6 +19,7 @@ import time
 
 import control as ct
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 import model
 from model import ClosedLoop, PAPER_SCAN as SCAN
@@ -124,16 +125,19 @@ def main() -> None:
     nominal = ClosedLoop(model.PAPER_TUBE.perturbed(piston_pole=10.0), K, sign=1)
     tubes = perturbed(args.samples)
 
+    # one core, one BLAS thread for both (the baseline's matrices are as small as ours)
     t_vec = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        res = vectorised(tubes, K, nominal)
-        t_vec.append((time.perf_counter() - t0) / args.samples)
+    with threadpool_limits(limits=1, user_api="blas"):
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            res = vectorised(tubes, K, nominal)
+            t_vec.append((time.perf_counter() - t0) / args.samples)
     t_base = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        base = python_control(tubes, K, nominal, args.baseline)
-        t_base.append((time.perf_counter() - t0) / args.baseline)
+    with threadpool_limits(limits=1, user_api="blas"):
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            base = python_control(tubes, K, nominal, args.baseline)
+            t_base.append((time.perf_counter() - t0) / args.baseline)
 
     sub = {k: v[: args.baseline] for k, v in res.items()}
     agree_stable = bool(np.array_equal(sub["stable"], base["stable"]))

@@ -130,6 +130,8 @@ class ClosedLoop:
                 f"controller must be a Rational (e.g. model.controller(design, nominal)), "
                 f"got {type(self.controller).__name__}"
             )
+        if isinstance(self.sign, (bool, np.bool_)):
+            raise ValueError(f"sign must be +1 or -1, got the boolean {self.sign!r}")
         check_choice("sign", self.sign, (1, -1))
         object.__setattr__(self, "sign", int(self.sign))
         n_t = self.tube.batch_size
@@ -275,12 +277,12 @@ class ClosedLoop:
         num_dm = _add(_mul(D, p["DK"]), _mul(p["Nv"], p["NK"]), float(self.sign))
         nums = [num_d, num_S, num_dm] + ([self._rows("v2")[0], self._rows("KS")[0]] if extended else [])
         peaks = peak_gains(nums, char, w_ref, poles=P)
-        (pk_cd, w_cd), (pk_S, _), (pk_dm, _) = peaks[:3]
+        (pk_cd, w_cd), (pk_S, w_S), (pk_dm, w_dm) = peaks[:3]
         with np.errstate(divide="ignore", invalid="ignore"):
             damping = 20 * np.log10(pk_od / pk_cd)
             dc = 20 * np.log10(np.abs((num_d[:, -1] / char[:, -1]) / (p["Nd"][:, -1] / D[:, -1])))
         num_L, den_L = self._rows("L")
-        m = loop_margins(num_L, den_L, w_ref, stable, pk_S, pk_dm)
+        m = loop_margins(num_L, den_L, w_ref, stable, pk_S, pk_dm, w_S, w_dm)
 
         def nan_unstable(v):
             return self._out(np.where(stable, v, np.nan))

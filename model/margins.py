@@ -289,9 +289,10 @@ class Margins:
     phase_margin_deg : the smallest-magnitude phase margin over all gain
         crossovers, in degrees, with its sign (python-control's convention).
     phase_margin_hz : frequency of that gain crossover.
-    modulus_margin : ``1 / max |S|``, the distance of the Nyquist curve to -1.
+    modulus_margin : ``1 / max |S|``, the distance of the Nyquist curve to -1;
+        ``modulus_margin_hz`` where it is closest (0: at DC).
     disk_margin : symmetric disk margin alpha (Seiler, Packard & Gahinet 2020,
-        sigma = 0): ``1 / max |S - 1/2|``.
+        sigma = 0): ``1 / max |S - 1/2|``; ``disk_margin_hz`` where it is set.
     disk_gain_margin_db, disk_phase_margin_deg : the gain and phase
         variations the disk guarantees together.
     delay_margin_s : smallest pure delay that destabilises the loop.
@@ -307,7 +308,9 @@ class Margins:
     phase_margin_deg: np.ndarray
     phase_margin_hz: np.ndarray
     modulus_margin: np.ndarray
+    modulus_margin_hz: np.ndarray
     disk_margin: np.ndarray
+    disk_margin_hz: np.ndarray
     disk_gain_margin_db: np.ndarray
     disk_phase_margin_deg: np.ndarray
     delay_margin_s: np.ndarray
@@ -321,12 +324,13 @@ def _nanargmin_rows(v: np.ndarray) -> np.ndarray:
 
 
 def loop_margins(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray, stable: np.ndarray,
-                 peak_S: np.ndarray, peak_S_half: np.ndarray) -> Margins:
+                 peak_S: np.ndarray, peak_S_half: np.ndarray, w_S: np.ndarray, w_S_half: np.ndarray) -> Margins:
     """All five margins of ``L = num_L/den_L`` for a batch (negative-feedback form).
 
     ``peak_S`` is ``max |S|`` of the sensitivity ``S = 1/(1 + L)`` and
     ``peak_S_half`` is ``max |(1 - L)/(1 + L)| = 2 max |S - 1/2|`` (from
-    :func:`peak_gains` over the closed-loop characteristic polynomial).
+    :func:`peak_gains` over the closed-loop characteristic polynomial), at
+    the frequencies ``w_S`` and ``w_S_half`` (rad/s).
     """
     n = num_L.shape[0]
     rows = np.arange(n)
@@ -368,7 +372,9 @@ def loop_margins(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray, stable
         phase_margin_deg=unstable_nan(np.degrees(pm_min)),
         phase_margin_hz=unstable_nan(pm_w / (2 * np.pi)),
         modulus_margin=unstable_nan(mod),
+        modulus_margin_hz=unstable_nan(w_S / (2 * np.pi)),
         disk_margin=unstable_nan(disk),
+        disk_margin_hz=unstable_nan(w_S_half / (2 * np.pi)),
         disk_gain_margin_db=unstable_nan(disk_gm),
         disk_phase_margin_deg=unstable_nan(disk_pm),
         delay_margin_s=unstable_nan(dm),

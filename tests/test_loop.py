@@ -161,3 +161,14 @@ def test_metrics_to_dict_is_json_safe(paper_loop):
     d = paper_loop.metrics().to_dict()
     json.dumps(d, allow_nan=False)
     assert d["stable"] is True and d["sign"] == 1
+
+
+def test_boolean_sign_is_rejected(paper_K):
+    with pytest.raises(ValueError, match="boolean"):
+        ClosedLoop(PAPER_TUBE, paper_K, sign=True)
+
+
+def test_modulus_margin_frequency(paper_loop):
+    m = paper_loop.metrics().margins
+    assert m.modulus_margin_hz == 0.0  # the paper's loop comes closest to -1 at DC
+    assert m.disk_margin_hz == 0.0
