@@ -40,6 +40,7 @@ import tempfile
 import time
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 import model
 import robustness as rb
@@ -100,12 +101,13 @@ def baseline_seconds_per_sample(n: int, repeats: int) -> float:
     p = rb.DEFAULT_UNCERTAINTY.sample(n, seed=1)
     grid = np.concatenate([[0.0], np.logspace(-1, 5, 4000)])
     times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for i in range(n):
-            _baseline_sample(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i],
-                             Kc, ev.references, cfg.scan, grid)
-        times.append((time.perf_counter() - t0) / n)
+    with threadpool_limits(limits=1, user_api="blas"):  # one core means one BLAS thread, for both
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for i in range(n):
+                _baseline_sample(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i],
+                                 Kc, ev.references, cfg.scan, grid)
+            times.append((time.perf_counter() - t0) / n)
     return statistics.median(times)
 
 
@@ -114,12 +116,13 @@ def pmbc_seconds_per_sample(chunk: int, repeats: int) -> float:
     cfg = rb.SweepConfig(chunk_size=chunk)
     ev = rb.Evaluator(cfg)
     p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
-    rb.evaluate(ev, p)  # warm-up
     times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        rb.evaluate(ev, p)
-        times.append((time.perf_counter() - t0) / chunk)
+    with threadpool_limits(limits=1, user_api="blas"):  # as in a sweep worker (robustness.sweep.compute_chunk)
+        rb.evaluate(ev, p)  # warm-up
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            rb.evaluate(ev, p)
+            times.append((time.perf_counter() - t0) / chunk)
     return statistics.median(times)
 
 

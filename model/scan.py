@@ -203,15 +203,9 @@ class Tracking:
         return {f.name: json_safe(getattr(self, f.name)) for f in fields(self)}
 
 
-def _ramp_slices(scan: Scan, half: bool = False) -> list[slice]:
-    """The central part of each ramp as contiguous index ranges of the time grid.
-
-    With ``half``, only those in the first half period: a sum of odd harmonics
-    satisfies ``x(t + T/2) = -x(t)``, so ``|x|`` repeats there.
-    """
-    mask = scan.central_mask.copy()
-    if half:
-        mask[scan.samples_per_period // 2:] = False
+def _ramp_slices(scan: Scan) -> list[slice]:
+    """The central part of each ramp as contiguous index ranges of the time grid."""
+    mask = scan.central_mask
     edges = np.flatnonzero(np.diff(np.concatenate([[False], mask, [False]]).astype(int)))
     return [slice(int(lo), int(hi)) for lo, hi in zip(edges[::2], edges[1::2])]
 
@@ -231,43 +225,43 @@ def _series(c: np.ndarray, t: np.ndarray, scan: Scan):
     return E.imag.sum(axis=1), E.real @ w, -(E.imag @ (w * w))
 
 
-def _peak_abs(x: np.ndarray, c: np.ndarray, scan: Scan, cols: slice = slice(None),
-              t_range: tuple[float, float] | None = None) -> np.ndarray:
-    """``max |x(t)|`` of the band-limited waveform over the time columns ``cols``.
+def _peak_abs(x: np.ndarray, c: np.ndarray, scan: Scan, mask: np.ndarray, t_lo: np.ndarray,
+              t_hi: np.ndarray) -> np.ndarray:
+    """``max |x(t)|`` of the band-limited waveform over the time samples ``mask``.
 
-    ``x`` holds the samples of ``sum Im(c_k exp(j k w0 t))``. Two seeds (the
-    largest sample and the largest one a few samples away: sharp corner
-    features of nearly equal height compete) are each located between samples
-    by the parabola through three samples, then corrected by one Newton step
-    on ``x'(t) = 0`` evaluated exactly from the harmonics, kept within
-    ``t_range`` (default: the columns' time span). The peak is thus that of
-    the continuous waveform, not of its samples.
+    ``x`` holds the samples of ``sum Im(c_k exp(j k w0 t))`` over the first
+    ``mask.size`` columns of the period; ``t_lo``/``t_hi`` give, per column,
+    the time interval the peak must stay in (the ramp part it belongs to).
+    Two seeds (the largest sample and the largest one a few samples away:
+    sharp corner features of nearly equal height compete) are each located
+    between samples by the parabola through three samples, then corrected by
+    one Newton step on ``x'(t) = 0`` evaluated exactly from the harmonics.
+    The peak is thus that of the continuous waveform, not of its samples.
     """
     N = x.shape[1]
     dt = scan.period_s / N
-    lo = cols.start or 0
-    hi = (cols.stop if cols.stop is not None else N) - 1
-    t_lo, t_hi = t_range if t_range is not None else (lo * dt, hi * dt)
     rows = np.arange(x.shape[0])
-    score = np.abs(x[:, cols])
+    score = np.abs(x[:, :mask.size])
+    if not mask.all():
+        score[:, ~mask] = -np.inf
     best = score.max(axis=1)
     for seed in range(2):
         i = np.argmax(score, axis=1)
         if seed == 0:
-            np.put_along_axis(score, np.clip(i[:, None] + np.arange(-3, 4)[None, :], 0, score.shape[1] - 1),
+            np.put_along_axis(score, np.clip(i[:, None] + np.arange(-3, 4)[None, :], 0, mask.size - 1),
                               -np.inf, axis=1)
-        i = i + lo
+        lo, hi = t_lo[i], t_hi[i]
         sgn = np.where(x[rows, i] < 0, -1.0, 1.0)
         y0, ym, yp = sgn * x[rows, i], sgn * x[rows, (i - 1) % N], sgn * x[rows, (i + 1) % N]
         curv = yp - 2.0 * y0 + ym
         with np.errstate(divide="ignore", invalid="ignore"):
             frac = np.where((curv < 0) & (y0 >= ym) & (y0 >= yp), 0.5 * (ym - yp) / curv, 0.0)
-        t = np.clip((i + frac) * dt, t_lo, t_hi)
+        t = np.clip((i + frac) * dt, lo, hi)
         v, d1, d2 = _series(c, t, scan)
         with np.errstate(divide="ignore", invalid="ignore"):
             step = -d1 / d2
             newton = v + 0.5 * d1 * step  # x(t + step) to second order
-        ok = (np.sign(v) * d2 < 0) & (np.abs(step) <= dt) & (t + step >= t_lo) & (t + step <= t_hi)
+        ok = (np.sign(v) * d2 < 0) & (np.abs(step) <= dt) & (t + step >= lo) & (t + step <= hi)
         val = np.where(ok, np.abs(newton), np.abs(v))
         best = np.maximum(best, np.where(np.isfinite(val), val, 0.0))
     return best
@@ -311,12 +305,18 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
     names = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "peak_charge")
     out = {k: np.full(n, np.nan) for k in names}
     slices = _ramp_slices(scan)
-    half_slices = _ramp_slices(scan, half=True)
+    # |x| repeats every half period (odd harmonics), so peaks are searched in the first half;
+    # the central parts there are [0, h T] and [(1/2 - h) T, T/2], h = central_fraction / 4
+    N2 = scan.samples_per_period // 2
     half = 0.25 * scan.central_fraction
-    half_ranges = [(0.0, half * scan.period_s), ((0.5 - half) * scan.period_s, 0.5 * scan.period_s)]
-    if len(half_slices) != 2:
+    t_col = scan.time_s[:N2]
+    whole = (np.ones(N2, bool), np.full(N2, 0.0), np.full(N2, 0.5 * scan.period_s))
+    central_mask = scan.central_mask[:N2]
+    first_part = t_col < 0.25 * scan.period_s
+    central = (central_mask, np.where(first_part, 0.0, (0.5 - half) * scan.period_s),
+               np.where(first_part, half * scan.period_s, 0.5 * scan.period_s))
+    if not central_mask.any():
         raise ValueError("central_fraction leaves no sample of the ramps' centres; raise samples_per_period")
-    first_half = slice(0, scan.samples_per_period // 2)
     edges_t = scan.period_s * np.array([half, 0.5 - half, 0.5 + half, 1.0 - half])
     edge_basis = np.exp(1j * np.outer(scan.harmonic_rad_s, edges_t))
     n_central = sum(s.stop - s.start for s in slices)
@@ -325,26 +325,27 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
     shared_q = None
     if Hq is None and np.ndim(reference) == 1 and idx.size:
         c0 = np.atleast_2d(np.asarray(reference, dtype=complex))
-        shared_q = float(_peak_abs(_waveform(c0, scan), c0, scan, first_half)[0])
+        shared_q = float(_peak_abs(_waveform(c0, scan), c0, scan, *whole)[0])
+    contiguous = idx.size == n  # every sample valid: blocks are views, not copies
     for start in range(0, idx.size, _BLOCK):
-        rows = idx[start:start + _BLOCK]
+        rows = slice(start, min(start + _BLOCK, n)) if contiguous else idx[start:start + _BLOCK]
         r = ref[rows]
         b = r * Ho[rows] - a[None, :]
         out["rms_error"][rows] = np.sqrt(0.5 * np.sum(b.real**2 + b.imag**2, axis=1)) / scan.amplitude
         e = _waveform(b, scan)
-        out["peak_error"][rows] = _peak_abs(e, b, scan, first_half) / scan.amplitude
+        out["peak_error"][rows] = _peak_abs(e, b, scan, *whole) / scan.amplitude
         sq = sum(np.einsum("ij,ij->i", e[:, s], e[:, s]) for s in slices)
         out["rms_error_central"][rows] = np.sqrt(sq / n_central) / scan.amplitude
         # the central peak may sit on a ramp's 10 % mark, between samples: evaluate the ends exactly
         ends = np.abs(np.imag(b @ edge_basis))
         out["peak_error_central"][rows] = np.maximum(
-            np.max([_peak_abs(e, b, scan, s, t) for s, t in zip(half_slices, half_ranges)], axis=0),
+            _peak_abs(e, b, scan, *central),
             ends.max(axis=1)) / scan.amplitude
         if shared_q is not None:
             out["peak_charge"][rows] = shared_q
             continue
         cq = r if Hq is None else r * Hq[rows]
-        out["peak_charge"][rows] = _peak_abs(_waveform(cq, scan), cq, scan, first_half)
+        out["peak_charge"][rows] = _peak_abs(_waveform(cq, scan), cq, scan, *whole)
     if not batched:
         out = {k: float(v[0]) for k, v in out.items()}
     return Tracking(**out)

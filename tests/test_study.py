@@ -136,3 +136,31 @@ def test_browser_check_can_fail(tmp_path):
     assert "boom" in " ".join(v.errors)
     assert any(r.startswith("http://example.invalid") for r in v.requests)
     assert browser.blank_fraction(v.screenshot_png) > 0.99
+
+
+def test_study_of_a_measured_frf_shows_the_fit(tmp_path):
+    """[plant.frf]: the study identifies the tube first and the report shows data and fit."""
+    import numpy as np
+
+    import model
+    from model.identify import synthetic_frf
+    from reports.config import load_config
+
+    true = model.PAPER_TUBE.perturbed(resonance_factor=1.02, gain_factor=0.9)
+    data = synthetic_frf(true, noise=0.01, seed=3)
+    csv = tmp_path / "tube.csv"
+    rows = "\n".join(f"{f!r},{z.real!r},{z.imag!r}" for f, z in zip(data.freq_hz, data.response))
+    csv.write_text("freq_hz,re,im\n" + rows + "\n")
+    cfg_file = tmp_path / "study.toml"
+    cfg_file.write_text('[study]\nname = "measured tube"\n[plant.frf]\npath = "tube.csv"\n'
+                        "[designs]\nnominal = false\nrobust = false\n[sweep]\nsamples = 200\nworst_case = false\n")
+    cfg = load_config(cfg_file).with_overrides(out=str(tmp_path / "run"))
+    run_dir = run_study(cfg, progress=None)
+    plant = json.loads((run_dir / "plant.json").read_text())
+    ident = json.loads((run_dir / "identification.json").read_text())
+    assert plant["identified"] and plant["resonance_hz"] == pytest.approx(1.02 * 859.39, rel=2e-3)
+    assert ident["empirical"]["a2"] == pytest.approx(true.empirical.a2, rel=3 * ident["std_errors"]["a2"] / true.empirical.a2 + 1e-9)
+    html = (run_dir / "report.html").read_text()
+    assert "Measured FRF and the identified eq. (4) model" in html
+    assert "identified from tube.csv" in html
+    assert np.isfinite(ident["std_errors"]["K"])
