@@ -149,7 +149,7 @@ def test_study_of_a_measured_frf_shows_the_fit(tmp_path):
     true = model.PAPER_TUBE.perturbed(resonance_factor=1.02, gain_factor=0.9)
     data = synthetic_frf(true, noise=0.01, seed=3)
     csv = tmp_path / "tube.csv"
-    rows = "\n".join(f"{f!r},{z.real!r},{z.imag!r}" for f, z in zip(data.freq_hz, data.response))
+    rows = "\n".join(f"{float(f)!r},{float(z.real)!r},{float(z.imag)!r}" for f, z in zip(data.freq_hz, data.response))
     csv.write_text("freq_hz,re,im\n" + rows + "\n")
     cfg_file = tmp_path / "study.toml"
     cfg_file.write_text('[study]\nname = "measured tube"\n[plant.frf]\npath = "tube.csv"\n'
