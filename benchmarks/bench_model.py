@@ -76,10 +76,9 @@ def python_control(tubes: model.Tube, K: model.Rational, nominal: ClosedLoop, co
     a = model.triangle_harmonics(SCAN)
     t = SCAN.time_s
     E = np.exp(1j * np.outer(wk, t))
-    G_nom = nominal.to_control("open_d")
     Gv_nom, Gd_nom = nominal.to_control("open_v2"), nominal.to_control("open_d")
     T_nom = Gd_nom / (1 - Kc * Gv_nom)
-    r_sh = a / G_nom(1j * wk)
+    r_sh = a / Gd_nom(1j * wk)
     r_fb = a / T_nom(1j * wk)
     out: dict[str, list] = {k: [] for k in ("stable", "damping_db", "gm", "pm", "mm", "dm", "delay",
                                             "rms_shaping", "rms_feedback")}

@@ -459,7 +459,6 @@ def defaults_toml(config: StudyConfig | None = None) -> str:
         values = d[name]
         if name == "designs" and not values.get("custom"):
             values = {k: v for k, v in values.items() if k != "custom"}
-            docs["designs"]["feedback_sign"] = docs["designs"].get("feedback_sign", "")
         if name == "uncertainty":
             lines.append("\n# The drift of the tube in service: one table per uncertain parameter")
             lines.append("# (distribution = uniform | loguniform | normal | truncnormal | lognormal | fixed).")
