@@ -309,6 +309,19 @@ def _scan_waves(run: _Run, tube: model.Tube, design: model.Design) -> dict[str, 
     return waves
 
 
+def _raw_note(run: _Run, name: str) -> str:
+    """Why the raw triangle fails in closed loop: the loop's gain at the fundamental vs DC."""
+    loop = ClosedLoop(run.tube, run.K(run.designs[name]), sign=run.sign)
+    if not loop.stable:
+        return ""
+    w1 = 2 * np.pi * run.scan.frequency_hz
+    T = loop.freqresp("d", np.array([0.0, w1]))
+    G = loop.freqresp("open_d", np.array([0.0, w1]))
+    return (f" In closed loop the tip gain at {run.scan.frequency_hz:g} Hz is {_f(abs(T[1] / T[0]), 3)} of its static "
+            f"value (open loop: {_f(abs(G[1] / G[0]), 4)}), so the statically calibrated raw triangle is shrunk and "
+            "only shaping restores it.")
+
+
 def _scans(run: _Run) -> dict:
     rep = run.reproduction["scan"]
     rows = [[METHOD_LABELS[m], _pct(rep[c].get("rms_error")), _pct(rep[c].get("peak_error")),
@@ -326,7 +339,7 @@ def _scans(run: _Run) -> dict:
                                      f"Nominal tube, {name} design (Figs. 5 and 10)", scale=scan.amplitude,
                                      unit="× scan amplitude"),
             "caption": "Raw triangle (statically calibrated) and eq. (5) shaping, open and closed loop; shaping is "
-                       "exact on the model it inverts, so it coincides with the desired triangle here."}
+                       "exact on the model it inverts, so it coincides with the desired triangle here." + _raw_note(run, name)}
     s = run.summaries.get(run.first) if run.first else None
     worst = (s or {}).get("per_method", {}).get("feedback_shaping", {}).get("worst_samples", {}).get("rms_error")
     if worst:
