@@ -15,14 +15,11 @@ import difflib
 import sys
 from pathlib import Path
 
-try:
-    import tomllib
-except ImportError:  # pragma: no cover - python 3.10
-    import tomli as tomllib
-
 from model import ConfigError
 
 import robustness as rb
+
+from .tomlfile import located, read_toml
 
 HELP = "Monte-Carlo sweep of drifting tubes: feedback vs pure input shaping (resumable, parallel)"
 
@@ -73,23 +70,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def load_config(path: str | None) -> tuple[rb.SweepConfig, rb.Uncertainty]:
-    """The sweep config and uncertainty of a TOML file (defaults without one)."""
-    doc: dict = {}
-    if path:
-        p = Path(path)
-        if not p.is_file():
-            raise FileNotFoundError(f"config file not found: {path}")
-        try:
-            with open(p, "rb") as f:
-                doc = tomllib.load(f)
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    """The sweep config and uncertainty of a TOML file (defaults without one).
+
+    Other tables (e.g. of a study config) are ignored, but a near-miss of
+    ``[sweep]``/``[uncertainty]`` is an error; errors carry ``file:line``.
+    """
+    if not path:
+        return rb.SweepConfig.from_dict(None), rb.Uncertainty.from_dict(None)
+    p = Path(path)
+    doc, lines = read_toml(p)
+    try:
         for key in doc:
             if key not in _TABLES:
                 close = difflib.get_close_matches(key, _TABLES, n=1, cutoff=0.75)
                 if close:
-                    raise ConfigError(f"{path}: unknown table [{key}]; did you mean [{close[0]}]?", key=key)
-    return rb.SweepConfig.from_dict(doc.get("sweep")), rb.Uncertainty.from_dict(doc.get("uncertainty"))
+                    raise ConfigError(f"unknown table [{key}]; did you mean [{close[0]}]?", key=key)
+        return rb.SweepConfig.from_dict(doc.get("sweep")), rb.Uncertainty.from_dict(doc.get("uncertainty"))
+    except ConfigError as exc:
+        raise located(exc, p, lines) from None
 
 
 def _fmt(v, spec: str = ".3g") -> str:

@@ -30,22 +30,19 @@ import sys
 from pathlib import Path
 from typing import Any
 
-try:
-    import tomllib
-except ImportError:  # pragma: no cover - python 3.10
-    import tomli as tomllib
-
 import model
 from model import ConfigError, check_keys, json_safe
 from tuning import DEFAULT_BOX, ScenarioBox, TuningError, TuningSpec, tune, tune_robust
 
+from .config import PlantConfig
 from .store import write_json
+from .study import build_plant
+from .tomlfile import located, read_toml
 from .tuning_doc import tuning_document
 
 HELP = "tune g, r_c and alpha for maximum damping under stability margins (nominal and robust) and compare"
 
 TABLES = ("tuning", "plant", "scenarios")
-PLANT_KEYS = ("K", "a1", "a2", "d", "piston_pole")
 EXIT_NO_DESIGN = 2
 
 
@@ -73,35 +70,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def load_config(path: Path | None) -> dict[str, Any]:
-    """Read and check the top level of a TOML config (unknown tables are errors)."""
+def load_config(path: Path | None) -> tuple[dict[str, Any], Any]:
+    """Read and check the top level of a TOML config (unknown tables are errors).
+
+    Returns the tables and a locator that puts ``file:line`` in front of a
+    later ConfigError.
+    """
     if path is None:
-        return {}
+        return {}, lambda exc: exc
     path = Path(path)
+    cfg, lines = read_toml(path)
     try:
-        with path.open("rb") as fh:
-            cfg = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path} is not valid TOML: {exc}") from None
-    check_keys("", cfg, TABLES)
-    for name, table in cfg.items():
-        if not isinstance(table, dict):
-            raise ConfigError(f"{name!r} must be a table [{name}], got a {type(table).__name__}", key=name)
-    return cfg
+        check_keys("", cfg, TABLES)
+        for name, table in cfg.items():
+            if not isinstance(table, dict):
+                raise ConfigError(f"{name!r} must be a table [{name}], got a {type(table).__name__}", key=name)
+    except ConfigError as exc:
+        raise located(exc, path, lines) from None
+    return cfg, lambda exc: located(exc, path, lines)
 
 
-def plant_from_dict(table: dict[str, Any] | None) -> model.Tube:
-    """The nominal tube from a ``[plant]`` table (default: Table 1 of the paper, eq. 4)."""
+def plant_from_dict(table: dict[str, Any] | None, base_dir: Path = Path(".")) -> model.Tube:
+    """The nominal tube from a ``[plant]`` table, as a study reads it (default: Table 1, eq. 4)."""
     if not table:
         return model.PAPER_TUBE
-    check_keys("plant", table, PLANT_KEYS)
-    e = model.PAPER_EMPIRICAL
-    values = {k: table.get(k, getattr(e, k)) for k in ("K", "a1", "a2", "d")}
-    try:
-        fit = model.EmpiricalFit(**values)
-        return model.Tube.from_empirical(fit, piston_pole=table.get("piston_pole"))
-    except ValueError as exc:
-        raise ConfigError(f"[plant] {exc}", key="plant") from None
+    return build_plant(PlantConfig.from_dict(table, base_dir))[0]
 
 
 def _fmt(v: Any) -> str:
@@ -142,13 +135,16 @@ def table_lines(designs: dict[str, dict], n_scenarios: int) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config)
-    spec = TuningSpec.from_dict(cfg.get("tuning", {}))
+    cfg, locate = load_config(args.config)
+    try:
+        spec = TuningSpec.from_dict(cfg.get("tuning", {}))
+        tube = plant_from_dict(cfg.get("plant"), Path(args.config).parent if args.config else Path("."))
+        box = ScenarioBox.from_dict(cfg["scenarios"]) if "scenarios" in cfg else DEFAULT_BOX
+    except ConfigError as exc:
+        raise locate(exc) from None
     overrides = {k: v for k, v in (("n_starts", args.starts), ("seed", args.seed)) if v is not None}
     if overrides:
         spec = spec.replace(**overrides)
-    tube = plant_from_dict(cfg.get("plant"))
-    box = ScenarioBox.from_dict(cfg["scenarios"]) if "scenarios" in cfg else DEFAULT_BOX
     scenarios = box.build(tube)
     try:
         results = {"nominal": tune(tube, spec), "robust": tune_robust(scenarios, spec, nominal=tube)}

@@ -33,12 +33,12 @@ import robustness as rb
 import tuning
 from robustness.store import package_versions
 
-from .config import StudyConfig, defaults_toml
+from .config import PlantConfig, StudyConfig, defaults_toml
 from .reproduce import reproduce
 from .store import read_json, write_json, write_text
 from .tuning_doc import tuning_document
 
-__all__ = ["run_study", "STAGES", "StudyError", "config_hash", "versions"]
+__all__ = ["run_study", "build_plant", "STAGES", "StudyError", "config_hash", "versions"]
 
 STAGES = ("plant", "reproduce", "tune", "sweep", "report")
 MANIFEST = "study.json"
@@ -108,8 +108,13 @@ def _say(progress: Callable[[str], None] | None, msg: str) -> None:
         progress(msg)
 
 
-def _stage_plant(config: StudyConfig, run_dir: Path) -> dict:
-    p = config.plant
+def build_plant(p: PlantConfig) -> tuple[model.Tube, dict, Any]:
+    """The nominal tube of a ``[plant]`` table: Table 1 / the given fit, or identified from an FRF.
+
+    Returns the tube, a JSON-safe description (``plant.json``) and the
+    identification result (None without an FRF).
+    """
+    result = None
     if p.frf:
         from model.identify import fit_empirical, fit_full
 
@@ -120,20 +125,27 @@ def _stage_plant(config: StudyConfig, run_dir: Path) -> dict:
         if result.physical is None:
             raise StudyError(f"the FRF {p.frf} does not give a physical eq. (4) fit; run "
                              f"'pmbc identify {p.frf}' for the diagnosis")
-        write_json(run_dir / "identification.json", result.to_dict())
+        ident = result.to_dict()
         fit = result.fit
-        pole = result.to_dict().get("piston_pole") if p.fit_piston_pole and \
-            result.to_dict().get("piston_pole_identified") else p.piston_pole
+        pole = ident.get("piston_pole") if p.fit_piston_pole and ident.get("piston_pole_identified") \
+            else p.piston_pole
         source = f"identified from {Path(p.frf).name}"
     else:
-        fit, pole, source = p.fit, p.piston_pole, "Table 1 of the paper" if p.fit == model.PAPER_EMPIRICAL \
-            else "the [plant] table of the configuration"
+        fit, pole = p.fit, p.piston_pole
+        source = "Table 1 of the paper" if fit == model.PAPER_EMPIRICAL else "the [plant] table of the configuration"
     tube = model.Tube.from_empirical(fit, piston_pole=pole, displacement_gain=p.displacement_gain)
     doc = {"source": source, "identified": bool(p.frf), **tube.to_dict(),
            "resonance_hz": float(fit.resonance_hz), "damping_ratio": float(fit.damping_ratio)}
     if p.frf:
         doc["frf_data"] = {"file": p.frf, "freq_hz": data.freq_hz.tolist(), "re": data.response.real.tolist(),
                            "im": data.response.imag.tolist()}
+    return tube, doc, result
+
+
+def _stage_plant(config: StudyConfig, run_dir: Path) -> dict:
+    _, doc, result = build_plant(config.plant)
+    if result is not None:
+        write_json(run_dir / "identification.json", result.to_dict())
     write_json(run_dir / "plant.json", doc)
     return doc
 
@@ -149,9 +161,11 @@ def nominal_tube(plant_doc: dict) -> model.Tube:
 def scenarios_for(config: StudyConfig, tube: model.Tube) -> tuning.ScenarioSet:
     """Robust tuning's scenario tubes: the corners (and midpoints) of the swept drift box.
 
-    The box is the support of the ``[uncertainty]`` distributions (their
-    0.1-99.9 % range for unbounded ones), so that the robust design is tuned
-    for the drift the Monte-Carlo stage then samples.
+    The box spans the resonance and gain factors and the true piston pole
+    over the support of their ``[uncertainty]`` distributions (+-3 sigma for
+    unbounded ones), so that the robust design is tuned for the drift the
+    Monte-Carlo stage then samples; the damping and feedthrough factors are
+    not part of tuning's scenario box (:func:`tuning.scenario_box`).
     """
     u = config.uncertainty
 

@@ -73,7 +73,7 @@ def _error(capsys, argv):
     ("[sweep]\nsamples = 0\n", "samples = 0"),
     ('[uncertainty.gain_factor]\ndistribution = "normal"\nmean = 1.0\nstd = -0.05\n', "std = -0.05"),
     ("[sweeep]\nsamples = 10\n", "did you mean [sweep]"),
-    ("[sweep]\nsamples = \n", "invalid TOML"),
+    ("[sweep]\nsamples = \n", "not valid TOML"),
     ("[sweep]\nfeedback_sign = 2\n", "feedback_sign"),
 ])
 def test_bad_configs_give_one_line_and_exit_2(tmp_path, capsys, toml, fragment):
@@ -87,7 +87,7 @@ def test_bad_configs_give_one_line_and_exit_2(tmp_path, capsys, toml, fragment):
 @pytest.mark.parametrize("argv, fragment", [
     (["--samples", "0"], "samples = 0"),
     (["--jobs", "0"], "n_jobs = 0"),
-    (["--config", "/nonexistent/sweep.toml"], "not found"),
+    (["--config", "/nonexistent/sweep.toml"], "does not exist"),
 ])
 def test_bad_flags(tmp_path, capsys, argv, fragment):
     err = _error(capsys, ["sweep", "--out", str(tmp_path / "o"), "--quiet"] + argv)
@@ -103,3 +103,10 @@ def test_resume_with_another_config_is_refused_naming_both_hashes(tmp_path, conf
     assert first[:12] in err and "hashes to" in err and "--out" in err
     err = _error(capsys, ["sweep", "--config", str(config), "--out", str(out), "--quiet"])
     assert "--resume" in err
+
+
+def test_config_errors_name_the_line(tmp_path, capsys):
+    f = tmp_path / "sweep.toml"
+    f.write_text("[sweep]\nseed = 1\nsampels = 10\n")
+    assert main(["sweep", "--config", str(f), "--out", str(tmp_path / "o")]) == 2
+    assert "sweep.toml:3" in capsys.readouterr().err

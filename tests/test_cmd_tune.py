@@ -95,3 +95,17 @@ def test_table_lines_show_every_design_column():
     assert "paper" in lines[0] and "nominal" in lines[0]
     assert any(line.startswith("damping (dB, tip)") and line.rstrip().endswith("-") for line in lines)
     assert any("[8]" in line for line in lines)
+
+
+def test_config_errors_name_the_line(tmp_path, capsys):
+    f = tmp_path / "tune.toml"
+    f.write_text("[tuning]\nn_starts = 2\nmin_modulus_margin = -1\n")
+    assert main(["tune", "--config", str(f), "--out", str(tmp_path / "o")]) == 2
+    assert "tune.toml:3" in capsys.readouterr().err
+
+
+def test_plant_table_is_read_as_a_study_reads_it():
+    tube = cmd_tune.plant_from_dict({"displacement_gain": 2.0})
+    assert tube.displacement_gain == 2.0
+    with pytest.raises(model.ConfigError, match="did you mean"):
+        cmd_tune.plant_from_dict({"piston_pol": 3.0})
