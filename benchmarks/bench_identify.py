@@ -33,7 +33,7 @@ import time
 import numpy as np
 from scipy.optimize import least_squares
 
-from model.identify import eq4_response, fit_empirical, frequency_grid, linear_start, synthetic_frf
+from pmbc.model.identify import eq4_response, fit_empirical, frequency_grid, linear_start, synthetic_frf
 
 N_POINTS = 2000
 

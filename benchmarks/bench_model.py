@@ -21,8 +21,8 @@ import control as ct
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-import model
-from model import ClosedLoop, PAPER_SCAN as SCAN
+from pmbc import model
+from pmbc.model import ClosedLoop, PAPER_SCAN as SCAN
 
 CHUNK = 2_000
 

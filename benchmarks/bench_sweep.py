@@ -42,8 +42,8 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-import model
-import robustness as rb
+from pmbc import model
+from pmbc import robustness as rb
 
 
 # ----------------------------------------------------------------------------- baseline
@@ -160,7 +160,7 @@ def profile_chunk(chunk: int) -> str:
 
 _CHILD = r"""
 import json, sys, time
-import robustness as rb
+from pmbc import robustness as rb
 out, samples, jobs, chunk = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 cfg = rb.SweepConfig(samples=samples, chunk_size=chunk, seed=1, worst_case=False)
 t0 = time.perf_counter()

@@ -30,12 +30,12 @@ import time
 import numpy as np
 from scipy.optimize import differential_evolution
 
-import model
-import tuning
-from tuning import formulas as fm
-from tuning.nlp import PlantSet, _complex_roots
-from tuning.spec import solver_grid
-from tuning.verify import evaluate, verify
+from pmbc import model
+from pmbc import tuning
+from pmbc.tuning import formulas as fm
+from pmbc.tuning.nlp import PlantSet, _complex_roots
+from pmbc.tuning.spec import solver_grid
+from pmbc.tuning.verify import evaluate, verify
 
 PENALTY = 100.0  # dB per unit of (log-ratio or Hurwitz) violation
 

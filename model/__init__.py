@@ -4,7 +4,7 @@ The paper: "Physical-Model-Based Control of a Piezoelectric Tube Scanner".
 Start with :data:`PAPER_TUBE` (Table 1, eq. 4), :data:`PAPER_DESIGN`
 (g = 1.6, r_c = 40 r, alpha = 10, c_t = 10 nF) and :class:`ClosedLoop`::
 
-    import model
+    from pmbc import model
     K = model.controller(model.PAPER_DESIGN, model.PAPER_PHYSICAL)      # eq. (10)
     loop = model.ClosedLoop(model.PAPER_TUBE, K, sign=+1)
     loop.stable, loop.metrics().damping_db

@@ -17,17 +17,17 @@ import argparse
 import importlib
 import sys
 
-from model import ConfigError
+from pmbc.model import ConfigError
 
 #: subcommand -> module; order is the order of ``pmbc --help``.
 COMMANDS = {
-    "reproduce": "reports.cmd_reproduce",
-    "identify": "reports.cmd_identify",
-    "tune": "reports.cmd_tune",
-    "sweep": "reports.cmd_sweep",
-    "study": "reports.cmd_study",
-    "report": "reports.cmd_report",
-    "config": "reports.cmd_config",
+    "reproduce": "pmbc.reports.cmd_reproduce",
+    "identify": "pmbc.reports.cmd_identify",
+    "tune": "pmbc.reports.cmd_tune",
+    "sweep": "pmbc.reports.cmd_sweep",
+    "study": "pmbc.reports.cmd_study",
+    "report": "pmbc.reports.cmd_report",
+    "config": "pmbc.reports.cmd_config",
 }
 
 EXIT_USAGE = 2

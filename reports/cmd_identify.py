@@ -15,7 +15,7 @@ import math
 from dataclasses import asdict
 from pathlib import Path
 
-from model.identify import LOSSES, IdentificationResult, fit_empirical, fit_full
+from pmbc.model.identify import LOSSES, IdentificationResult, fit_empirical, fit_full
 
 from . import __version__
 from .frf_io import FRFLayout, read_frf

@@ -15,9 +15,9 @@ import difflib
 import sys
 from pathlib import Path
 
-from model import ConfigError
+from pmbc.model import ConfigError
 
-import robustness as rb
+from pmbc import robustness as rb
 
 from .tomlfile import located, read_toml
 

@@ -30,9 +30,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import model
-from model import ConfigError, check_keys, json_safe
-from tuning import DEFAULT_BOX, ScenarioBox, TuningError, TuningSpec, tune, tune_robust
+from pmbc import model
+from pmbc.model import ConfigError, check_keys, json_safe
+from pmbc.tuning import DEFAULT_BOX, ScenarioBox, TuningError, TuningSpec, tune, tune_robust
 
 from .config import PlantConfig
 from .store import write_json

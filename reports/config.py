@@ -26,11 +26,11 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-import model
-from model import PAPER_EMPIRICAL, ConfigError, Design, Scan, check_keys, json_safe
-from model._checks import check_bool, check_choice, check_int, check_real, config_call
-from robustness import DEFAULT_UNCERTAINTY, SweepConfig, Uncertainty
-from tuning import TuningSpec
+from pmbc import model
+from pmbc.model import PAPER_EMPIRICAL, ConfigError, Design, Scan, check_keys, json_safe
+from pmbc.model._checks import check_bool, check_choice, check_int, check_real, config_call
+from pmbc.robustness import DEFAULT_UNCERTAINTY, SweepConfig, Uncertainty
+from pmbc.tuning import TuningSpec
 
 from .frf_io import FRFLayout
 from .tomlfile import KeyLines, located, read_toml
@@ -101,7 +101,7 @@ class PlantConfig:
             check_real("piston_pole", self.piston_pole, lo=0.0)
         check_real("displacement_gain", self.displacement_gain, lo=0.0)
         check_bool("fit_piston_pole", self.fit_piston_pole)
-        from model.identify import LOSSES
+        from pmbc.model.identify import LOSSES
 
         check_choice("loss", self.loss, LOSSES)
 

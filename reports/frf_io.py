@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from model.identify import FRFData, FRFDataError
+from pmbc.model.identify import FRFData, FRFDataError
 
 __all__ = ["FRFLayout", "read_frf", "parse_frf_text"]
 

@@ -20,9 +20,9 @@ from typing import Any
 import jinja2
 import numpy as np
 
-import model
-from model import ClosedLoop
-from robustness.store import RunStore
+from pmbc import model
+from pmbc.model import ClosedLoop
+from pmbc.robustness.store import RunStore
 
 from . import __version__, figures, paper
 from .store import read_json, write_text

@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
-import model
-from model import ClosedLoop, Design, Rational, Scan, Tube, json_safe
-from model.plant import g_vi, g_vq_full
-from model.poly import peval
+from pmbc import model
+from pmbc.model import ClosedLoop, Design, Rational, Scan, Tube, json_safe
+from pmbc.model.plant import g_vi, g_vq_full
+from pmbc.model.poly import peval
 
 from . import paper
 

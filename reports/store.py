@@ -10,8 +10,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from model import json_safe
-from robustness.store import atomic_write
+from pmbc.model import json_safe
+from pmbc.robustness.store import atomic_write
 
 __all__ = ["write_json", "write_text", "read_json"]
 

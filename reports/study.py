@@ -28,10 +28,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-import model
-import robustness as rb
-import tuning
-from robustness.store import package_versions
+from pmbc import model
+from pmbc import robustness as rb
+from pmbc import tuning
+from pmbc.robustness.store import package_versions
 
 from .config import PlantConfig, StudyConfig, defaults_toml
 from .reproduce import reproduce
@@ -116,7 +116,7 @@ def build_plant(p: PlantConfig) -> tuple[model.Tube, dict, Any]:
     """
     result = None
     if p.frf:
-        from model.identify import fit_empirical, fit_full
+        from pmbc.model.identify import fit_empirical, fit_full
 
         from .frf_io import read_frf
 

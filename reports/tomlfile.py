@@ -13,7 +13,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from model import ConfigError
+from pmbc.model import ConfigError
 
 try:  # Python >= 3.11
     import tomllib

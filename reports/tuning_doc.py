@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from typing import Any
 
-import model
-import tuning
-from model import json_safe
+from pmbc import model
+from pmbc import tuning
+from pmbc.model import json_safe
 
 __all__ = ["tuning_document"]
 

@@ -3,7 +3,7 @@
 Measures the paper's claim (section 4) that pure input shaping, eq. (5), is
 fragile when the tube drifts while feedback plus shaping is robust::
 
-    import robustness as rb
+    from pmbc import robustness as rb
     config = rb.SweepConfig(samples=10_000, seed=1)        # the paper's design, feedback_sign=+1
     run = rb.run_sweep(config, rb.Uncertainty(), out="out/sweep", n_jobs=2)
     summary = rb.summarise_run(run, config, rb.Uncertainty())

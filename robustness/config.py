@@ -22,9 +22,9 @@ import json
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-import model
-from model import ConfigError, check_keys, json_safe
-from model._checks import check_bool, check_choice, check_int, config_call
+from pmbc import model
+from pmbc.model import ConfigError, check_keys, json_safe
+from pmbc.model._checks import check_bool, check_choice, check_int, config_call
 
 from .uncertainty import SAMPLERS
 

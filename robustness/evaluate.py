@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-import model
+from pmbc import model
 
 from .config import FEEDBACK_METHODS, SweepConfig
 from .uncertainty import PARAMETERS, Perturbations

@@ -38,7 +38,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from model import json_safe
+from pmbc.model import json_safe
 
 __all__ = ["FORMAT", "RunStore", "package_versions", "now_iso", "to_arrow", "arrow_to_columns", "atomic_write"]
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from model import json_safe
+from pmbc.model import json_safe
 
 from .config import FEEDBACK_METHODS, SweepConfig
 from .evaluate import LOOP_COLUMNS, STATUS_OK, STATUS_UNSTABLE, TRACKING_COLUMNS, Evaluator, evaluate

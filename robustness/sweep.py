@@ -35,7 +35,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 import pyarrow as pa
 
-from model._checks import check_choice, check_int
+from pmbc.model._checks import check_choice, check_int
 
 from .config import SweepConfig, config_hash
 from .evaluate import Evaluator, evaluate

@@ -46,8 +46,8 @@ import numpy as np
 from scipy import stats
 from scipy.stats import qmc
 
-from model import ConfigError, check_keys, json_safe
-from model._checks import check_choice, check_real
+from pmbc.model import ConfigError, check_keys, json_safe
+from pmbc.model._checks import check_choice, check_real
 
 __all__ = [
     "PARAMETERS",

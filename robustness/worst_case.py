@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import differential_evolution
 
-from model import json_safe
+from pmbc.model import json_safe
 
 from .config import FEEDBACK_METHODS, SweepConfig
 from .evaluate import STATUS_OK, STATUS_UNSTABLE, Evaluator, evaluate

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-import model
+from pmbc import model
 
 
 def random_loops(n: int, seed: int, piston: bool = True):

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import model
-from model.identify import synthetic_frf
-from reports.cli import main
+from pmbc import model
+from pmbc.model.identify import synthetic_frf
+from pmbc.reports.cli import main
 
 try:
     import tomllib
@@ -186,7 +186,7 @@ def test_help_has_examples(capsys):
 
 def _pmbc() -> list:
     exe = Path(sys.executable).with_name("pmbc")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "reports.cli"]
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "pmbc.reports.cli"]
 
 
 def test_console_script_bad_file_exit_2_one_line_no_traceback(tmp_path):

@@ -4,7 +4,7 @@ import json
 import subprocess
 import sys
 
-from reports.cli import main
+from pmbc.reports.cli import main
 
 
 def test_reproduce_writes_json(tmp_path, capsys):
@@ -17,7 +17,7 @@ def test_reproduce_writes_json(tmp_path, capsys):
 def test_output_path_that_is_a_file_is_one_line_exit_2(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    proc = subprocess.run([sys.executable, "-m", "reports.cli", "reproduce", "--out", str(blocker / "sub")],
+    proc = subprocess.run([sys.executable, "-m", "pmbc.reports.cli", "reproduce", "--out", str(blocker / "sub")],
                           capture_output=True, text=True)
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
@@ -25,6 +25,6 @@ def test_output_path_that_is_a_file_is_one_line_exit_2(tmp_path):
 
 
 def test_unknown_flag_is_one_line_exit_2():
-    proc = subprocess.run([sys.executable, "-m", "reports.cli", "reproduce", "--bogus"],
+    proc = subprocess.run([sys.executable, "-m", "pmbc.reports.cli", "reproduce", "--bogus"],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1

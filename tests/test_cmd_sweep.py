@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from reports.cli import main
+from pmbc.reports.cli import main
 
 SMALL = """
 [sweep]

@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-import model
-from reports import cmd_tune
-from reports.cli import main
+from pmbc import model
+from pmbc.reports import cmd_tune
+from pmbc.reports.cli import main
 
 SMALL = """
 [tuning]

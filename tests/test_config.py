@@ -5,9 +5,9 @@ import sys
 
 import pytest
 
-from model import ConfigError
-from reports.cli import main
-from reports.config import StudyConfig, defaults_toml, load_config
+from pmbc.model import ConfigError
+from pmbc.reports.cli import main
+from pmbc.reports.config import StudyConfig, defaults_toml, load_config
 
 try:
     import tomllib
@@ -90,11 +90,11 @@ def test_load_config_raises_configerror_with_the_key(tmp_path):
 def test_config_check_and_subprocess_error(tmp_path):
     f = tmp_path / "c.toml"
     f.write_text("[study]\nseed = 7\n")
-    proc = subprocess.run([sys.executable, "-m", "reports.cli", "config", "--check", str(f)],
+    proc = subprocess.run([sys.executable, "-m", "pmbc.reports.cli", "config", "--check", str(f)],
                           capture_output=True, text=True)
     assert proc.returncode == 0 and "seed = 7" in proc.stdout
     f.write_text("[study]\nseeed = 7\n")
-    proc = subprocess.run([sys.executable, "-m", "reports.cli", "config", "--check", str(f)],
+    proc = subprocess.run([sys.executable, "-m", "pmbc.reports.cli", "config", "--check", str(f)],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and "did you mean 'seed'" in proc.stderr

@@ -8,9 +8,9 @@ Tolerance: 3 significant figures (relative 5e-3 on rounded prints).
 import numpy as np
 import pytest
 
-import model
-from model import PAPER_DESIGN, PAPER_PHYSICAL as P, Design, controller, controller_chain, shunt_as_printed
-from model.poly import peval
+from pmbc import model
+from pmbc.model import PAPER_DESIGN, PAPER_PHYSICAL as P, Design, controller, controller_chain, shunt_as_printed
+from pmbc.model.poly import peval
 
 SIG3 = 5e-3
 CHAIN = controller_chain(P.k, P.k0, P.m, P.r, 1.6, 40.0, 10.0, 10e-9)

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from reports import figures
+from pmbc.reports import figures
 
 F = np.geomspace(10, 1e4, 50)
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model.identify import eq4_response
-from reports.frf_io import FRFLayout, parse_frf_text, read_frf
+from pmbc.model.identify import eq4_response
+from pmbc.reports.frf_io import FRFLayout, parse_frf_text, read_frf
 
 TABLE1 = np.array([2.3768e6, 46.211, 2.9157e7, 0.029854])
 FREQ = np.array([10.0, 100.0, 500.0, 859.0, 1000.0, 2500.0])

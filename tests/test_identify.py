@@ -17,8 +17,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import model
-from model.identify import (
+from pmbc import model
+from pmbc.model.identify import (
     LOSSES,
     PAPER_BAND_HZ,
     FRFData,

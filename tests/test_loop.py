@@ -13,8 +13,8 @@ import control as ct
 import numpy as np
 import pytest
 
-import model
-from model import PAPER_PHYSICAL as P, PAPER_TUBE, ClosedLoop
+from pmbc import model
+from pmbc.model import PAPER_PHYSICAL as P, PAPER_TUBE, ClosedLoop
 
 from .conftest import random_loops
 

@@ -7,7 +7,7 @@ import control as ct
 import numpy as np
 import pytest
 
-from model.margins import gain_crossovers, peak_gain, peak_gains, phase_crossovers
+from pmbc.model.margins import gain_crossovers, peak_gain, peak_gains, phase_crossovers
 
 
 def rows(*polys):

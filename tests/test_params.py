@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from model import PAPER_EMPIRICAL, PAPER_PHYSICAL, PAPER_TUBE, EmpiricalFit, PhysicalParams, Tube
+from pmbc.model import PAPER_EMPIRICAL, PAPER_PHYSICAL, PAPER_TUBE, EmpiricalFit, PhysicalParams, Tube
 
 TABLE2 = {"k0": 0.051666, "k": 0.081520, "m": 2.7959e-9, "r": 1.292e-7}  # printed, Table 2
 SIG4 = 5e-4  # half a unit in the 4th significant figure, relative

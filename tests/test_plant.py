@@ -8,11 +8,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-import model
-from model import PAPER_EMPIRICAL as E
-from model import PAPER_PHYSICAL as P
-from model.plant import bending_impedance, g_dq, g_vi, g_vq_empirical, g_vq_full, tube_tf
-from model.poly import peval
+from pmbc import model
+from pmbc.model import PAPER_EMPIRICAL as E
+from pmbc.model import PAPER_PHYSICAL as P
+from pmbc.model.plant import bending_impedance, g_dq, g_vi, g_vq_empirical, g_vq_full, tube_tf
+from pmbc.model.poly import peval
 
 S = np.array([1.0 + 2.0j, 30.0j, 5400.0j, -7.0 + 900.0j, 2e4j])
 

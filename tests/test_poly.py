@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from model import poly
-from model.poly import (Rational, pabs2_jw, padd, pderiv, peval, peval_jw, pjw_parts, pmul, pneg_s,
+from pmbc.model import poly
+from pmbc.model.poly import (Rational, pabs2_jw, padd, pderiv, peval, peval_jw, pjw_parts, pmul, pneg_s,
                         pscale_s, pshift, roots_rows, routh_column, stack)
 
 coef = st.floats(min_value=-10, max_value=10, allow_nan=False, allow_infinity=False)

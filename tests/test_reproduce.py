@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from reports.reproduce import reproduce, summary_lines
+from pmbc.reports.reproduce import reproduce, summary_lines
 
 
 @pytest.fixture(scope="module")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-import model
-import robustness as rb
-from model import ConfigError
+from pmbc import model
+from pmbc import robustness as rb
+from pmbc.model import ConfigError
 
 
 def test_defaults_use_the_paper_design_and_the_stabilising_sign():

@@ -22,9 +22,9 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
-import model
-import robustness as rb
-from robustness.evaluate import LOOP_COLUMNS, TRACKING_COLUMNS
+from pmbc import model
+from pmbc import robustness as rb
+from pmbc.robustness.evaluate import LOOP_COLUMNS, TRACKING_COLUMNS
 
 N_CHECK = 200
 SIGN = 1

@@ -8,8 +8,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-import robustness as rb
-from robustness.store import FORMAT, RunStore
+from pmbc import robustness as rb
+from pmbc.robustness.store import FORMAT, RunStore
 
 CFG = rb.SweepConfig(samples=40, chunk_size=20, seed=1, worst_case=False)
 

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-import model
-import robustness as rb
+from pmbc import model
+from pmbc import robustness as rb
 
 
 @pytest.mark.parametrize("k, n", [(0, 10), (3, 10), (10, 10), (52, 3000), (1, 1)])

@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-import robustness as rb
+from pmbc import robustness as rb
 
 CFG = rb.SweepConfig(samples=96, chunk_size=16, seed=11, worst_case=False)
 

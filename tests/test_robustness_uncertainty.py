@@ -14,9 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-import robustness as rb
-from model import ConfigError
-from robustness.uncertainty import chunk_bounds, distribution_from_dict, n_chunks
+from pmbc import robustness as rb
+from pmbc.model import ConfigError
+from pmbc.robustness.uncertainty import chunk_bounds, distribution_from_dict, n_chunks
 
 U = np.linspace(0.0, 1.0, 101)[1:-1]
 

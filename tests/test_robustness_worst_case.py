@@ -12,8 +12,8 @@ import control
 import numpy as np
 import pytest
 
-import model
-import robustness as rb
+from pmbc import model
+from pmbc import robustness as rb
 
 STABLE_BOX = rb.Uncertainty(resonance_factor=rb.Uniform(0.98, 1.02), gain_factor=rb.Uniform(0.9, 1.05),
                             damping_factor=rb.LogUniform(0.7, 1.4), piston_pole=None)

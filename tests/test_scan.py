@@ -9,9 +9,9 @@ the amplitude; ZOH: half a sample of delay, 2e-2).
 import numpy as np
 import pytest
 
-import model
-from model import PAPER_SCAN, ClosedLoop, Scan
-from model.scan import _waveform, harmonic_response, raw_reference, shaped_reference, simulate, tracking_metrics
+from pmbc import model
+from pmbc.model import PAPER_SCAN, ClosedLoop, Scan
+from pmbc.model.scan import _waveform, harmonic_response, raw_reference, shaped_reference, simulate, tracking_metrics
 
 
 def test_triangle_series_converges_to_the_triangle():

@@ -9,10 +9,10 @@ from dataclasses import replace
 
 import pytest
 
-from reports.cli import main
-from reports.config import StudyConfig
-from reports.report import TIMESTAMP_PREFIX, render_report
-from reports.study import StudyError, run_study
+from pmbc.reports.cli import main
+from pmbc.reports.config import StudyConfig
+from pmbc.reports.report import TIMESTAMP_PREFIX, render_report
+from pmbc.reports.study import StudyError, run_study
 
 from . import browser
 
@@ -142,9 +142,9 @@ def test_study_of_a_measured_frf_shows_the_fit(tmp_path):
     """[plant.frf]: the study identifies the tube first and the report shows data and fit."""
     import numpy as np
 
-    import model
-    from model.identify import synthetic_frf
-    from reports.config import load_config
+    from pmbc import model
+    from pmbc.model.identify import synthetic_frf
+    from pmbc.reports.config import load_config
 
     true = model.PAPER_TUBE.perturbed(resonance_factor=1.02, gain_factor=0.9)
     data = synthetic_frf(true, noise=0.01, seed=3)

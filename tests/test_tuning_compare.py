@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-import model
-from tuning import TuningSpec, compare_designs, scenario_box
+from pmbc import model
+from pmbc.tuning import TuningSpec, compare_designs, scenario_box
 
 P = model.PAPER_PHYSICAL
 TUNED = model.Design(g=5.51, r_c_over_r=271.4, alpha=6329.0)

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import model
-from model.poly import psub
-from tuning import formulas as fm
+from pmbc import model
+from pmbc.model.poly import psub
+from pmbc.tuning import formulas as fm
 
 P = model.PAPER_PHYSICAL
 W0 = float(np.sqrt(P.k / P.m))

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-import model
-from tuning import TuningSpec, scenario_box
-from tuning.nlp import BACKOFF, PlantSet, Problem, gain_grid, get_problem, phase_grid
-from tuning.optimise import _starts, _State
-from tuning.spec import dense_grid, solver_grid
+from pmbc import model
+from pmbc.tuning import TuningSpec, scenario_box
+from pmbc.tuning.nlp import BACKOFF, PlantSet, Problem, gain_grid, get_problem, phase_grid
+from pmbc.tuning.optimise import _starts, _State
+from pmbc.tuning.spec import dense_grid, solver_grid
 
 P = model.PAPER_PHYSICAL
 SPEC = TuningSpec(max_controller_effort=50.0, max_hf_gain=1.0)
@@ -152,6 +152,9 @@ def test_problems_are_cached_per_structure_spec_and_grids():
     z, k, th = solver_grid(SPEC), gain_grid(SPEC), phase_grid(SPEC)
     a = get_problem(plants, SPEC, z, k, th)
     assert get_problem(plants, SPEC.replace(seed=5, n_starts=2), z, k, th) is a  # starts do not matter
+    # the knob box is passed per solve, never read from the cached problem
+    assert get_problem(plants, SPEC.replace(g_bounds=(1.0, 2.0)), z, k, th) is a
+    assert get_problem(plants, SPEC.replace(min_modulus_margin=0.4), z, k, th) is not a
     assert get_problem(plants, SPEC, dense_grid(SPEC), k, th) is not a
     assert isinstance(a, Problem) and a.build_seconds > 0
 
@@ -162,6 +165,6 @@ def test_a_screened_start_solves_to_a_local_optimum():
     U = _starts(prob, plants, state, SPEC)
     assert np.all(prob.screen(U, plants, [0]) == 0.0)  # the starts meet every Hurwitz condition
     x0 = prob.start_x(U[:1], prob.initial_t(U[:1], plants, [0]), plants, [0], p)[0]
-    sol = prob.solve(x0, p, used)
+    sol = prob.solve(x0, p, used, SPEC.log_bounds)
     assert sol.success and sol.iterations > 0 and sol.seconds > 0
     assert -10 * sol.t / np.log(10) > 30.0  # dB, far above the paper's 23.5

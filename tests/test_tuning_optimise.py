@@ -11,9 +11,9 @@ import json
 import numpy as np
 import pytest
 
-import model
-from tuning import TuningError, TuningSpec, compare_designs, scenario_box, tune, tune_robust
-from tuning.spec import BAND
+from pmbc import model
+from pmbc.tuning import TuningError, TuningSpec, compare_designs, scenario_box, tune, tune_robust
+from pmbc.tuning.spec import BAND
 
 P = model.PAPER_PHYSICAL
 W0 = float(np.sqrt(P.k / P.m))
@@ -157,3 +157,29 @@ def test_nominal_optimum_is_worse_over_the_same_scenarios(robust_case):
     assert nominal_row.worst["damping_db"] < robust_row.worst["damping_db"]
     # on the nominal tube the nominal optimum is the better one: robustness has a price
     assert nominal_row.damping_db > robust_row.damping_db
+
+
+_FRESH = """
+import json, sys
+from pmbc import model
+from pmbc.tuning import TuningSpec, tune
+spec = TuningSpec(min_modulus_margin=0.5, n_starts=4, seed=0, g_bounds=(1.0, 2.0))
+r = tune(model.PAPER_TUBE, spec)
+json.dump({"g": r.design.g, "r_c_over_r": r.design.r_c_over_r, "alpha": r.design.alpha,
+           "active": list(r.active_bounds)}, sys.stdout)
+"""
+
+
+def test_two_boxes_in_one_process_match_a_fresh_process(nominal):
+    """Regression: the problem cache once kept the first box, so a second tune() ran in the old one."""
+    import subprocess
+    import sys
+
+    boxed = tune(model.PAPER_TUBE, SPEC.replace(g_bounds=(1.0, 2.0)))  # after `nominal` in this process
+    fresh = json.loads(subprocess.run([sys.executable, "-c", _FRESH], capture_output=True, text=True,
+                                      check=True).stdout)
+    assert 1.0 <= boxed.design.g <= 2.0 * (1 + 1e-7)  # IPOPT relaxes bounds by 1e-8
+    assert "g_max" in boxed.active_bounds and fresh["active"] == list(boxed.active_bounds)
+    for knob in ("g", "r_c_over_r", "alpha"):
+        assert getattr(boxed.design, knob) == pytest.approx(fresh[knob], rel=1e-6)
+    assert nominal.design.g > 2.0  # the default box's optimum lies outside the small box

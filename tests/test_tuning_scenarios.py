@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 
-import model
-from model import ConfigError
-from tuning import DEFAULT_BOX, ScenarioBox, scenario_box
+from pmbc import model
+from pmbc.model import ConfigError
+from pmbc.tuning import DEFAULT_BOX, ScenarioBox, scenario_box
 
 
 def test_default_box_is_the_drift_of_the_sweeps():

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from model import ConfigError
-from tuning.spec import BAND, TuningSpec, check_range, dense_grid, solver_grid
+from pmbc.model import ConfigError
+from pmbc.tuning.spec import BAND, TuningSpec, check_range, dense_grid, solver_grid
 
 
 def test_defaults_are_valid_and_json_safe():

@@ -10,11 +10,11 @@ import json
 import numpy as np
 import pytest
 
-import model
-from tuning import TuningSpec, scenario_box
-from tuning.nlp import PlantSet
-from tuning.spec import dense_grid, solver_grid
-from tuning.verify import constraint_checks, evaluate, objective_value, verify, worst_case
+from pmbc import model
+from pmbc.tuning import TuningSpec, scenario_box
+from pmbc.tuning.nlp import PlantSet
+from pmbc.tuning.spec import dense_grid, solver_grid
+from pmbc.tuning.verify import constraint_checks, evaluate, objective_value, verify, worst_case
 
 P = model.PAPER_PHYSICAL
 SPEC = TuningSpec(max_controller_effort=100.0, max_hf_gain=0.05)

@@ -11,8 +11,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-import model
-from model import json_safe
+from pmbc import model
+from pmbc.model import json_safe
 
 from .nlp import PlantSet
 from .scenarios import ScenarioSet

@@ -72,8 +72,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-import model
-from model.poly import peval_jw, pmul, pscale, pscale_s, psub, routh_column
+from pmbc import model
+from pmbc.model.poly import peval_jw, pmul, pscale, pscale_s, psub, routh_column
 
 __all__ = [
     "knobs",

@@ -51,14 +51,14 @@ from __future__ import annotations
 import math
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import casadi as ca
 import numpy as np
 
-import model
-from model.plant import g_dq_peak
-from model.poly import pshift, psub, roots_rows, routh_column, stack
+from pmbc import model
+from pmbc.model.plant import g_dq_peak
+from pmbc.model.poly import pshift, psub, roots_rows, routh_column, stack
 
 from . import formulas as fm
 from .spec import TuningSpec
@@ -185,10 +185,23 @@ class SolveOutcome:
         return float(self.x[3])
 
 
+#: Spec fields a cached :class:`Problem` never reads: they are passed to each
+#: :meth:`Problem.solve` (the knob box) or used only by the driver in
+#: :mod:`tuning.optimise` (starts, exchange rounds, verification grids).
+PER_SOLVE_FIELDS = frozenset({
+    "g_bounds", "r_c_over_r_bounds", "alpha_bounds", "n_starts", "seed", "max_exchange_rounds",
+    "objective_tol_db", "grid_min", "grid_max", "grid_points", "band_points", "dense_factor",
+})
+
+
 def _nlp_key(spec: TuningSpec) -> tuple:
-    return (spec.objective, spec.feedback_sign, spec.min_decay_rate, spec.min_modulus_margin,
-            spec.min_gain_margin_db, spec.min_phase_margin_deg, spec.max_controller_effort,
-            spec.max_hf_gain, spec.hf_factor, spec.c_t, spec.max_iter)
+    """Cache key: every spec field except :data:`PER_SOLVE_FIELDS`.
+
+    Listing what is *left out* (rather than what is put in) means a field
+    added to :class:`TuningSpec` later is part of the key until someone
+    shows the cached problem does not read it.
+    """
+    return tuple((f.name, getattr(spec, f.name)) for f in fields(spec) if f.name not in PER_SOLVE_FIELDS)
 
 
 def get_problem(plants: PlantSet, spec: TuningSpec, z: np.ndarray, k: np.ndarray,
@@ -476,14 +489,19 @@ class Problem:
                 lbg[sl][free], ubg[sl][free] = -np.inf, np.inf
         return lbg, ubg
 
-    def x_bounds(self, x0: np.ndarray | None = None, used: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def x_bounds(self, log_bounds: tuple, x0: np.ndarray | None = None,
+                 used: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Variable bounds; with ``x0`` and ``used``, the factors of unused slots are fixed at ``x0``.
+
+        ``log_bounds`` is the knob box ``(lo, hi)`` of ``(ln g, ln r_c/r, ln alpha)``
+        (:attr:`TuningSpec.log_bounds`), passed per solve: the cached problem is
+        shared by specs that differ only in their box.
 
         Quadratic factor coefficients are >= 0 (Hurwitz), the complex roots of
         the phase family have real parts <= 0; the decay and sector rows
         tighten that for the characteristic polynomial.
         """
-        lo, hi = self.spec.log_bounds
+        lo, hi = (np.asarray(b, float) for b in log_bounds)
         t_lo, t_hi = (-80.0, 20.0) if self.spec.objective == "damping_db" else (0.0, PHI_MAX)
         lbx = np.r_[lo, t_lo, np.zeros(self.n_x - 4)]
         ubx = np.r_[hi, t_hi, np.full(self.n_x - 4, np.inf)]
@@ -532,10 +550,14 @@ class Problem:
         return plant, np.r_[self.z, zs], np.r_[self.k, ks], np.r_[self.theta, ts]
 
     # ---------------------------------------------------------------- solve
-    def solve(self, x0: np.ndarray, p: np.ndarray, used: tuple, warm: bool = False) -> SolveOutcome:
-        """Run IPOPT from ``x0`` (see :meth:`start_x`); ``warm`` for a re-solve near an optimum."""
+    def solve(self, x0: np.ndarray, p: np.ndarray, used: tuple, log_bounds: tuple,
+              warm: bool = False) -> SolveOutcome:
+        """Run IPOPT from ``x0`` (see :meth:`start_x`) in the knob box ``log_bounds``.
+
+        ``warm`` for a re-solve near an optimum.
+        """
         x0 = np.asarray(x0, float)
-        lbx, ubx = self.x_bounds(x0, used)
+        lbx, ubx = self.x_bounds(log_bounds, x0, used)
         lbg, ubg = self.g_bounds(used)
         x0 = np.clip(x0, lbx, ubx)
         t0 = time.perf_counter()

@@ -44,8 +44,8 @@ from typing import Any
 
 import numpy as np
 
-import model
-from model import json_safe
+from pmbc import model
+from pmbc.model import json_safe
 
 from .nlp import (K_SLOTS, THETA_SLOTS, Z_SLOTS, PlantSet, Problem, SolveOutcome, gain_grid, get_problem,
                   phase_grid)
@@ -441,7 +441,7 @@ def _run(plants: PlantSet, spec: TuningSpec, robust: bool, scenarios: dict | Non
     prob, p, used = state.problem(plants, spec)
     U0 = _starts(prob, plants, state, spec)
     T0 = prob.initial_t(U0, plants, state.active)
-    sols = [prob.solve(x0, p, used) for x0 in prob.start_x(U0, T0, plants, state.active, p)]
+    sols = [prob.solve(x0, p, used, spec.log_bounds) for x0 in prob.start_x(U0, T0, plants, state.active, p)]
     ev = evaluate([_design(s.u, spec) for s in sols], plants, spec, extra_z=state.exchanged_z)
     vers = [verify(ev, i, spec, _solver_objective(s, spec), state.active) for i, s in enumerate(sols)]
     final: list[dict[str, Any]] = [
@@ -522,7 +522,8 @@ def _refine(entry: dict, state: _State, plants: PlantSet, spec: TuningSpec) -> N
         t0 = sol.t
         if spec.objective == "damping_db":
             t0 = max(t0, float(prob.initial_t(sol.u[None, :], plants, state.active, state.extra["z"])[0]))
-        sol = prob.solve(prob.start_x(sol.u, [t0], plants, state.active, p)[0], p, used, warm=True)
+        sol = prob.solve(prob.start_x(sol.u, [t0], plants, state.active, p)[0], p, used, spec.log_bounds,
+                         warm=True)
         entry["iterations"] += sol.iterations
         entry["seconds"] += sol.seconds
         entry["evaluations"] += sol.evaluations

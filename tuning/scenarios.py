@@ -28,9 +28,9 @@ from typing import Any
 
 import numpy as np
 
-import model
-from model import ConfigError, check_keys, json_safe
-from model._checks import check_int
+from pmbc import model
+from pmbc.model import ConfigError, check_keys, json_safe
+from pmbc.model._checks import check_int
 
 from .spec import check_range
 

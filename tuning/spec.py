@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from model import ConfigError, check_keys, json_safe
-from model._checks import check_choice, check_int, check_real
+from pmbc.model import ConfigError, check_keys, json_safe
+from pmbc.model._checks import check_choice, check_int, check_real
 
 __all__ = ["TuningSpec", "OBJECTIVES", "BAND", "solver_grid", "dense_grid", "check_range"]
 

@@ -24,9 +24,9 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-import model
-from model import json_safe
-from model.poly import polyval_rows, stack
+from pmbc import model
+from pmbc.model import json_safe
+from pmbc.model.poly import polyval_rows, stack
 
 from .nlp import PlantSet
 from .spec import TuningSpec, dense_grid

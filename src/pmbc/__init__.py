@@ -1,0 +1,50 @@
+"""pmbc -- tune and stress-test physical-model-based controllers for piezo tube scanners.
+
+The everyday API, re-exported from the four packages:
+
+>>> import pmbc
+>>> K = pmbc.controller(pmbc.PAPER_DESIGN, pmbc.PAPER_PHYSICAL)       # eq. (10)
+>>> loop = pmbc.ClosedLoop(pmbc.PAPER_TUBE, K, sign=+1)               # q = r + sign K v2
+>>> bool(loop.stable)
+True
+
+Subpackages: :mod:`pmbc.model` (physics and signals), :mod:`pmbc.tuning`
+(CasADi/cvxpy optimisers), :mod:`pmbc.robustness` (uncertainty, sweeps,
+certificates), :mod:`pmbc.reports` (study pipeline, CLI, HTML).
+"""
+
+from importlib.metadata import PackageNotFoundError, version as _version
+
+from . import model, robustness, tuning
+from .model import (
+    PAPER_DESIGN,
+    PAPER_EMPIRICAL,
+    PAPER_PHYSICAL,
+    PAPER_SCAN,
+    PAPER_TUBE,
+    ClosedLoop,
+    Design,
+    EmpiricalFit,
+    PhysicalParams,
+    Rational,
+    Scan,
+    Tube,
+    controller,
+    tube_tf,
+)
+from .robustness import SweepConfig, Uncertainty, run_sweep
+from .tuning import TuningSpec, scenario_box, tune, tune_robust
+
+try:
+    __version__ = _version("pmbc")
+except PackageNotFoundError:  # pragma: no cover - running from an uninstalled tree
+    __version__ = "0+unknown"
+
+__all__ = [
+    "model", "tuning", "robustness", "__version__",
+    "PAPER_DESIGN", "PAPER_EMPIRICAL", "PAPER_PHYSICAL", "PAPER_SCAN", "PAPER_TUBE",
+    "ClosedLoop", "Design", "EmpiricalFit", "PhysicalParams", "Rational", "Scan", "Tube",
+    "controller", "tube_tf",
+    "SweepConfig", "Uncertainty", "run_sweep",
+    "TuningSpec", "scenario_box", "tune", "tune_robust",
+]
