@@ -1,0 +1,253 @@
+"""The study's verdict: a ranking of every evaluated scheme and sentences generated from it.
+
+Nothing here is fixed text about a particular tube or drift. Each sentence is
+produced by a rule from the numbers of the run (the per-scheme figures, the
+paired comparisons and the sensitivity indices), and a sentence that names a
+cause cites the figure that shows it. The same verdict is written to
+``verdict.json`` and shown on the page, so scripts and readers see one answer.
+
+Ranking criterion (default ``p95_rms_error``): the 95th percentile of the
+absolute rms tracking error over *all* drifted tubes, an unstable loop counting
+as an infinite error, so a scheme that destabilises more than 5 % of the tubes
+ranks below every scheme that does not. Ties (values within
+:data:`TIE_REL` relative or :data:`TIE_ABS` absolute) are broken by
+P(unstable), then by the certified stability margin (larger first).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+__all__ = ["SchemeFigures", "Verdict", "CRITERIA", "TIE_ABS", "TIE_REL", "decide", "same"]
+
+#: Criteria a ranking can use (all "smaller is better").
+CRITERIA = ("p95_rms_error", "median_rms_error", "p95_shape_error", "median_shape_error")
+#: Two errors closer than this (fraction of the scan amplitude) are a tie ...
+TIE_ABS = 1e-4
+#: ... or closer than this relative difference.
+TIE_REL = 0.01
+#: A parameter whose total Sobol index reaches this share is named as a driver.
+DRIVER_SHARE = 0.5
+
+_PARAM_NAMES = {
+    "resonance_factor": "resonance drift", "gain_factor": "gain drift", "damping_factor": "damping drift",
+    "piston_pole": "the piston pole", "feedthrough_factor": "feedthrough drift",
+}
+
+
+def same(a: float, b: float) -> bool:
+    """True when two errors tie: within :data:`TIE_ABS` or :data:`TIE_REL` of each other."""
+    if math.isinf(a) or math.isinf(b):
+        return a == b
+    return abs(a - b) <= max(TIE_ABS, TIE_REL * max(abs(a), abs(b)))
+
+
+def _pct(v: float | None) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "n/a"
+    if math.isinf(v):
+        return "∞"
+    return f"{100 * v:.3g} %"
+
+
+@dataclass(frozen=True)
+class SchemeFigures:
+    """What the verdict knows of one scheme (errors as fractions of the scan amplitude).
+
+    Attributes
+    ----------
+    scheme : str
+        The sweep's method name, with the design where a method runs for several
+        designs (``"feedback_shaping:robust"``).
+    label : str
+        Human-readable name for sentences.
+    n : int
+        Drifted tubes evaluated (the same tubes for every scheme).
+    p95_rms_error, median_rms_error : float
+        Absolute rms error over all tubes, unstable = inf.
+    p95_shape_error, median_shape_error : float
+        rms shape error (after the static gain recalibration), unstable = inf.
+    median_abs_gain_error : float
+        Median of ``|g* - 1|`` over all tubes, unstable = inf.
+    p_unstable : float
+        Share of tubes with an unstable loop (0 for open-loop schemes).
+    p_unstable_ci : tuple of float
+        Its 95 % interval.
+    has_loop : bool
+        Whether the scheme closes a feedback loop (can go unstable).
+    stability_margin : float or None
+        Certified robust stability margin (lower bound of k*), where computed.
+    extras : dict
+        Further figures shown side by side (damping, margins, effort, ...).
+    """
+
+    scheme: str
+    label: str
+    n: int
+    p95_rms_error: float
+    median_rms_error: float
+    p95_shape_error: float
+    median_shape_error: float
+    median_abs_gain_error: float
+    p_unstable: float
+    p_unstable_ci: tuple
+    has_loop: bool
+    stability_margin: float | None = None
+    extras: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not self.scheme or not isinstance(self.scheme, str):
+            raise ValueError(f"scheme must be a non-empty string, got {self.scheme!r}")
+        if int(self.n) < 1:
+            raise ValueError(f"n must be >= 1 (tubes evaluated), got {self.n!r}")
+        for f in ("p95_rms_error", "median_rms_error", "p95_shape_error", "median_shape_error",
+                  "median_abs_gain_error"):
+            v = float(getattr(self, f))
+            if math.isnan(v) or v < 0:
+                raise ValueError(f"{f} must be >= 0 (inf for an unstable share), got {v!r}")
+        if not 0.0 <= float(self.p_unstable) <= 1.0:
+            raise ValueError(f"p_unstable must lie in [0, 1], got {self.p_unstable!r}")
+
+    def to_dict(self) -> dict:
+        """JSON-safe dict (inf as the string ``"inf"``)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and math.isinf(v):
+                v = "inf"
+            elif isinstance(v, tuple):
+                v = list(v)
+            out[f.name] = v
+        return out
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """A ranking (best first) and the sentences generated from it."""
+
+    criterion: str
+    ranking: tuple
+    sentences: tuple
+
+    def to_dict(self) -> dict:
+        """The ``verdict.json`` document."""
+        rows = []
+        for rank, s in enumerate(self.ranking, start=1):
+            d = s.to_dict()
+            d["rank"] = rank
+            rows.append(d)
+        return {"criterion": self.criterion, "ranking": rows, "sentences": list(self.sentences)}
+
+
+def _key(s: SchemeFigures, criterion: str) -> tuple:
+    margin = s.stability_margin if s.stability_margin is not None else (math.inf if not s.has_loop else -math.inf)
+    return (getattr(s, criterion), s.p_unstable, -margin)
+
+
+def _rank(schemes: list[SchemeFigures], criterion: str) -> list[SchemeFigures]:
+    """Sort by the criterion; within a tie group (:func:`same` to its first member) by the tie-breakers."""
+    order = sorted(schemes, key=lambda s: _key(s, criterion))
+    out: list[SchemeFigures] = []
+    group: list[SchemeFigures] = []
+    for s in order:
+        if group and not same(getattr(group[0], criterion), getattr(s, criterion)):
+            out += sorted(group, key=lambda g: _key(g, criterion)[1:] + (getattr(g, criterion),))
+            group = []
+        group.append(s)
+    out += sorted(group, key=lambda g: _key(g, criterion)[1:] + (getattr(g, criterion),))
+    return out
+
+
+def _drivers(sobol: dict | None, varying: set) -> list[tuple[str, float]]:
+    """Parameters whose total index reaches :data:`DRIVER_SHARE`, largest first (varying ones only)."""
+    if not sobol:
+        return []
+    items = [(p, float(v["total"])) for p, v in sobol.items()
+             if p in varying and v.get("total") is not None and math.isfinite(float(v["total"]))]
+    items.sort(key=lambda t: -t[1])
+    return [(p, t) for p, t in items if t >= DRIVER_SHARE]
+
+
+def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
+           varying: set | frozenset = frozenset(), sensitivity: dict | None = None,
+           paired: dict | None = None, tube_note: str | None = None) -> Verdict:
+    """Rank the schemes and generate the verdict's sentences.
+
+    Parameters
+    ----------
+    schemes : list of SchemeFigures
+        Every evaluated scheme, all on the same drifted tubes.
+    criterion : str
+        One of :data:`CRITERIA`.
+    varying : set of str
+        The uncertain parameters the run actually varies; no sentence names another.
+    sensitivity : dict, optional
+        ``{scheme: {figure: {parameter: {"first": .., "total": ..}}}}`` (Sobol indices),
+        figures ``"rms_error"`` and ``"rms_shape_error"``.
+    paired : dict, optional
+        ``{(a, b): frac_a_better}`` over all tubes (unstable = worse).
+    tube_note : str, optional
+        A sentence about the study's own nominal tube (e.g. the paper's sign erratum),
+        given only when it applies to this tube.
+    """
+    if criterion not in CRITERIA:
+        raise ValueError(f"criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
+    if not schemes:
+        raise ValueError("no scheme to rank: the run evaluated no method")
+    names = [s.scheme for s in schemes]
+    if len(set(names)) != len(names):
+        raise ValueError(f"scheme names must be unique, got {names}")
+    ranking = _rank(list(schemes), criterion)
+    best = ranking[0]
+    crit_text = {"p95_rms_error": "p95 absolute rms error", "median_rms_error": "median absolute rms error",
+                 "p95_shape_error": "p95 shape error", "median_shape_error": "median shape error"}[criterion]
+    out: list[str] = []
+    if tube_note:
+        out.append(tube_note)
+    tied = [s for s in ranking[1:] if same(getattr(s, criterion), getattr(best, criterion))
+            and s.p_unstable == best.p_unstable]
+    head = f"Recommended: {best.label}, with the lowest {crit_text} over the {best.n} drifted tubes"
+    if tied:
+        head += " (tied with " + ", ".join(s.label for s in tied) + ")"
+    out.append(head + f": {_pct(getattr(best, criterion))}, median {_pct(best.median_rms_error)}, "
+               f"shape error p95 {_pct(best.p95_shape_error)}"
+               + (f", unstable in {_pct(best.p_unstable)} of the tubes" if best.has_loop else ", no loop to destabilise")
+               + ".")
+    if len(ranking) > 1:
+        nxt = next((s for s in ranking[1:] if s not in tied), None)
+        if nxt is not None:
+            out.append(f"Next: {nxt.label} at {_pct(getattr(nxt, criterion))} ({crit_text}).")
+    for s in ranking:
+        if s.has_loop and s.p_unstable > 0:
+            sent = (f"{s.label} destabilises {_pct(s.p_unstable)} of the drifted tubes "
+                    f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}]")
+            if s.stability_margin is not None:
+                sent += f"; it is certified stable only for the box scaled by {s.stability_margin:.3g}"
+            out.append(sent + ".")
+        elif s.has_loop and s.stability_margin is not None and s.stability_margin >= 1:
+            out.append(f"{s.label} is certified stable over the whole drift box (robust stability margin "
+                       f"{s.stability_margin:.3g} ≥ 1), not only on the sampled tubes.")
+    # what the error is made of: static gain or shape
+    for s in ranking:
+        if math.isfinite(s.median_rms_error) and s.median_rms_error > 0 \
+                and s.median_abs_gain_error > 2 * s.median_shape_error and "gain_factor" in varying:
+            out.append(f"{s.label}'s absolute error is mostly static gain: median |g* − 1| "
+                       f"{_pct(s.median_abs_gain_error)} against a shape error of {_pct(s.median_shape_error)}; "
+                       "a recalibration of the scan gain would remove it.")
+    # causes, each citing its sensitivity index
+    for s in ranking:
+        sens = (sensitivity or {}).get(s.scheme) or {}
+        for figure, what in (("rms_error", "absolute error"), ("rms_shape_error", "shape error")):
+            drv = _drivers(sens.get(figure), set(varying))
+            if drv:
+                p, t = drv[0]
+                out.append(f"{_PARAM_NAMES.get(p, p)} explains {100 * min(t, 1.0):.0f} % of the variance of "
+                           f"{s.label}'s {what} (total Sobol index {t:.2f}).")
+    for (a, b), frac in sorted((paired or {}).items()):
+        la = next((s.label for s in schemes if s.scheme == a), a)
+        lb = next((s.label for s in schemes if s.scheme == b), b)
+        out.append(f"Paired over the same tubes, {la} tracks better than {lb} in {_pct(frac)} of them "
+                   "(an unstable loop counts as worse).")
+    return Verdict(criterion, tuple(ranking), tuple(out))

@@ -1,0 +1,107 @@
+"""reports.verdict: rankings and generated sentences from hand-built scheme tables.
+
+The references are written here: which scheme must rank first follows from the
+numbers of each table by the documented criterion (p95 absolute rms error with
+unstable = inf, ties broken by P(unstable) then by the certified margin).
+"""
+
+import math
+
+import pytest
+
+from pmbc.reports.verdict import SchemeFigures, decide, same
+
+
+def S(scheme, p95, med=None, shape=0.001, gain=0.0, p_unst=0.0, loop=True, margin=None, n=1000):
+    med = p95 / 2 if med is None else med
+    return SchemeFigures(scheme=scheme, label=scheme.replace("_", " "), n=n, p95_rms_error=p95,
+                         median_rms_error=med, p95_shape_error=shape, median_shape_error=shape / 2,
+                         median_abs_gain_error=gain, p_unstable=p_unst, p_unstable_ci=(0.0, p_unst + 0.01),
+                         has_loop=loop, stability_margin=margin)
+
+
+def test_ranks_by_p95_with_unstable_as_infinite():
+    # a loop unstable on 6 % of the tubes has p95 = inf and must rank below every stable scheme
+    v = decide([S("shaping", 0.10, loop=False), S("feedback_shaping:paper", math.inf, med=0.06, p_unst=0.06),
+                S("feedback_shaping:robust", 0.05)])
+    assert [s.scheme for s in v.ranking] == ["feedback_shaping:robust", "shaping", "feedback_shaping:paper"]
+    assert v.to_dict()["ranking"][2]["p95_rms_error"] == "inf"
+    assert v.to_dict()["ranking"][0]["rank"] == 1
+
+
+def test_ties_are_broken_by_p_unstable_then_margin():
+    a = S("a", 0.0500, p_unst=0.002)
+    b = S("b", 0.0502, p_unst=0.0, margin=1.3)   # within 1 % of a: a tie, and b never destabilises
+    c = S("c", 0.0501, p_unst=0.0, margin=0.9)
+    v = decide([a, b, c])
+    assert [s.scheme for s in v.ranking] == ["b", "c", "a"]
+
+
+def test_no_tie_across_a_real_gap():
+    assert not same(0.05, 0.06) and same(0.05, 0.0504) and same(0.0, 5e-5)
+    v = decide([S("a", 0.06, p_unst=0.0), S("b", 0.05, p_unst=0.001)])
+    assert v.ranking[0].scheme == "b"
+
+
+def test_sentences_name_only_varying_parameters_and_cite_the_index():
+    sens = {"shaping": {"rms_error": {"gain_factor": {"first": 0.96, "total": 0.97},
+                                      "resonance_factor": {"first": 0.01, "total": 0.02}},
+                        "rms_shape_error": {"resonance_factor": {"first": 0.8, "total": 0.9},
+                                            "piston_pole": {"first": 0.6, "total": 0.7}}}}
+    v = decide([S("shaping", 0.1, gain=0.05, shape=0.002, loop=False)], sensitivity=sens,
+               varying={"gain_factor", "resonance_factor"})
+    text = " ".join(v.sentences)
+    assert "gain drift explains 97 % of the variance of shaping's absolute error (total Sobol index 0.97)" in text
+    assert "resonance drift explains 90 %" in text
+    assert "piston" not in text  # the config fixes the piston pole: never named
+
+
+def test_gain_error_sentence_only_when_gain_drifts_and_dominates():
+    s = S("shaping", 0.1, gain=0.05, shape=0.002, loop=False)
+    assert any("mostly static gain" in x for x in decide([s], varying={"gain_factor"}).sentences)
+    assert not any("mostly static gain" in x for x in decide([s], varying={"resonance_factor"}).sentences)
+    small = S("shaping", 0.1, gain=0.001, shape=0.01, loop=False)
+    assert not any("mostly static gain" in x for x in decide([small], varying={"gain_factor"}).sentences)
+
+
+def test_tube_note_only_when_given_and_unstable_share_reported():
+    v = decide([S("feedback_shaping:paper", math.inf, p_unst=0.0157, margin=0.86)])
+    assert not any("eq. (11)" in x for x in v.sentences)
+    assert any("destabilises 1.57 %" in x and "scaled by 0.86" in x for x in v.sentences)
+    v2 = decide([S("x", 0.1)], tube_note="On the paper's tube, eq. (11) as printed is unstable.")
+    assert v2.sentences[0].startswith("On the paper's tube")
+
+
+def test_certified_whole_box_sentence():
+    v = decide([S("feedback_shaping:robust", 0.05, margin=1.8)])
+    assert any("certified stable over the whole drift box" in x for x in v.sentences)
+
+
+@pytest.mark.parametrize("kwargs, msg", [
+    ({"criterion": "mean"}, "criterion must be one of"),
+])
+def test_bad_input(kwargs, msg):
+    with pytest.raises(ValueError, match=msg):
+        decide([S("a", 0.1)], **kwargs)
+
+
+@pytest.mark.parametrize("field, value, msg", [
+    ("p95_rms_error", float("nan"), "p95_rms_error must be >= 0"),
+    ("p_unstable", 1.5, "p_unstable must lie in"),
+    ("n", 0, "n must be >= 1"),
+    ("scheme", "", "scheme must be a non-empty string"),
+])
+def test_scheme_validation(field, value, msg):
+    d = S("a", 0.1).to_dict()
+    d.pop("extras")
+    d["p_unstable_ci"] = tuple(d["p_unstable_ci"])
+    d[field] = value
+    with pytest.raises(ValueError, match=msg):
+        SchemeFigures(**d)
+
+
+def test_empty_and_duplicate_schemes_are_errors():
+    with pytest.raises(ValueError, match="no scheme"):
+        decide([])
+    with pytest.raises(ValueError, match="unique"):
+        decide([S("a", 0.1), S("a", 0.2)])
