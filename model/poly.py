@@ -290,38 +290,60 @@ def roots_rows(C: np.ndarray, polish: int = 2) -> np.ndarray:
 
     Eigenvalues of the batched companion matrices (what ``numpy.roots`` does
     for one polynomial), followed by ``polish`` Newton steps on the original
-    coefficients. Rows whose leading coefficient vanishes get ``nan`` roots in
-    the lost positions instead of a division by zero.
+    coefficients.
+
+    Rows may have fewer roots than columns suggest: leading zero
+    coefficients are trimmed row by row (a degree drop, e.g. a cancelled
+    leading coefficient of ``|N|^2 - |D|^2`` when ``|L(inf)| = 1``), the
+    row's own roots come first and the lost positions are ``nan`` (roots gone
+    to infinity). Rows are grouped by effective degree, so the work stays
+    batched. A row that is all zeros, or holds a non-finite coefficient, has
+    only ``nan`` roots.
+
+    Parameters
+    ----------
+    C : ndarray (n, d + 1) or (d + 1,)
+        Coefficients, highest power first.
+    polish : int
+        Newton steps per root; a step is kept only where it lowers the residual.
+
+    Returns
+    -------
+    ndarray (n, d), complex
     """
     C = np.atleast_2d(np.asarray(C, dtype=float))
     n, d1 = C.shape
     d = d1 - 1
+    r = np.full((n, max(d, 0)), np.nan, dtype=complex)
     if d < 1:
-        return np.empty((n, 0), dtype=complex)
-    scale = np.max(np.abs(C), axis=1, keepdims=True)
+        return r
+    finite = np.all(np.isfinite(C), axis=1)
+    nz = (C != 0) & finite[:, None]
+    first = np.where(nz.any(axis=1), np.argmax(nz, axis=1), d1)
+    deg = d - first  # effective degree; -1 for an all-zero row
+    scale = np.max(np.abs(np.where(finite[:, None], C, 0.0)), axis=1, keepdims=True)
     scale[scale == 0] = 1.0
     Cs = C / scale
-    lead = Cs[:, :1]
-    degenerate = np.abs(lead[:, 0]) < 1e-300
-    lead = np.where(np.abs(lead) < 1e-300, 1.0, lead)
-    comp = np.zeros((n, d, d))
-    comp[:, 0, :] = -Cs[:, 1:] / lead
-    if d > 1:
-        idx = np.arange(d - 1)
-        comp[:, idx + 1, idx] = 1.0
-    with np.errstate(all="ignore"):
-        r = np.linalg.eigvals(comp).astype(complex)
-        dC = Cs[:, :-1] * np.arange(d, 0, -1)
-        for _ in range(polish):
-            pv = polyval_rows(Cs, r)
-            dv = polyval_rows(dC, r)
-            step = np.where(dv != 0, pv / np.where(dv != 0, dv, 1.0), 0.0)
-            # a Newton step is kept only where it improves the residual
-            r_new = r - step
-            better = np.abs(polyval_rows(Cs, r_new)) < np.abs(pv)
-            r = np.where(better & np.isfinite(r_new), r_new, r)
-    if np.any(degenerate):
-        r[degenerate] = np.nan
+    for k in np.unique(deg[deg >= 1]):
+        idx = np.flatnonzero(deg == k)
+        B = Cs[idx, d - k:]  # trimmed rows, leading coefficient nonzero
+        comp = np.zeros((idx.size, k, k))
+        comp[:, 0, :] = -B[:, 1:] / B[:, :1]
+        if k > 1:
+            j = np.arange(k - 1)
+            comp[:, j + 1, j] = 1.0
+        with np.errstate(all="ignore"):
+            z = np.linalg.eigvals(comp).astype(complex)
+            dB = B[:, :-1] * np.arange(k, 0, -1)
+            for _ in range(polish):
+                pv = polyval_rows(B, z)
+                dv = polyval_rows(dB, z)
+                step = np.where(dv != 0, pv / np.where(dv != 0, dv, 1.0), 0.0)
+                # a Newton step is kept only where it improves the residual
+                z_new = z - step
+                better = np.abs(polyval_rows(B, z_new)) < np.abs(pv)
+                z = np.where(better & np.isfinite(z_new), z_new, z)
+        r[idx, :k] = z
     return r
 
 

@@ -71,10 +71,29 @@ def test_batched_roots_match_numpy():
         np.testing.assert_allclose(np.sort_complex(R[i]), np.sort_complex(np.roots(C[i])), rtol=1e-8, atol=1e-10)
 
 
-def test_roots_of_degenerate_rows_are_nan_not_an_error():
-    R = roots_rows(np.array([[0.0, 1.0, 2.0], [1.0, 3.0, 2.0]]))
-    assert np.isnan(R[0]).all()
+def test_degree_drops_keep_the_other_roots_and_pad_with_nan():
+    # leading zeros are trimmed per row: the row keeps its own roots, the lost ones are nan
+    C = np.array([[0.0, 1.0, 2.0], [1.0, 3.0, 2.0], [0.0, 0.0, 5.0], [0.0, 0.0, 0.0], [1.0, np.nan, 1.0]])
+    R = roots_rows(C)
+    np.testing.assert_allclose(R[0, 0], -2.0, rtol=1e-14)
+    assert np.isnan(R[0, 1])
     np.testing.assert_allclose(np.sort(R[1].real), [-2.0, -1.0])
+    assert np.isnan(R[2:]).all()
+
+
+def test_batched_roots_with_mixed_degrees_match_numpy_roots():
+    # numpy.roots trims leading zeros too: every row against it, degrees 0-6 mixed in one batch
+    rng = np.random.default_rng(11)
+    C = rng.normal(size=(300, 7))
+    lead = rng.integers(0, 7, size=300)
+    C[np.arange(7)[None, :] < lead[:, None]] = 0.0
+    R = roots_rows(C)
+    for i in range(300):
+        ref = np.roots(C[i])
+        got = R[i][np.isfinite(R[i])]
+        assert got.size == ref.size == 6 - lead[i]
+        np.testing.assert_allclose(np.sort_complex(got), np.sort_complex(ref), rtol=1e-7, atol=1e-9)
+        assert np.isnan(R[i, ref.size:]).all()
 
 
 def test_stack_broadcasts_scalars_and_rejects_ragged_batches():
