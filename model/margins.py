@@ -10,10 +10,12 @@ Crossovers are exact: they are the positive real roots of polynomials in
 several of them, are found like any other (the same idea as python-control's
 ``stability_margins`` for transfer functions, but for a whole batch at once).
 
-Peaks are found on a log grid over six decades around the resonance, plus a
-candidate at the frequency of every pole of the function (a narrow peak
+Peaks are found on a log grid over eight decades around ``w_ref``
+(``1e-5 .. 1e3 w_ref``, denser over the resonance band), plus a candidate at
+the frequency of the least-damped poles of the function (a narrow peak
 needs a lightly damped pole next to it, so it cannot hide between grid
-points), each refined by a bracketed golden-section search. Every returned
+points), each refined by a bracketed golden-section search, plus the exact
+values at DC and at infinity. Every returned
 value is an actual evaluation of the function, so it can only err low, by
 the tolerance of the final bracket (relative 1e-9 in frequency).
 """
@@ -212,6 +214,26 @@ def _positive_real_roots(C: np.ndarray, tol: float = 1e-6) -> np.ndarray:
     return np.where(ok, r.real, np.nan)
 
 
+#: A leading coefficient is taken as cancelled (exactly zero) when it is below
+#: this multiple of the sum of the magnitudes of the products it was formed
+#: from: rounding in ``|N|^2 - |D|^2`` or in ``Im N(jw) D(-jw)`` leaves about
+#: ``deg * eps`` of that sum, and a root of a polynomial whose leading
+#: coefficient is rounding noise is a spurious huge "crossover".
+_CANCEL_TOL = 1e3 * np.finfo(float).eps
+
+
+def _drop_cancelled_leading(C: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    """Zero the leading coefficients of each row that are rounding noise of ``bound``.
+
+    A cancellation at the top of the polynomial is a root gone to infinity
+    (e.g. ``|L(inf)| = 1`` for the gain-crossover polynomial); trimming it
+    lets :func:`roots_rows` drop that root and keep the finite ones.
+    """
+    noise = np.abs(C) <= _CANCEL_TOL * np.abs(bound)
+    leading = np.cumprod(noise, axis=1).astype(bool)
+    return np.where(leading, 0.0, C)
+
+
 def _loop_polys(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
     n = num_L.shape[0]
     nz = _cols(_normalise(num_L, w_ref))
@@ -232,16 +254,37 @@ def _eval_loop(nz: list, dz: list, nu: np.ndarray) -> np.ndarray:
         return Nn / Dn
 
 
+def _right_align(n: int, *polys: np.ndarray) -> list[np.ndarray]:
+    width = max(p.shape[1] for p in polys)
+    out = []
+    for p in polys:
+        a = np.zeros((n, width))
+        a[:, width - p.shape[1]:] = p
+        out.append(a)
+    return out
+
+
+def _abs_bound_abs2(p: list) -> list:
+    """Coefficient-wise sums of magnitudes behind :func:`pabs2_jw` of ``p``."""
+    a = [np.abs(c) for c in p]
+    E, _ = pjw_parts(pmul(a, a))
+    return [np.abs(c) for c in E]
+
+
 def gain_crossovers(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
-    """Frequencies (rad/s, NaN-padded) where ``|L(jw)| = 1`` and ``L`` there."""
+    """Frequencies (rad/s, NaN-padded) where ``|L(jw)| = 1`` and ``L`` there.
+
+    The crossovers are the positive roots ``y = (w/w_ref)^2`` of
+    ``|N|^2 - |D|^2``. When ``|L(inf)| = 1`` (a bi-proper loop whose
+    numerator and denominator have leading coefficients of equal size) the
+    top coefficient cancels: that root is at infinity and is dropped, the
+    finite crossovers are kept (see :func:`infinite_gain_crossover`).
+    """
     nz, dz = _loop_polys(num_L, den_L, w_ref)
     n = num_L.shape[0]
-    Pn = stack(pabs2_jw(nz), n)
-    Qd = stack(pabs2_jw(dz), n)
-    width = max(Pn.shape[1], Qd.shape[1])
-    C = np.zeros((n, width))
-    C[:, width - Pn.shape[1]:] += Pn
-    C[:, width - Qd.shape[1]:] -= Qd
+    Pn, Qd = _right_align(n, stack(pabs2_jw(nz), n), stack(pabs2_jw(dz), n))
+    Pb, Qb = _right_align(n, stack(_abs_bound_abs2(nz), n), stack(_abs_bound_abs2(dz), n))
+    C = _drop_cancelled_leading(Pn - Qd, Pb + Qb)
     y = _positive_real_roots(C)
     nu = np.sqrt(y)
     L = _eval_loop(nz, dz, np.nan_to_num(nu, nan=1.0))
@@ -249,16 +292,34 @@ def gain_crossovers(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
     return np.where(good, nu * w_ref[:, None], np.nan), np.where(good, L, np.nan)
 
 
+def infinite_gain_crossover(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
+    """Rows whose loop gain tends to 1 in magnitude as ``w -> inf`` (``|L(inf)| = 1``).
+
+    Such a loop "crosses" unit gain at infinity. pmbc reports it as this
+    flag, not as a crossover: a phase or delay margin at an infinite
+    frequency is not defined (python-control ignores it as well).
+    """
+    nz, dz = _loop_polys(num_L, den_L, w_ref)
+    n = num_L.shape[0]
+    Linf = _limit_at_infinity(stack(nz, n), stack(dz, n))
+    return np.isfinite(Linf) & (np.abs(np.abs(Linf) - 1.0) <= 1e-9)
+
+
 def phase_crossovers(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
     """Frequencies (rad/s, NaN-padded) where ``L(jw)`` is real and negative.
 
     Includes ``w = 0`` when ``L(0)`` is finite and negative, and the
-    high-frequency limit when it is a nonzero negative real number.
+    high-frequency limit when it is a nonzero negative real number. A
+    numerator or denominator with leading zero coefficients, or a cancelled
+    top coefficient of ``Im N(jw) D(-jw)``, lowers the degree of the
+    crossover polynomial without losing its other roots.
     """
     nz, dz = _loop_polys(num_L, den_L, w_ref)
     n = num_L.shape[0]
     _, O = pjw_parts(pmul(nz, pneg_s(dz)))
-    y = _positive_real_roots(stack(O, n))
+    _, Ob = pjw_parts(pmul([np.abs(c) for c in nz], [np.abs(c) for c in dz]))
+    O = _drop_cancelled_leading(stack(O, n), stack(Ob, n))
+    y = _positive_real_roots(O)
     nu = np.sqrt(y)
     L = _eval_loop(nz, dz, np.nan_to_num(nu, nan=1.0))
     ok = np.isfinite(nu) & (L.real < 0) & (np.abs(L.imag) <= 1e-7 * np.abs(L))
@@ -278,6 +339,9 @@ def phase_crossovers(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
 class Margins:
     """Stability margins of a batch of loops (arrays of shape ``(n,)``).
 
+    Convention: ``L`` in negative-feedback form (instability where
+    ``1 + L = 0``); for a :class:`~pmbc.model.ClosedLoop`, ``L = -sign K G_v``.
+
     Attributes
     ----------
     gain_margin : ratio by which the loop gain may change before instability;
@@ -286,20 +350,31 @@ class Margins:
         crossover exists.
     gain_margin_db : ``20 log10(gain_margin)`` (signed).
     gain_margin_hz : frequency of that phase crossover.
-    phase_margin_deg : the smallest-magnitude phase margin over all gain
-        crossovers, in degrees, with its sign (python-control's convention).
+    phase_margin_deg : the phase margin of smallest magnitude over all gain
+        crossovers, in degrees, with its sign (python-control's convention:
+        ``angle(L) + 180`` wrapped into ``[-180, 180)``; negative means a
+        phase *lead* of that size reaches -1).
     phase_margin_hz : frequency of that gain crossover.
     modulus_margin : ``1 / max |S|``, the distance of the Nyquist curve to -1;
         ``modulus_margin_hz`` where it is closest (0: at DC).
     disk_margin : symmetric disk margin alpha (Seiler, Packard & Gahinet 2020,
         sigma = 0): ``1 / max |S - 1/2|``; ``disk_margin_hz`` where it is set.
     disk_gain_margin_db, disk_phase_margin_deg : the gain and phase
-        variations the disk guarantees together.
+        variations the disk guarantees together: gains in
+        ``[(2 - a)/(2 + a), (2 + a)/(2 - a)]`` (symmetric in dB) and phases
+        within ``+-2 atan(a/2)`` (see :func:`disk_gain_phase`).
     delay_margin_s : smallest pure delay that destabilises the loop.
     n_gain_crossovers, n_phase_crossovers : how many crossings were found.
+    gain_crossovers_hz, phase_margins_deg : every gain crossover (``|L| = 1``)
+        and its signed phase margin, ``(n, k)`` NaN-padded, ascending in
+        frequency (MATLAB's ``allmargin`` list).
+    phase_crossovers_hz, gain_margins : every phase crossover (``L`` real
+        negative; 0 for DC, ``inf`` for the high-frequency limit) and its gain
+        margin ``1/|L|``, ``(n, k)`` NaN-padded, ascending.
 
-    All are NaN for an unstable loop (a margin of an unstable loop is not a
-    margin).
+    All but the crossover counts are NaN for an unstable loop (a margin of an
+    unstable loop is not a margin; :func:`margins` with ``raw=True`` gives
+    the raw crossovers).
     """
 
     gain_margin: np.ndarray
@@ -316,11 +391,98 @@ class Margins:
     delay_margin_s: np.ndarray
     n_gain_crossovers: np.ndarray
     n_phase_crossovers: np.ndarray
+    gain_crossovers_hz: np.ndarray
+    phase_margins_deg: np.ndarray
+    phase_crossovers_hz: np.ndarray
+    gain_margins: np.ndarray
 
 
 def _nanargmin_rows(v: np.ndarray) -> np.ndarray:
     filled = np.where(np.isnan(v), np.inf, v)
     return np.argmin(filled, axis=1)
+
+
+def _sorted_by_frequency(w: np.ndarray, *vals: np.ndarray) -> tuple:
+    order = np.argsort(w, axis=1)  # NaN last, inf just before
+    return tuple(np.take_along_axis(a, order, axis=1) for a in (w,) + vals)
+
+
+def _crossover_figures(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray) -> dict:
+    """Gain, phase and delay margins of every crossover and the headline ones (rad/s, rad)."""
+    rows = np.arange(num_L.shape[0])
+    # gain margin: nearest destabilising gain factor in log scale
+    w_pc, L_pc = phase_crossovers(num_L, den_L, w_ref)
+    with np.errstate(divide="ignore"):
+        k = 1.0 / np.abs(L_pc)
+        dist = np.abs(np.log(k))
+    has_pc = np.any(np.isfinite(dist), axis=1)
+    i = _nanargmin_rows(dist)
+    # phase and delay margins over every gain crossover
+    w_gc, L_gc = gain_crossovers(num_L, den_L, w_ref)
+    pm = np.remainder(np.angle(L_gc), 2 * np.pi) - np.pi  # in [-pi, pi)
+    has_gc = np.any(np.isfinite(w_gc), axis=1)
+    j = _nanargmin_rows(np.abs(pm))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # a delay tau rotates L by -w tau: the lag that reaches -1 is pm mod 2 pi
+        tau = np.remainder(pm, 2 * np.pi) / w_gc
+    w_pc_s, k_s = _sorted_by_frequency(w_pc, k)
+    w_gc_s, pm_s, tau_s = _sorted_by_frequency(w_gc, pm, tau)
+    return dict(
+        gm=np.where(has_pc, k[rows, i], np.inf),
+        gm_w=np.where(has_pc, w_pc[rows, i], np.nan),
+        pm=np.where(has_gc, pm[rows, j], np.inf),
+        pm_w=np.where(has_gc, w_gc[rows, j], np.nan),
+        dm=np.where(has_gc, np.nanmin(np.where(np.isfinite(tau), tau, np.inf), axis=1), np.inf),
+        n_gc=np.sum(np.isfinite(w_gc), axis=1),
+        n_pc=np.sum(~np.isnan(w_pc), axis=1),
+        w_gc=w_gc_s, pm_list=pm_s, tau_list=tau_s, w_pc=w_pc_s, gm_list=k_s,
+    )
+
+
+def disk_gain_phase(alpha, skew=0.0):
+    """Gain interval and phase the disk margin ``alpha`` of skew ``sigma`` guarantees.
+
+    Seiler, Packard & Gahinet (2020), "An introduction to disk margins",
+    IEEE Control Systems Magazine: the loop tolerates every multiplicative
+    perturbation ``f`` in the disk ``D(alpha, sigma) = {(1 + (1 - sigma)
+    delta/2) / (1 - (1 + sigma) delta/2) : |delta| <= alpha}``. Its real-axis
+    extremes (``delta = -+alpha``) give the gain interval
+
+        ``g_min = (2 - alpha (1 - sigma)) / (2 + alpha (1 + sigma))``,
+        ``g_max = (2 + alpha (1 - sigma)) / (2 - alpha (1 + sigma))``
+
+    (``g_max = inf`` once ``alpha (1 + sigma) >= 2``: the "disk" is then a
+    half plane or the outside of a circle; ``g_min`` is clipped at 0), and
+    the unit circle meets the disk boundary at the phase ``phi`` with
+    ``cos phi = (1 + g_min g_max) / (g_min + g_max)`` (the limit ``g_min``
+    when ``g_max = inf``; 180 deg when the whole unit circle is inside).
+    For ``sigma = 0``: ``g_max = 1/g_min = (2 + alpha)/(2 - alpha)`` and
+    ``phi = 2 atan(alpha/2)``.
+
+    Parameters
+    ----------
+    alpha : float or ndarray
+        Disk margin(s), ``>= 0``.
+    skew : float
+        ``sigma``: 0 balanced (``S - T``), 1 the sensitivity ``S``, -1 ``T``.
+
+    Returns
+    -------
+    g_min, g_max, phi : arrays like ``alpha``
+        Gain interval (ratios) and phase margin in radians.
+    """
+    a = np.asarray(alpha, dtype=float)
+    sg = float(skew)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g_min = np.maximum((2 - a * (1 - sg)) / (2 + a * (1 + sg)), 0.0)
+        top = 2 - a * (1 + sg)
+        g_max_raw = np.where(top != 0, (2 + a * (1 - sg)) / np.where(top != 0, top, 1.0), np.inf)
+        g_max = np.where(top > 0, g_max_raw, np.inf)
+        # the boundary circle passes through g_min and g_max_raw (negative when the set is
+        # the outside of a circle); the formula holds for both, its limit at inf is g_min
+        c = np.where(np.isfinite(g_max_raw), (1 + g_min * g_max_raw) / (g_min + g_max_raw), g_min)
+    phi = np.arccos(np.clip(np.where(np.isnan(c), -1.0, c), -1.0, 1.0))
+    return g_min, g_max, phi
 
 
 def loop_margins(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray, stable: np.ndarray,
@@ -332,52 +494,33 @@ def loop_margins(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray, stable
     :func:`peak_gains` over the closed-loop characteristic polynomial), at
     the frequencies ``w_S`` and ``w_S_half`` (rad/s).
     """
-    n = num_L.shape[0]
-    rows = np.arange(n)
-    # gain margin: nearest destabilising gain factor in log scale
-    w_pc, L_pc = phase_crossovers(num_L, den_L, w_ref)
-    with np.errstate(divide="ignore"):
-        k = 1.0 / np.abs(L_pc)
-        dist = np.abs(np.log(k))
-    has_pc = np.any(np.isfinite(dist), axis=1)
-    i = _nanargmin_rows(dist)
-    gm = np.where(has_pc, k[rows, i], np.inf)
-    gm_w = np.where(has_pc, w_pc[rows, i], np.nan)
-    # phase and delay margins over every gain crossover
-    w_gc, L_gc = gain_crossovers(num_L, den_L, w_ref)
-    pm = np.remainder(np.angle(L_gc), 2 * np.pi) - np.pi  # in [-pi, pi)
-    has_gc = np.any(np.isfinite(w_gc), axis=1)
-    j = _nanargmin_rows(np.abs(pm))
-    pm_min = np.where(has_gc, pm[rows, j], np.inf)
-    pm_w = np.where(has_gc, w_gc[rows, j], np.nan)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tau = np.remainder(pm, 2 * np.pi) / w_gc
-    dm = np.where(has_gc, np.nanmin(np.where(np.isfinite(tau), tau, np.inf), axis=1), np.inf)
-    # modulus and disk margins from the peaks of S and S - 1/2
-    mod = 1.0 / peak_S
+    x = _crossover_figures(num_L, den_L, w_ref)
     disk = 2.0 / peak_S_half
-    with np.errstate(divide="ignore", invalid="ignore"):
-        disk_gm = np.where(disk < 2, 20 * np.log10((2 + disk) / (2 - disk)), np.inf)
-    disk_pm = np.degrees(2 * np.arctan(disk / 2))
+    _, g_max, phi = disk_gain_phase(disk, 0.0)
 
     def unstable_nan(v):
-        return np.where(stable, v, np.nan)
+        return np.where(stable if np.ndim(v) == 1 else stable[:, None], v, np.nan)
 
     with np.errstate(divide="ignore"):
-        gm_db = 20 * np.log10(gm)
+        gm_db = 20 * np.log10(x["gm"])
+        disk_gm = 20 * np.log10(g_max)
     return Margins(
-        gain_margin=unstable_nan(gm),
+        gain_margin=unstable_nan(x["gm"]),
         gain_margin_db=unstable_nan(gm_db),
-        gain_margin_hz=unstable_nan(gm_w / (2 * np.pi)),
-        phase_margin_deg=unstable_nan(np.degrees(pm_min)),
-        phase_margin_hz=unstable_nan(pm_w / (2 * np.pi)),
-        modulus_margin=unstable_nan(mod),
+        gain_margin_hz=unstable_nan(x["gm_w"] / (2 * np.pi)),
+        phase_margin_deg=unstable_nan(np.degrees(x["pm"])),
+        phase_margin_hz=unstable_nan(x["pm_w"] / (2 * np.pi)),
+        modulus_margin=unstable_nan(1.0 / peak_S),
         modulus_margin_hz=unstable_nan(w_S / (2 * np.pi)),
         disk_margin=unstable_nan(disk),
         disk_margin_hz=unstable_nan(w_S_half / (2 * np.pi)),
         disk_gain_margin_db=unstable_nan(disk_gm),
-        disk_phase_margin_deg=unstable_nan(disk_pm),
-        delay_margin_s=unstable_nan(dm),
-        n_gain_crossovers=np.sum(np.isfinite(w_gc), axis=1),
-        n_phase_crossovers=np.sum(np.isfinite(w_pc), axis=1),
+        disk_phase_margin_deg=unstable_nan(np.degrees(phi)),
+        delay_margin_s=unstable_nan(x["dm"]),
+        n_gain_crossovers=x["n_gc"],
+        n_phase_crossovers=x["n_pc"],
+        gain_crossovers_hz=unstable_nan(x["w_gc"] / (2 * np.pi)),
+        phase_margins_deg=unstable_nan(np.degrees(x["pm_list"])),
+        phase_crossovers_hz=unstable_nan(x["w_pc"] / (2 * np.pi)),
+        gain_margins=unstable_nan(x["gm_list"]),
     )
