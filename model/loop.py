@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from ._checks import check_choice, json_safe
-from .margins import Margins, loop_margins, peak_gains
+from .margins import AllMargins, Margins, loop_margins, margins, peak_gains
 from .params import Tube
 from .plant import g_dq_peak, tube_tf
 from .poly import Rational, padd, pmul, polyval_rows, pscale, roots_rows, stack, to_tf
@@ -252,6 +252,14 @@ class ClosedLoop:
         with np.errstate(invalid="ignore"):
             ok = np.all(P.real < -STABILITY_TOL * self._p["w_ref"][:, None], axis=1)
         return ok & np.all(np.isfinite(P), axis=1)
+
+    def margins(self, skew: float = 0.0, raw: bool = False) -> AllMargins:
+        """Every crossover and margin of ``L = -sign K G_v``; see :func:`pmbc.model.margins.margins`.
+
+        Uses the tube's bending frequency as the frequency scale, so the
+        headline figures equal those of :meth:`metrics`.
+        """
+        return margins(self.transfer("L"), skew=skew, raw=raw, w_ref=self._p["w_ref"])
 
     # ---------------------------------------------------------------- metrics
     def metrics(self, extended: bool = True) -> LoopMetrics:
