@@ -457,8 +457,9 @@ def disk_gain_phase(alpha, skew=0.0):
     (``g_max = inf`` once ``alpha (1 + sigma) >= 2``: the "disk" is then a
     half plane or the outside of a circle; ``g_min`` is clipped at 0), and
     the unit circle meets the disk boundary at the phase ``phi`` with
-    ``cos phi = (1 + g_min g_max) / (g_min + g_max)`` (the limit ``g_min``
-    when ``g_max = inf``; 180 deg when the whole unit circle is inside).
+    ``cos phi = (1 + g_min g_max) / (g_min + g_max)``, taken with the
+    unclipped real-axis crossings (its limit ``g_min`` when ``g_max = inf``;
+    180 deg when the whole unit circle is covered).
     For ``sigma = 0``: ``g_max = 1/g_min = (2 + alpha)/(2 - alpha)`` and
     ``phi = 2 atan(alpha/2)``.
 
@@ -477,15 +478,17 @@ def disk_gain_phase(alpha, skew=0.0):
     a = np.asarray(alpha, dtype=float)
     sg = float(skew)
     with np.errstate(divide="ignore", invalid="ignore"):
-        g_min = np.maximum((2 - a * (1 - sg)) / (2 + a * (1 + sg)), 0.0)
+        g_min_raw = (2 - a * (1 - sg)) / (2 + a * (1 + sg))
         top = 2 - a * (1 + sg)
         g_max_raw = np.where(top != 0, (2 + a * (1 - sg)) / np.where(top != 0, top, 1.0), np.inf)
         g_max = np.where(top > 0, g_max_raw, np.inf)
-        # the boundary circle passes through g_min and g_max_raw (negative when the set is
-        # the outside of a circle); the formula holds for both, its limit at inf is g_min
-        c = np.where(np.isfinite(g_max_raw), (1 + g_min * g_max_raw) / (g_min + g_max_raw), g_min)
-    phi = np.arccos(np.clip(np.where(np.isnan(c), -1.0, c), -1.0, 1.0))
-    return g_min, g_max, phi
+        # the boundary circle crosses the real axis at g_min_raw and g_max_raw (negative when the
+        # covered set is the outside of a circle); the formula holds for both, its limit at inf is
+        # g_min_raw. |c| > 1: the unit circle never meets the boundary, and since 1 is covered,
+        # all of it is.
+        c = np.where(np.isfinite(g_max_raw), (1 + g_min_raw * g_max_raw) / (g_min_raw + g_max_raw), g_min_raw)
+    phi = np.where(np.abs(c) <= 1, np.arccos(np.clip(c, -1.0, 1.0)), np.pi)
+    return np.maximum(g_min_raw, 0.0), g_max, phi
 
 
 def loop_margins(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray, stable: np.ndarray,
