@@ -7,7 +7,7 @@ import control as ct
 import numpy as np
 import pytest
 
-from pmbc.model.margins import gain_crossovers, peak_gain, peak_gains, phase_crossovers
+from pmbc.model.margins import gain_crossovers, loop_margins, peak_gain, peak_gains, phase_crossovers
 
 
 def rows(*polys):
@@ -78,6 +78,12 @@ def test_biproper_loop_has_a_phase_crossover_at_infinity():
     # L = -0.5 (s - 1)/(s + 1): L(inf) = -0.5 is real negative
     w, L = phase_crossovers(rows([-0.5, 0.5]), rows([1.0, 1.0]), np.array([1.0]))
     assert np.isinf(w[0, -1]) and L[0, -1] == pytest.approx(-0.5)
+    # it counts as a phase crossover, with gain margin 1/|L(inf)| = 2 (peaks are not needed here)
+    one = np.ones(1)
+    m = loop_margins(rows([-0.5, 0.5]), rows([1.0, 1.0]), one, np.array([True]), one, one, one, one)
+    assert m.n_phase_crossovers[0] == 1 and m.n_gain_crossovers[0] == 0
+    assert np.isinf(m.phase_crossovers_hz[0, 0]) and m.gain_margins[0, 0] == pytest.approx(2.0, rel=1e-12)
+    assert m.gain_margin[0] == pytest.approx(2.0, rel=1e-12) and np.isinf(m.gain_margin_hz[0])
 
 
 # ----------------------------------------------------------------------------

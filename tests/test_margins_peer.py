@@ -233,6 +233,14 @@ def test_biproper_loop_with_unit_gain_at_infinity():
     np.testing.assert_allclose(as_rad_s(m.gain_crossovers_hz), [w_c], rtol=1e-12)
     assert m.gain_crossover_at_infinity
     assert m.delay_margin_s == pytest.approx(np.radians(pm_exact) / w_c, rel=1e-10)
+    # the same loop with coefficients that carry rounding (0.1 * 3 != 0.3 in binary): the top coefficient
+    # of |N|^2 - |D|^2 is then 1e-16-sized noise, not zero, and must still count as cancelled; a root of
+    # it would be a spurious crossover near 1e8 rad/s
+    noisy = model.Rational.of([0.1 * 3 * c for c in (1.0, 1.0, 4.0)], [0.3 * c for c in (1.0, 2.0, 1.0)])
+    assert 0.1 * 3 != 0.3
+    mn = margins(noisy)
+    np.testing.assert_allclose(as_rad_s(mn.gain_crossovers_hz), [w_c], rtol=1e-12)
+    assert mn.gain_crossover_at_infinity and mn.phase_margin_deg == pytest.approx(pm_exact, rel=1e-10)
     # python-control agrees on the finite crossover
     _, pm, _, _, wgc, _ = ct.stability_margins(L)
     assert (m.phase_margin_deg, as_rad_s(m.phase_margin_hz)) == (pytest.approx(pm, abs=1e-6), pytest.approx(wgc, rel=1e-6))
