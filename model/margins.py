@@ -1,5 +1,14 @@
 """Batched frequency-domain analysis: peak gains, crossovers and stability margins.
 
+:func:`margins` is the public entry for any proper rational loop (a
+python-control transfer function or a :class:`~pmbc.model.poly.Rational`,
+scalar or batched): every gain and phase crossover with its frequency
+(MATLAB's ``allmargin`` list), the gain, phase, delay, modulus and disk
+margins (any skew) and the closed-loop verdict, as an :class:`AllMargins`.
+:func:`loop_margins` is the batch kernel behind ``ClosedLoop.metrics``.
+Convention everywhere: ``L`` in negative-feedback form, instability at
+``L = -1``; for the tube loop ``L = -sign K G_v``.
+
 Everything works on stacked coefficient arrays ``(n, deg + 1)`` (one row per
 sample) in frequency normalised by a per-sample reference ``w_ref`` (the
 tube's bending-mode frequency), which keeps companion matrices well
