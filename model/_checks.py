@@ -21,6 +21,8 @@ __all__ = [
     "check_int",
     "check_bool",
     "check_choice",
+    "check_name",
+    "NAME_PATTERN",
     "common_batch",
     "check_keys",
     "config_call",
@@ -153,6 +155,25 @@ def check_choice(name: str, value: Any, choices: Iterable[Any]) -> Any:
     raise ValueError(
         f"{name} = {value!r} is not one of {', '.join(repr(c) for c in choices)}{hint}"
     )
+
+
+#: A name that becomes a file or folder name (design, study, method): letters,
+#: digits, ``_``, ``.``, ``-``; 1-64 characters; no leading dot or hyphen (so
+#: never ``.``, ``..``, a hidden file or a command-line flag).
+NAME_PATTERN = r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}"
+_NAME = re.compile(NAME_PATTERN)
+
+
+def check_name(name: str, value: Any) -> str:
+    """Return ``value`` if it is a safe file/folder name (:data:`NAME_PATTERN`), else ValueError.
+
+    A name is data, never a path or markup: ``../x``, ``/abs``, ``.``, a
+    newline or ``$...$`` are refused with the pattern in the message.
+    """
+    if not isinstance(value, str) or _NAME.fullmatch(value) is None:
+        raise ValueError(f"{name} = {value!r} is not a valid name: use 1-64 letters, digits, '_', '.' or '-', "
+                         f"not starting with '.' or '-' (pattern {NAME_PATTERN})")
+    return value
 
 
 def common_batch(**arrays: Any) -> int | None:

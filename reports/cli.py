@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
 from pmbc.model import ConfigError
 
@@ -36,6 +37,13 @@ EXIT_INTERRUPTED = 130
 
 class UserError(Exception):
     """An error whose message is meant for the user as it stands (exit code 2)."""
+
+
+def out_dir(text: str) -> str:
+    """argparse ``type`` of every ``--out``: a non-empty directory name (``""`` is not ".")."""
+    if not text.strip() or "\n" in text or "\x00" in text:
+        raise argparse.ArgumentTypeError(f"--out {text!r} is not a directory name; give one such as out/run")
+    return text
 
 
 def _available() -> dict:
@@ -81,6 +89,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return EXIT_USAGE
+    # a warning for the user is one line too, not a source location
+    old_format = warnings.formatwarning
+    warnings.formatwarning = lambda message, *a, **k: f"pmbc {args.command}: warning: {message}\n"
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
@@ -92,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
             msg = f"{msg}: {exc.filename}"
         print(f"pmbc {args.command}: error: {msg}", file=sys.stderr)
         return EXIT_USAGE
+    finally:
+        warnings.formatwarning = old_format
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -16,9 +16,12 @@ from dataclasses import asdict
 from pathlib import Path
 
 from pmbc.model.identify import LOSSES, IdentificationResult, fit_empirical, fit_full
+from pmbc.robustness.store import remove_inside
 
 from . import __version__
-from .frf_io import FRFLayout, read_frf
+from .cli import out_dir
+from .frf_io import MAX_FRF_BYTES, FRFLayout, read_bounded, read_frf
+from .store import write_text
 
 HELP = "fit the tube model (eq. 4, or eq. 3 with --full) to a measured frequency response"
 
@@ -45,7 +48,7 @@ _DELIMITERS = {"comma": ",", "semicolon": ";", "tab": "\t", "whitespace": "white
 def add_arguments(parser) -> None:
     parser.epilog = EPILOG
     parser.add_argument("frf", metavar="FRF.csv", help="measured frequency response (CSV with a header row)")
-    parser.add_argument("--out", metavar="DIR", default="out/identify",
+    parser.add_argument("--out", type=out_dir, metavar="DIR", default="out/identify",
                         help="output directory (default: out/identify)")
     g = parser.add_argument_group("CSV layout (default: columns freq_hz, re, im)")
     g.add_argument("--freq", metavar="COL", default="freq_hz", help="frequency column, Hz (default: freq_hz)")
@@ -152,18 +155,18 @@ def run(args) -> int:
     doc = result.to_dict()
     doc["source"] = {
         "file": str(path),
-        "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+        "sha256": hashlib.sha256(read_bounded(path, MAX_FRF_BYTES, what="FRF file")).hexdigest(),
         "layout": asdict(_layout(args)),
         "fmin_hz": args.fmin,
         "fmax_hz": args.fmax,
     }
     doc["created"] = created
     doc["pmbc_version"] = __version__
-    (out / "identified.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    write_text(out / "identified.json", json.dumps(doc, indent=2, allow_nan=False) + "\n", root=out)
     print(summary(result, str(path)))
     plant = out / "plant.toml"
     if result.fit is None or result.residual_rms > FAILED_FIT_RMS:
-        plant.unlink(missing_ok=True)  # never leave an older run's plant beside this run's identified.json
+        remove_inside(out, plant)  # never leave an older run's plant beside this run's identified.json
     if result.fit is None or result.residual_rms > FAILED_FIT_RMS:
         what = (f"the fitted model is not physical ({result.reason})" if result.fit is None else
                 f"the model does not fit the data (residual {100 * result.residual_rms:.3g} % RMS)")
@@ -171,6 +174,6 @@ def run(args) -> int:
         fix = [w for w in result.warnings if "opposite sign" in w]
         raise ValueError(f"{what}; {fix[0] if fix else 'see the warnings above'}; wrote "
                          f"{out / 'identified.json'} but no plant.toml")
-    plant.write_text(plant_toml(result, str(path), created))
+    write_text(plant, plant_toml(result, str(path), created), root=out)
     print(f"wrote {out / 'identified.json'} and {plant}")
     return 0

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+
+from pmbc.robustness.store import run_lock
 
 from .report import write_report
 
@@ -15,5 +18,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    print(write_report(args.run_dir))
+    run_dir = Path(args.run_dir)
+    if not (run_dir / "study.json").is_file():
+        raise ValueError(f"{run_dir} is not a pmbc study run directory (no study.json); "
+                         "run 'pmbc study --out DIR' first")
+    # the report is drawn only from files that verify (every chunk against the manifest), and not while
+    # a study is still writing them
+    with run_lock(run_dir):
+        print(write_report(run_dir))
     return 0

@@ -19,7 +19,11 @@ from pmbc.model import ConfigError
 
 from pmbc import robustness as rb
 
+from pmbc.robustness.store import run_lock
+from pmbc.robustness.sweep import resolve_jobs
+
 from .tomlfile import located, read_toml
+from .cli import out_dir
 
 HELP = "Monte-Carlo sweep of drifting tubes: feedback vs pure input shaping (resumable, parallel)"
 
@@ -57,14 +61,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--samples", type=int, metavar="N", help="number of samples (overrides the config)")
     parser.add_argument("--seed", type=int, metavar="S", help="random seed (overrides the config)")
     parser.add_argument("--jobs", type=int, default=1, metavar="N",
-                        help="worker processes (loky) or local Dask workers; -1 = all cores (default 1)")
+                        help="worker processes (loky) or local Dask workers; -1 = all usable cores, N >= 1 = N workers, "
+                             "capped at the usable cores (default 1)")
     parser.add_argument("--backend", choices=rb.BACKENDS, default="loky", help="parallel backend (default loky)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="address of a running dask.distributed scheduler (implies --backend dask)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the sweep in --out: keep verified chunks, recompute missing/corrupt ones")
     parser.add_argument("--force", action="store_true", help="overwrite a sweep already in --out")
-    parser.add_argument("--out", default="out/sweep", metavar="DIR", help="run directory (default out/sweep)")
+    parser.add_argument("--out", type=out_dir, default="out/sweep", metavar="DIR", help="run directory (default out/sweep)")
     parser.add_argument("--no-worst-case", action="store_true", help="skip the worst-case search")
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary table")
 
@@ -148,16 +153,23 @@ def format_summary(summary: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.resume and args.force:
+        raise ValueError("--resume and --force contradict each other (keep or discard the old results?); "
+                         "give one of them")
+    if not str(args.out).strip():
+        raise ValueError("--out is empty; give a directory such as out/sweep")
     config, uncertainty = load_config(args.config)
     config = config.with_overrides(samples=args.samples, seed=args.seed)
     if args.no_worst_case:
         config = config.with_overrides(worst_case=False)
-    result = rb.run_sweep(config, uncertainty, out=args.out, n_jobs=args.jobs, backend=args.backend,
-                          scheduler=args.scheduler, resume=args.resume, force=args.force,
-                          progress=False if args.quiet else None)
-    summary = rb.summarise_run(result, config, uncertainty)
-    summary["run"] = result.run_info("dask" if args.scheduler else args.backend, args.jobs)
-    path = result.store.write_json("summary.json", summary)
+    n_jobs = resolve_jobs(args.jobs, remote=bool(args.scheduler))
+    with run_lock(args.out):  # one writer from the first chunk to summary.json
+        result = rb.run_sweep(config, uncertainty, out=args.out, n_jobs=n_jobs, backend=args.backend,
+                              scheduler=args.scheduler, resume=args.resume, force=args.force,
+                              progress=False if args.quiet else None)
+        summary = rb.summarise_run(result, config, uncertainty)
+        summary["run"] = result.run_info("dask" if args.scheduler else args.backend, n_jobs)
+        path = result.store.write_json("summary.json", summary)
     if not args.quiet:
         print(format_summary(summary))
     print(f"wrote {path}", file=sys.stdout)

@@ -35,10 +35,11 @@ from pmbc.model import ConfigError, check_keys, json_safe
 from pmbc.tuning import DEFAULT_BOX, ScenarioBox, TuningError, TuningSpec, tune, tune_robust
 
 from .config import PlantConfig
-from .store import write_json
+from .store import check_writable_dir, write_json
 from .study import build_plant
 from .tomlfile import located, read_toml
 from .tuning_doc import tuning_document
+from .cli import out_dir
 
 HELP = "tune g, r_c and alpha for maximum damping under stability margins (nominal and robust) and compare"
 
@@ -49,7 +50,7 @@ EXIT_NO_DESIGN = 2
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None,
                         help="TOML file with [tuning], [plant] and [scenarios] tables (default: built-in)")
-    parser.add_argument("--out", type=Path, default=Path("out/tune"),
+    parser.add_argument("--out", type=out_dir, default=Path("out/tune"),
                         help="output directory for tuning.json (default: %(default)s)")
     parser.add_argument("--starts", type=int, default=None, help="number of seeded starts (overrides the config)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the starts (overrides the config)")
@@ -146,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
     if overrides:
         spec = spec.replace(**overrides)
     scenarios = box.build(tube)
+    out = check_writable_dir(args.out)  # before the solves, not after them
     try:
         results = {"nominal": tune(tube, spec), "robust": tune_robust(scenarios, spec, nominal=tube)}
     except TuningError as exc:
@@ -157,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
     data = tuning_document(tube, spec, designs, results, scenarios)
     data["plant"] = json_safe(tube.to_dict())
     data["designs"]["robust"]["objective_worst_case"] = results["robust"].objective_value
-    path = write_json(Path(args.out) / "tuning.json", data)
+    path = write_json(out / "tuning.json", data, root=out)
     if not args.quiet:
         print("\n".join(table_lines(data["designs"], scenarios.size)))
         print(f"wrote {path}")

@@ -28,8 +28,9 @@ from typing import Any
 
 from pmbc import model
 from pmbc.model import PAPER_EMPIRICAL, ConfigError, Design, Scan, check_keys, json_safe
-from pmbc.model._checks import check_bool, check_choice, check_int, check_real, config_call
+from pmbc.model._checks import check_bool, check_choice, check_int, check_name, check_real, config_call
 from pmbc.robustness import DEFAULT_UNCERTAINTY, SweepConfig, Uncertainty
+from pmbc.robustness.sweep import MAX_JOBS, resolve_jobs
 from pmbc.tuning import TuningSpec
 
 from .frf_io import FRFLayout
@@ -189,6 +190,7 @@ class DesignsConfig:
         check_choice("feedback_sign", self.feedback_sign, (1, -1))
         names = [n for n, _ in self.custom]
         for n in names:
+            check_name("custom design name", n)
             if n in BUILTIN_DESIGNS:
                 raise ValueError(f"custom design name {n!r} is taken by a built-in design; choose another")
             if names.count(n) > 1:
@@ -220,8 +222,10 @@ class DesignsConfig:
                 raise ConfigError(f"{key} is missing {', '.join(missing)}", key=key)
             entry = dict(entry)
             name = _string(f"{key}.name", entry.pop("name"))
-            if not name.strip():
-                raise ConfigError(f"{key}.name is empty", key=f"{key}.name")
+            try:
+                check_name(f"{key}.name", name)  # it names the folder sweeps/<name>/
+            except ValueError as exc:
+                raise ConfigError(str(exc), key=f"{key}.name") from None
             out.append((name, _wrap(key, Design, **entry)))
         return _wrap("designs", cls, custom=tuple(out), **table)
 
@@ -245,7 +249,7 @@ class StudyConfig:
     seed : int
         One seed for everything random: tuning starts, Monte-Carlo samples.
     jobs : int
-        Parallel workers of the sweeps; 0: all cores.
+        Parallel workers of the sweeps: -1 = all usable cores, N >= 1 = N workers (capped at the usable cores).
     backend : {"loky", "dask"}
         joblib's process pool on this machine, or a Dask cluster.
     scheduler : str
@@ -255,7 +259,7 @@ class StudyConfig:
     name: str = "pmbc study of the paper's piezo tube"
     out: str = "out/study"
     seed: int = 0
-    jobs: int = 0
+    jobs: int = -1
     backend: str = "loky"
     scheduler: str = ""
     plant: PlantConfig = PlantConfig()
@@ -271,10 +275,12 @@ class StudyConfig:
                 raise ValueError(f"{key} must be a string (in quotes), got {getattr(self, key)!r}")
         if not self.name.strip() or len(self.name) > 300:
             raise ValueError(f"name must be 1-300 characters, got {len(self.name)}")
-        if not self.out.strip():
+        if not self.out.strip() or "\n" in self.out or "\x00" in self.out:
             raise ValueError("out is empty; give a directory such as \"out/study\"")
         check_int("seed", self.seed, lo=0)
-        check_int("jobs", self.jobs, lo=0, hi=4096)
+        check_int("jobs", self.jobs, lo=-1, hi=MAX_JOBS)
+        if self.jobs == 0:
+            raise ValueError("jobs = 0 is not allowed; use -1 (all usable cores) or N >= 1 workers")
         check_choice("backend", self.backend, BACKENDS)
         if self.scheduler and self.backend != "dask":
             raise ValueError("scheduler is set but backend is not \"dask\"; set backend = \"dask\"")
@@ -283,7 +289,8 @@ class StudyConfig:
 
     @property
     def n_jobs(self) -> int:
-        return self.jobs or (os.cpu_count() or 1)
+        """Workers of the sweeps (:func:`robustness.sweep.resolve_jobs`: -1 -> usable cores, capped)."""
+        return resolve_jobs(self.jobs, remote=bool(self.scheduler))
 
     def sweep_config(self, design: Design, tube: model.Tube, methods: tuple | None = None) -> SweepConfig:
         """The full sweep of one design on the nominal tube."""

@@ -17,6 +17,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.text  # noqa: E402
 import numpy as np  # noqa: E402
 
 __all__ = [
@@ -61,6 +62,12 @@ def colour(name: str, i: int = 0) -> str:
 
 
 def _svg(fig) -> str:
+    # user text (design and study names, file names) is plain text: a "$" must
+    # not start matplotlib's mathtext (which fails on "$x" and renders "$a$");
+    # none of pmbc's own labels uses mathtext either
+    for t in fig.findobj(matplotlib.text.Text):
+        t.set_parse_math(False)
+        t.set_usetex(False)
     buf = io.StringIO()
     fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None, "Creator": "pmbc"})
     plt.close(fig)

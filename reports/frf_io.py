@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,7 +32,7 @@ import numpy as np
 
 from pmbc.model.identify import FRFData, FRFDataError
 
-__all__ = ["FRFLayout", "read_frf", "parse_frf_text"]
+__all__ = ["MAX_FRF_BYTES", "read_bounded", "FRFLayout", "read_frf", "parse_frf_text"]
 
 _FLAG_HINT = ("name the columns (pmbc identify --freq COL --re COL --im COL, or --mag COL --phase COL "
               "for magnitude and phase)")
@@ -216,6 +217,40 @@ def parse_frf_text(text: str, layout: FRFLayout = FRFLayout(), *, name: str = "<
     return data
 
 
+#: Largest FRF file read (bytes): a network analyser's export is kilobytes; 64 MiB
+#: holds about a million rows and stops a wrong path (a disk image) early.
+MAX_FRF_BYTES = 64 * 2**20
+
+
+def read_bounded(path: Path, limit: int, *, what: str = "file") -> bytes:
+    """The bytes of the regular file ``path``, refusing devices, FIFOs and files above ``limit`` bytes.
+
+    The file is opened non-blocking (a FIFO must not hang the open), checked
+    with ``fstat`` on the opened descriptor (no race with a swapped path) and
+    read at most ``limit + 1`` bytes.
+    """
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise IsADirectoryError(f"the {what} {str(path)!r} is a directory; give a CSV file")
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"the {what} {str(path)!r} is not a regular file (a device, FIFO or socket); "
+                             "give a CSV file")
+        if st.st_size > limit:
+            raise ValueError(f"the {what} {str(path)!r} has {st.st_size} bytes, more than the limit of "
+                             f"{limit} bytes ({limit // 2**20} MiB); give a smaller file")
+        with os.fdopen(fd, "rb", closefd=True) as f:
+            fd = -1
+            raw = f.read(limit + 1)
+    finally:
+        if fd >= 0:
+            os.close(fd)
+    if len(raw) > limit:  # grew while we read it
+        raise ValueError(f"the {what} {str(path)!r} is larger than the limit of {limit} bytes")
+    return raw
+
+
 def read_frf(path: str | os.PathLike, layout: FRFLayout = FRFLayout(), *, min_points: int = 1) -> FRFData:
     """Read a measured FRF from a CSV file with a header row.
 
@@ -238,6 +273,9 @@ def read_frf(path: str | os.PathLike, layout: FRFLayout = FRFLayout(), *, min_po
     FileNotFoundError, IsADirectoryError, PermissionError
         The file cannot be opened.
     ValueError
+        Not a regular file (a device such as ``/dev/zero``, a FIFO, a
+        socket), or larger than :data:`MAX_FRF_BYTES`.
+    ValueError
         Naming the file, the row (line number, header counted) and the
         column: an empty, binary or header-less file; missing columns (the
         columns found are listed); non-numeric, empty, NaN or infinite cells;
@@ -245,5 +283,5 @@ def read_frf(path: str | os.PathLike, layout: FRFLayout = FRFLayout(), *, min_po
         magnitude; fewer rows than ``min_points``.
     """
     p = Path(path)
-    raw = p.read_bytes()
+    raw = read_bounded(p, MAX_FRF_BYTES, what="FRF file")
     return parse_frf_text(_decode(raw, str(p)), layout, name=str(p), min_points=min_points)

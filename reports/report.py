@@ -99,15 +99,9 @@ def _q(summary: dict, method: str, figure: str, q: str) -> Any:
 class _Run:
     def __init__(self, run_dir: Path):
         self.dir = Path(run_dir)
-        man_path = self.dir / "study.json"
-        if not man_path.exists():
-            raise FileNotFoundError(f"{self.dir} is not a pmbc study run directory (no study.json); "
-                                    "run 'pmbc study --out DIR' first")
-        self.manifest = read_json(man_path)
-        missing = [s for s in ("plant", "reproduce", "tune", "sweep") if s not in self.manifest.get("stages", {})]
-        if missing:
-            raise ValueError(f"the study in {self.dir} has not finished: stage(s) {', '.join(missing)} missing; "
-                             "continue it with 'pmbc study --resume --out DIR'")
+        from .study import verify_study
+
+        self.manifest = verify_study(self.dir)  # every file checked against its hash, every sweep chunk too
         self.plant = read_json(self.dir / "plant.json")
         ident = self.dir / "identification.json"
         self.identification = read_json(ident) if ident.exists() else None
@@ -522,4 +516,4 @@ def render_report(run_dir: str | Path, generated_at: str | None = None) -> str:
 def write_report(run_dir: str | Path, generated_at: str | None = None) -> Path:
     """Render and write ``RUN_DIR/report.html``."""
     path = Path(run_dir) / "report.html"
-    return write_text(path, render_report(run_dir, generated_at))
+    return write_text(path, render_report(run_dir, generated_at), root=run_dir)

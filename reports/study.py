@@ -1,10 +1,19 @@
 """The study pipeline: plant -> reproduction -> tuning -> sweeps -> report.
 
 Each stage writes its output into the run directory and records itself in
-``study.json``; ``resume`` reuses every finished stage of the same
-configuration (and the finished chunks of an interrupted sweep), so a study
-stopped with Ctrl-C continues where it stopped. The report is rendered from
-the run directory alone (:func:`reports.report.write_report`).
+``study.json`` -- last, after its files are written and read back, with the
+SHA-256 of each file. ``resume`` reuses every finished stage of the same
+configuration whose files still match their hashes, repairs the others
+stage by stage (a damaged sweep chunk is recomputed alone, a lost
+``summary.json`` is recomputed from the chunks), and continues an
+interrupted sweep, so a study stopped with Ctrl-C continues where it
+stopped. The study is marked complete only after ``report.html`` is
+written. The report is rendered from the run directory alone
+(:func:`reports.report.write_report`), after :func:`verify_study` has
+checked every file it reads.
+
+One writer per run directory: the study holds the directory's lock
+(:func:`robustness.store.run_lock`) from start to finish.
 
 Run directory::
 
@@ -31,14 +40,14 @@ from typing import Any
 from pmbc import model
 from pmbc import robustness as rb
 from pmbc import tuning
-from pmbc.robustness.store import package_versions
+from pmbc.robustness.store import LOCK_NAME, RunStore, file_sha256, inside, package_versions, run_lock
 
 from .config import PlantConfig, StudyConfig, defaults_toml
 from .reproduce import reproduce
 from .store import read_json, write_json, write_text
 from .tuning_doc import tuning_document
 
-__all__ = ["run_study", "build_plant", "STAGES", "StudyError", "config_hash", "versions"]
+__all__ = ["run_study", "build_plant", "STAGES", "StudyError", "config_hash", "versions", "verify_study"]
 
 STAGES = ("plant", "reproduce", "tune", "sweep", "report")
 MANIFEST = "study.json"
@@ -76,7 +85,7 @@ class _Manifest:
             if old.get("config_hash") != h:
                 raise StudyError(f"{run_dir} holds a study of another configuration (hash {old.get('config_hash')}, "
                                  f"this one {h}); use --force to replace it or choose another --out")
-        elif old is None and run_dir.exists() and any(run_dir.iterdir()) and not force:
+        elif old is None and any(p.name != LOCK_NAME for p in run_dir.iterdir()) and not force:
             raise StudyError(f"{run_dir} exists and is not a pmbc study directory; choose another --out "
                              "or use --force")
         self.data = old if (old is not None and not force) else {
@@ -85,13 +94,20 @@ class _Manifest:
         }
         self.data["versions"] = versions()
         self.data["name"] = config.name
+        self.data["status"] = "running"
+        self.data["finished"] = None
         self.save()
 
     def done(self, stage: str) -> bool:
-        return self.data["stages"].get(stage, {}).get("status") == "done"
+        """Is ``stage`` recorded as done, with every file it wrote still matching its hash?"""
+        return _stage_problem(self.path.parent, self.data, stage) is None
 
-    def record(self, stage: str, seconds: float, **extra: Any) -> None:
-        self.data["stages"][stage] = {"status": "done", "seconds": round(seconds, 3), "finished": _now(), **extra}
+    def record(self, stage: str, seconds: float, files: tuple = (), **extra: Any) -> None:
+        """Mark ``stage`` done (call it last: after its files are written), with their SHA-256."""
+        run_dir = self.path.parent
+        hashes = {f: file_sha256(run_dir / f) for f in files}
+        self.data["stages"][stage] = {"status": "done", "seconds": round(seconds, 3), "finished": _now(),
+                                      "files": hashes, **extra}
         self.save()
 
     def finish(self) -> None:
@@ -100,7 +116,57 @@ class _Manifest:
         self.save()
 
     def save(self) -> None:
-        write_json(self.path, self.data)
+        write_json(self.path, self.data, root=self.path.parent)
+
+
+def _stage_problem(run_dir: Path, manifest: dict, stage: str) -> str | None:
+    """Why ``stage`` does not count as done in ``run_dir`` (None if it does)."""
+    rec = manifest.get("stages", {}).get(stage)
+    if not isinstance(rec, dict) or rec.get("status") != "done":
+        return f"stage {stage} has not finished"
+    files = rec.get("files")
+    if not isinstance(files, dict):
+        return f"stage {stage} records no file hashes"
+    for name, digest in files.items():
+        path = run_dir / name
+        if not path.is_file():
+            return f"{name} is missing"
+        if file_sha256(path) != digest:
+            return f"{name} was changed or damaged"
+    if stage == "sweep":
+        for name, d in (rec.get("designs") or {}).items():
+            try:
+                store = RunStore.read(run_dir / "sweeps" / name)
+                if store.config_hash != d.get("config_hash"):
+                    return f"the sweep of {name} belongs to another configuration"
+                store.check_complete()
+            except (OSError, ValueError) as exc:
+                return f"the sweep of {name}: {exc}"
+    return None
+
+
+def verify_study(run_dir: str | Path) -> dict:
+    """Check that every stage's files in ``run_dir`` are complete and unchanged; return study.json.
+
+    Raises
+    ------
+    StudyError
+        Naming what is missing or damaged and saying to run ``--resume``.
+    """
+    run_dir = Path(run_dir)
+    man_path = run_dir / MANIFEST
+    if not man_path.exists():
+        raise StudyError(f"{run_dir} is not a pmbc study run directory (no study.json); "
+                         "run 'pmbc study --out DIR' first")
+    data = read_json(man_path)
+    if not isinstance(data, dict) or not isinstance(data.get("stages"), dict):
+        raise StudyError(f"{man_path} is not a pmbc study manifest; run 'pmbc study --resume --out {run_dir}'")
+    for stage in STAGES[:-1]:
+        why = _stage_problem(run_dir, data, stage)
+        if why:
+            raise StudyError(f"the study in {run_dir} is incomplete or damaged ({why}); repair it with "
+                             f"'pmbc study --resume --out {run_dir}'")
+    return data
 
 
 def _say(progress: Callable[[str], None] | None, msg: str) -> None:
@@ -142,12 +208,14 @@ def build_plant(p: PlantConfig) -> tuple[model.Tube, dict, Any]:
     return tube, doc, result
 
 
-def _stage_plant(config: StudyConfig, run_dir: Path) -> dict:
+def _stage_plant(config: StudyConfig, run_dir: Path) -> tuple[dict, tuple]:
     _, doc, result = build_plant(config.plant)
+    files = ("plant.json",)
     if result is not None:
-        write_json(run_dir / "identification.json", result.to_dict())
-    write_json(run_dir / "plant.json", doc)
-    return doc
+        write_json(run_dir / "identification.json", result.to_dict(), root=run_dir)
+        files += ("identification.json",)
+    write_json(run_dir / "plant.json", doc, root=run_dir)
+    return doc, files
 
 
 def nominal_tube(plant_doc: dict) -> model.Tube:
@@ -198,8 +266,8 @@ def _stage_tune(config: StudyConfig, run_dir: Path, tube: model.Tube, progress) 
     for name, design in d.custom:
         designs[name] = design
     doc = tuning_document(tube, spec, designs, results, scen)
-    write_json(run_dir / "tuning.json", doc)
-    return doc
+    write_json(run_dir / "tuning.json", doc, root=run_dir)
+    return doc, ("tuning.json",)
 
 
 def designs_from(tuning_doc: dict) -> dict[str, model.Design]:
@@ -212,32 +280,46 @@ def designs_from(tuning_doc: dict) -> dict[str, model.Design]:
 
 
 def _stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: dict[str, model.Design],
-                 progress, resume: bool, force: bool) -> dict:
-    """One sweep per design on the same samples; pure shaping (design-free) runs with the first."""
-    summaries = {}
+                 progress, resume: bool, force: bool, prior: dict) -> tuple[dict, tuple, dict]:
+    """One sweep per design on the same samples; pure shaping (design-free) runs with the first.
+
+    With ``resume`` every sweep is verified chunk by chunk and only missing
+    or damaged chunks are recomputed; a design's summary is reused when no
+    chunk was recomputed and ``summary.json`` matches the hash ``prior``
+    (the last sweep-stage record) holds, else recomputed from the chunks.
+    """
+    summaries, records, files = {}, {}, []
     shaping_rows = None
     for name, design in designs.items():
         methods = rb.METHODS if shaping_rows is None else rb.FEEDBACK_METHODS
         cfg = config.sweep_config(design, tube, methods=methods)
-        out = run_dir / "sweeps" / name
+        out = inside(run_dir, run_dir / "sweeps" / name)
+        rel = f"sweeps/{name}/summary.json"
         _say(progress, f"  sweeping {name}: {cfg.samples} samples, methods {', '.join(methods)}")
         run = rb.run_sweep(cfg, config.uncertainty, out, n_jobs=config.n_jobs, backend=config.backend,
                            scheduler=config.scheduler or None, resume=resume, force=force,
                            progress=None if progress else False)
-        summary = rb.summarise_run(run, cfg, config.uncertainty)
         table = run.table()
         if shaping_rows is None:
             shaping_rows = table[table["method"].astype(str) == "shaping"]
+        old_sha = ((prior.get("files") or {}).get(rel) if resume else None)
+        summary_path = out / "summary.json"
+        if (old_sha and not run.computed and summary_path.is_file() and file_sha256(summary_path) == old_sha):
+            _say(progress, f"  {name}: chunks and summary verified, reused")
         else:
-            # the same seed and uncertainty give the same tubes, so sample i of every sweep is one tube
-            both = _concat(table[table["method"].astype(str) == "feedback_shaping"], shaping_rows)
-            pair_cfg = cfg.with_overrides(methods=("shaping", "feedback_shaping"))
-            summary["feedback_vs_shaping"] = rb.summarise(both, pair_cfg)["feedback_vs_shaping"]
-        summary["design_name"] = name
-        summary["run"] = run.run_info(config.backend, config.n_jobs)
-        write_json(out / "summary.json", summary)
+            summary = rb.summarise_run(run, cfg, config.uncertainty)
+            if methods != rb.METHODS:
+                # the same seed and uncertainty give the same tubes, so sample i of every sweep is one tube
+                both = _concat(table[table["method"].astype(str) == "feedback_shaping"], shaping_rows)
+                pair_cfg = cfg.with_overrides(methods=("shaping", "feedback_shaping"))
+                summary["feedback_vs_shaping"] = rb.summarise(both, pair_cfg)["feedback_vs_shaping"]
+            summary["design_name"] = name
+            summary["run"] = run.run_info(config.backend, config.n_jobs)
+            write_json(summary_path, summary, root=run_dir)
+        files.append(rel)
+        records[name] = {"config_hash": run.store.config_hash}
         summaries[name] = {"samples": cfg.samples, "methods": list(methods), "seconds": run.seconds}
-    return summaries
+    return summaries, tuple(files), records
 
 
 def _concat(a, b):
@@ -269,36 +351,56 @@ def run_study(config: StudyConfig, *, resume: bool = False, force: bool = False,
     """
     from .report import write_report
 
+    if resume and force:
+        raise StudyError("--resume and --force contradict each other (keep or discard the old study?); "
+                         "give one of them")
+    if not str(config.out).strip():
+        raise StudyError("--out is empty; give a directory such as out/study")
     run_dir = Path(config.out)
     if run_dir.exists() and not run_dir.is_dir():
         raise StudyError(f"--out {run_dir} is a file; give a directory")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    with run_lock(run_dir):
+        return _run_study(config, run_dir, resume, force, progress, write_report)
+
+
+def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, progress, write_report) -> Path:
     man = _Manifest(run_dir, config, resume, force)
-    write_text(run_dir / "config.toml", defaults_toml(config))
+    write_text(run_dir / "config.toml", defaults_toml(config), root=run_dir)
 
     def stage(name: str, fn: Callable[[], Any], reuse: Callable[[], Any]) -> Any:
         if resume and man.done(name):
             _say(progress, f"[{name}] reused from {run_dir}")
             return reuse()
+        if resume and name in man.data["stages"]:
+            _say(progress, f"[{name}] repairing: {_stage_problem(run_dir, man.data, name)}")
         _say(progress, f"[{name}] ...")
         t0 = time.perf_counter()
-        out = fn()
-        man.record(name, time.perf_counter() - t0)
+        out, files, *extra = fn()
+        man.record(name, time.perf_counter() - t0, files=files, **(extra[0] if extra else {}))
         _say(progress, f"[{name}] done in {time.perf_counter() - t0:.1f} s")
         return out
 
     plant_doc = stage("plant", lambda: _stage_plant(config, run_dir), lambda: read_json(run_dir / "plant.json"))
     tube = nominal_tube(plant_doc)
-    stage("reproduce", lambda: write_json(run_dir / "reproduction.json", reproduce(scan=config.scan)),
-          lambda: None)
+
+    def _reproduce():
+        write_json(run_dir / "reproduction.json", reproduce(scan=config.scan), root=run_dir)
+        return None, ("reproduction.json",)
+
+    stage("reproduce", _reproduce, lambda: None)
     tuning_doc = stage("tune", lambda: _stage_tune(config, run_dir, tube, progress),
                        lambda: read_json(run_dir / "tuning.json"))
     designs = designs_from(tuning_doc)
-    stage("sweep", lambda: _stage_sweep(config, run_dir, tube, designs, progress, resume, force),
-          lambda: None)
+    prior = dict(man.data["stages"].get("sweep") or {})
+
+    def _sweep():
+        summaries, files, records = _stage_sweep(config, run_dir, tube, designs, progress, resume, force, prior)
+        return summaries, files, {"designs": records}
+
+    stage("sweep", _sweep, lambda: None)
     t0 = time.perf_counter()
-    man.finish()
-    path = write_report(run_dir)
-    man.record("report", time.perf_counter() - t0, file=path.name)
+    path = write_report(run_dir)  # verifies every stage's files before drawing anything
+    man.record("report", time.perf_counter() - t0, files=(path.name,))
+    man.finish()  # status last: after the report is written
     _say(progress, f"report: {path}")
     return run_dir

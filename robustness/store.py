@@ -10,24 +10,43 @@ Every file is written to a temporary name in the same directory, flushed
 and ``fsync``-ed, then moved into place with ``os.replace`` (and the
 directory ``fsync``-ed), so a sweep killed at any instant leaves only whole
 chunks behind: a chunk file either holds all its rows or does not exist.
-Leftover temporary files are removed on the next open.
+Leftover temporary files are removed on the next open, by the lock holder
+only.
 
-A chunk counts as finished only if it reads back completely: the Parquet
-footer parses, every page passes its CRC, the row count is the expected one
-and the file's key-value metadata names the same config hash and chunk
-index. Anything else (truncated, corrupt, from another config) is
-recomputed on ``resume``.
+One writer per run directory: :func:`run_lock` takes an advisory
+``fcntl.flock`` on ``.pmbc-lock`` in the directory for the whole run (the
+client process holds it in a Dask run); a second run on the same directory
+fails at once with :class:`DirectoryLocked`, naming the PID that holds it.
+
+Every path written or deleted is first checked to lie inside the run
+directory (:func:`inside`), so no name, symlink or ``--force`` reaches
+outside it.
+
+A chunk counts as finished only if its manifest record (sample range, row
+count, SHA-256 of the file) matches the file and the config, and the file
+reads back completely: the Parquet footer parses, every page passes its CRC,
+the key-value metadata names the same config hash, chunk index and sample
+range, and the ``sample`` column holds exactly that range. A chunk on disk
+without a record (a lost manifest, or a kill between the chunk and the
+manifest update) is adopted when all of this but the hash holds, and its
+hash is recorded then. Anything else (missing, truncated, rewritten, from
+another config) is recomputed on ``resume``; :meth:`RunStore.check_complete`
+refuses to hand out an incomplete or damaged table.
 
 This is the only module below ``reports`` that writes files.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
+import fcntl
+import hashlib
+import io
 import json
+import math
 import os
 import platform
-import shutil
 import sys
 from dataclasses import dataclass
 from importlib import metadata
@@ -40,12 +59,114 @@ import pyarrow.parquet as pq
 
 from pmbc.model import json_safe
 
-__all__ = ["FORMAT", "RunStore", "package_versions", "now_iso", "to_arrow", "arrow_to_columns", "atomic_write"]
+__all__ = ["FORMAT", "LOCK_NAME", "RunStore", "DirectoryLocked", "IncompleteRun", "run_lock", "holds_lock",
+           "inside", "remove_inside", "package_versions", "now_iso", "to_arrow", "arrow_to_columns",
+           "atomic_write", "file_sha256"]
 
 FORMAT = "pmbc-sweep/1"
+#: The advisory lock file of a run directory (never deleted: deleting a lock file races).
+LOCK_NAME = ".pmbc-lock"
 _MANIFEST = "manifest.json"
 _CHUNKS = "chunks"
 _TMP_MARK = ".tmp-"
+
+
+class DirectoryLocked(ValueError):
+    """Another process is writing into this run directory."""
+
+
+class IncompleteRun(ValueError):
+    """A run directory whose chunks are missing or do not match the manifest."""
+
+
+def inside(root: str | os.PathLike, target: str | os.PathLike) -> Path:
+    """``target`` if it lies inside the directory ``root`` (symlinks resolved), else ValueError.
+
+    The one guard of pmbc's file output: every write and delete goes through it.
+    """
+    root_r = Path(root).resolve()
+    t = Path(target)
+    t_r = t.resolve()
+    if t_r != root_r and root_r not in t_r.parents:
+        raise ValueError(f"refusing to write or delete {str(t)!r}: it lies outside the run directory "
+                         f"{str(root)!r}")
+    return t
+
+
+def remove_inside(root: str | os.PathLike, target: str | os.PathLike) -> None:
+    """Delete the file ``target`` (if there) after checking it lies inside ``root``."""
+    t = Path(target)
+    if t.is_symlink():  # remove the link itself, never what it points to
+        inside(root, t.parent)
+        t.unlink()
+        return
+    inside(root, t).unlink(missing_ok=True)
+
+
+#: resolved directory -> [file descriptor, depth]: the locks this process holds (re-entrant).
+_HELD: dict[str, list] = {}
+
+
+def holds_lock(path: str | os.PathLike) -> bool:
+    """Does this process hold the run lock of ``path``?"""
+    return str(Path(path).resolve()) in _HELD
+
+
+@contextlib.contextmanager
+def run_lock(path: str | os.PathLike):
+    """Hold the advisory lock of the run directory ``path`` (created if missing) for the block.
+
+    Re-entrant within one process. The lock file records the holder's PID
+    for the message a second run gets.
+
+    Raises
+    ------
+    DirectoryLocked
+        If another process holds it.
+    NotADirectoryError
+        If ``path`` exists and is not a directory.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise NotADirectoryError(f"the run directory {str(path)!r} exists and is not a directory")
+    path.mkdir(parents=True, exist_ok=True)
+    key = str(path.resolve())
+    if key in _HELD:
+        _HELD[key][1] += 1
+        try:
+            yield path
+        finally:
+            _HELD[key][1] -= 1
+        return
+    lock = path / LOCK_NAME
+    inside(path, lock)
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        try:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+        finally:
+            os.close(fd)
+        raise DirectoryLocked(f"{str(path)!r} is in use by another pmbc run (PID {holder}); wait for it "
+                              "to finish or choose another --out") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    _HELD[key] = [fd, 1]
+    try:
+        yield path
+    finally:
+        del _HELD[key]
+        os.close(fd)  # releases the flock
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def now_iso() -> str:
@@ -73,11 +194,16 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_write(path: Path, write) -> None:
+def atomic_write(path: Path, write, *, root: str | os.PathLike) -> None:
     """Write ``path`` through ``write(fileobj)`` via temp file, fsync and os.replace.
 
-    The one atomic writer of pmbc (the reports floor writes through it too).
+    The one atomic writer of pmbc (the reports floor writes through it too);
+    ``path`` must lie inside the directory ``root`` (:func:`inside`).
     """
+    path = Path(path)
+    if path.is_symlink():  # os.replace swaps the link for the file, but refuse to look as if we follow it
+        raise ValueError(f"refusing to write {str(path)!r}: it is a symbolic link")
+    inside(root, path.parent)
     tmp = path.with_name(f"{path.name}{_TMP_MARK}{os.getpid()}")
     try:
         with open(tmp, "wb") as f:
@@ -138,19 +264,38 @@ class RunStore:
              resume: bool = False, force: bool = False) -> RunStore:
         """Create (or, with ``resume``, reopen) the run directory for this config.
 
+        The caller must hold :func:`run_lock` on ``path``. With ``resume``
+        an unreadable or lost manifest is rebuilt (its chunks are then
+        verified against their embedded metadata by :meth:`finished_chunks`).
+
         Raises
         ------
         ValueError
             If the directory already holds a sweep and neither ``resume`` nor
-            ``force`` is given, or with ``resume`` its config hash differs.
+            ``force`` is given, or with ``resume`` its config hash differs,
+            or both ``resume`` and ``force`` are given.
         NotADirectoryError
             If ``path`` exists and is a file.
+        RuntimeError
+            If this process does not hold the directory's lock.
         """
         path = Path(path)
+        if resume and force:
+            raise ValueError("--resume and --force contradict each other (keep or discard the old results?); "
+                             "give one of them")
         if path.exists() and not path.is_dir():
             raise NotADirectoryError(f"the sweep output {str(path)!r} exists and is not a directory")
+        if not holds_lock(path):
+            raise RuntimeError(f"RunStore.open({str(path)!r}) needs run_lock on the directory")
         mpath = path / _MANIFEST
-        old = cls._read_manifest(mpath) if mpath.exists() else None
+        old = None
+        if mpath.exists() and not force:
+            try:
+                old = cls._read_manifest(mpath)
+            except ValueError:
+                if not resume:
+                    raise
+                old = None  # rebuilt below from the chunks that verify
         if old is not None and not force:
             old_hash = old.get("config_hash")
             if not resume:
@@ -167,21 +312,24 @@ class RunStore:
         if force and path.exists():
             cls._clear(path)
             old = None
-        (path / _CHUNKS).mkdir(parents=True, exist_ok=True)
+        inside(path, path / _CHUNKS).mkdir(parents=True, exist_ok=True)
         store = cls(path, old or {})
         store._remove_temporaries()
         if old is None:
             store.manifest = {
                 "format": FORMAT, "config_hash": config_hash, "config": json_safe(config),
                 "n_chunks": n_chunks, "versions": package_versions(), "started": now_iso(),
-                "finished": None, "status": "running", "runs": [],
+                "finished": None, "status": "running", "runs": [], "chunks": {},
             }
         else:
             if old.get("versions") != package_versions():
                 store.manifest.setdefault("version_changes", []).append(
                     {"at": now_iso(), "versions": package_versions()})
+            store.manifest["n_chunks"] = n_chunks  # from the config, never from an edited file
             store.manifest["status"] = "running"
             store.manifest["finished"] = None
+            if not isinstance(store.manifest.get("chunks"), dict):
+                store.manifest["chunks"] = {}
         store.write_manifest()
         return store
 
@@ -200,22 +348,31 @@ class RunStore:
             m = json.loads(mpath.read_text())
         except (OSError, ValueError) as exc:
             raise ValueError(f"the sweep manifest {str(mpath)!r} is unreadable ({exc}); "
-                             "use --force to start afresh or --out for another directory") from None
+                             "use --resume to rebuild it from the finished chunks, or --out for another "
+                             "directory") from None
         if not isinstance(m, dict) or m.get("format") != FORMAT:
             raise ValueError(f"{str(mpath)!r} is not a pmbc sweep manifest (format {FORMAT!r} expected)")
         return m
 
     @staticmethod
     def _clear(path: Path) -> None:
-        """Remove what a sweep wrote (and nothing else) from ``path``."""
-        shutil.rmtree(path / _CHUNKS, ignore_errors=True)
+        """Remove what a sweep wrote (and nothing else) from ``path`` (the lock holder only)."""
+        chunks = inside(path, path / _CHUNKS)
+        if chunks.is_symlink():
+            chunks.unlink()
+        elif chunks.is_dir():
+            for p in chunks.iterdir():
+                if p.name.startswith("chunk_") and ".parquet" in p.name:
+                    remove_inside(path, p)
         for name in (_MANIFEST, "summary.json"):
-            (path / name).unlink(missing_ok=True)
+            remove_inside(path, path / name)
 
     def _remove_temporaries(self) -> None:
+        if not holds_lock(self.path):
+            raise RuntimeError("only the lock holder may remove temporary files")
         for d in (self.path, self.path / _CHUNKS):
             for p in d.glob(f"*{_TMP_MARK}*"):
-                p.unlink(missing_ok=True)
+                remove_inside(self.path, p)
 
     # ----------------------------------------------------------------- files
     @property
@@ -227,53 +384,150 @@ class RunStore:
 
     def write_manifest(self) -> None:
         blob = json.dumps(json_safe(self.manifest), indent=2, allow_nan=False).encode()
-        atomic_write(self.path / _MANIFEST, lambda f: f.write(blob))
+        atomic_write(self.path / _MANIFEST, lambda f: f.write(blob), root=self.path)
 
     def write_json(self, name: str, data: Any) -> Path:
         """Write ``name`` (e.g. ``summary.json``) atomically into the run directory."""
-        if Path(name).name != name or name == _MANIFEST:
+        if Path(name).name != name or name in (_MANIFEST, LOCK_NAME, "", ".", ".."):
             raise ValueError(f"{name!r} is not a plain file name for the run directory")
         blob = json.dumps(json_safe(data), indent=2, allow_nan=False).encode()
         target = self.path / name
-        atomic_write(target, lambda f: f.write(blob))
+        atomic_write(target, lambda f: f.write(blob), root=self.path)
         return target
 
     def write_chunk(self, chunk: int, columns: dict[str, np.ndarray], methods: tuple) -> Path:
-        """Write one finished chunk atomically, tagged with the config hash and index."""
+        """Write one finished chunk atomically, tagged with the config hash, index and sample range,
+        and record its range, rows and SHA-256 in the manifest."""
         n_rows = len(columns["sample"])
+        sample = np.asarray(columns["sample"])
+        start, stop = (int(sample.min()), int(sample.max()) + 1) if n_rows else (0, 0)
         table = to_arrow(columns, methods, {"pmbc.config_hash": self.config_hash, "pmbc.chunk": chunk,
-                                            "pmbc.rows": n_rows})
+                                            "pmbc.rows": n_rows, "pmbc.start": start, "pmbc.stop": stop})
+        buf = io.BytesIO()
+        pq.write_table(table, buf, compression="zstd", write_page_checksum=True)
+        blob = buf.getvalue()
         target = self.chunk_path(chunk)
-        atomic_write(target, lambda f: pq.write_table(table, f, compression="zstd",
-                                                       write_page_checksum=True))
+        atomic_write(target, lambda f: f.write(blob), root=self.path)
+        self.manifest.setdefault("chunks", {})[str(chunk)] = {
+            "start": start, "stop": stop, "rows": n_rows, "sha256": hashlib.sha256(blob).hexdigest()}
+        self.write_manifest()
         return target
 
-    def chunk_ok(self, chunk: int, expected_rows: int) -> bool:
-        """Does the chunk file exist and read back whole, for this config?"""
+    @staticmethod
+    def _expected(spec) -> tuple[int, int | None, int | None]:
+        """``rows`` or ``(start, stop, rows)`` -> (rows, start, stop)."""
+        if isinstance(spec, (tuple, list)):
+            start, stop, rows = (int(v) for v in spec)
+            return rows, start, stop
+        return int(spec), None, None
+
+    def chunk_problem(self, chunk: int, expected) -> str | None:
+        """Why the chunk does not count as finished (None if it does).
+
+        ``expected`` is its row count or ``(start, stop, rows)``: the sample
+        range ``[start, stop)`` and the row count the config implies.
+        """
+        rows, start, stop = self._expected(expected)
         p = self.chunk_path(chunk)
-        if not p.is_file():
-            return False
+        if not p.is_file() or p.is_symlink():
+            return "missing"
+        record = (self.manifest.get("chunks") or {}).get(str(chunk))
+        if record is not None:
+            if record.get("rows") != rows or (start is not None and (record.get("start"), record.get("stop"))
+                                              != (start, stop)):
+                return "its manifest record does not match the config"
+            if file_sha256(p) != record.get("sha256"):
+                return "its content differs from the SHA-256 in the manifest"
         try:
             f = pq.ParquetFile(p, page_checksum_verification=True)
             meta = f.schema_arrow.metadata or {}
-            if (meta.get(b"pmbc.config_hash", b"").decode() != self.config_hash
-                    or meta.get(b"pmbc.chunk", b"").decode() != str(chunk)
-                    or f.metadata.num_rows != expected_rows):
-                return False
+            if meta.get(b"pmbc.config_hash", b"").decode() != self.config_hash:
+                return "it belongs to another config"
+            if meta.get(b"pmbc.chunk", b"").decode() != str(chunk):
+                return "its embedded chunk index differs"
+            if f.metadata.num_rows != rows:
+                return f"it holds {f.metadata.num_rows} rows, {rows} expected"
+            if start is not None and (meta.get(b"pmbc.start", b"").decode(), meta.get(b"pmbc.stop", b"").decode()) \
+                    != (str(start), str(stop)):
+                return "its embedded sample range differs"
             t = f.read()
-            return t.num_rows == expected_rows
-        except (OSError, ValueError, pa.ArrowException):
-            return False
+            if t.num_rows != rows:
+                return f"it reads back {t.num_rows} rows, {rows} expected"
+            if start is not None:
+                s = t.column("sample").to_numpy()
+                n_per = rows // max(stop - start, 1)
+                if (s.size != (stop - start) * n_per
+                        or not np.array_equal(np.sort(s), np.repeat(np.arange(start, stop), n_per))):
+                    return f"its samples are not exactly {start}..{stop - 1}"
+        except (OSError, ValueError, KeyError, pa.ArrowException):
+            return "it does not read back whole"
+        return None
 
-    def finished_chunks(self, expected_rows: dict[int, int]) -> set[int]:
-        """Chunks that exist and verify; a bad file is removed so it will be recomputed."""
+    def chunk_ok(self, chunk: int, expected) -> bool:
+        """Does the chunk file exist, match its manifest record and read back whole, for this config?"""
+        return self.chunk_problem(chunk, expected) is None
+
+    def finished_chunks(self, expected: dict) -> set[int]:
+        """Chunks that exist and verify; a bad file is removed so it will be recomputed.
+
+        ``expected`` maps chunk -> rows or ``(start, stop, rows)``. A verified
+        chunk without a manifest record (lost manifest) is recorded now.
+        """
         done = set()
-        for chunk, rows in expected_rows.items():
-            if self.chunk_ok(chunk, rows):
+        records = self.manifest.setdefault("chunks", {})
+        for chunk, spec in expected.items():
+            if self.chunk_ok(chunk, spec):
                 done.add(chunk)
+                if str(chunk) not in records:
+                    rows, start, stop = self._expected(spec)
+                    records[str(chunk)] = {"start": start, "stop": stop, "rows": rows,
+                                           "sha256": file_sha256(self.chunk_path(chunk))}
             else:
-                self.chunk_path(chunk).unlink(missing_ok=True)
+                records.pop(str(chunk), None)
+                remove_inside(self.path, self.chunk_path(chunk))
+        self.write_manifest()
         return done
+
+    def expected_chunks(self) -> dict[int, tuple[int, int, int]]:
+        """chunk -> (start, stop, rows) implied by the manifest's sample count, chunk size and methods."""
+        m = self.manifest
+        try:
+            samples, size, n_methods = int(m["samples"]), int(m["chunk_size"]), len(m["methods"])
+            cfg = m["config"]["sweep"]
+        except (KeyError, TypeError, ValueError):
+            raise IncompleteRun(f"the sweep manifest in {str(self.path)!r} lacks samples, chunk_size or "
+                                "methods; run the sweep again with --resume") from None
+        if samples < 1 or size < 1 or cfg.get("samples") != samples or cfg.get("chunk_size") != size:
+            raise IncompleteRun(f"the sweep manifest in {str(self.path)!r} contradicts its own config "
+                                "(samples or chunk_size edited); run the sweep again with --resume")
+        n = math.ceil(samples / size)
+        return {c: (c * size, min((c + 1) * size, samples), (min((c + 1) * size, samples) - c * size) * n_methods)
+                for c in range(n)}
+
+    def check_complete(self) -> None:
+        """Verify every chunk against the manifest (range, rows, SHA-256, config hash).
+
+        Raises
+        ------
+        IncompleteRun
+            Naming the first bad chunks and telling to run ``--resume``.
+        """
+        expected = self.expected_chunks()
+        if self.manifest.get("n_chunks") != len(expected):
+            raise IncompleteRun(f"the sweep in {str(self.path)!r} has n_chunks = {self.manifest.get('n_chunks')} "
+                                f"in its manifest but its config needs {len(expected)} chunks; "
+                                "run it again with --resume")
+        records = self.manifest.get("chunks") or {}
+        bad = {}
+        for c, spec in expected.items():
+            why = "it has no manifest record" if str(c) not in records else self.chunk_problem(c, spec)
+            if why:
+                bad[c] = why
+        if bad:
+            first = ", ".join(f"chunk {c} ({why})" for c, why in list(bad.items())[:3])
+            raise IncompleteRun(f"the sweep in {str(self.path)!r} is incomplete or damaged: {len(bad)} of "
+                                f"{len(expected)} chunks fail verification, e.g. {first}; run it again with "
+                                "--resume to recompute exactly those")
 
     def chunk_files(self) -> list[Path]:
         return [self.chunk_path(i) for i in range(int(self.manifest["n_chunks"]))

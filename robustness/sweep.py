@@ -27,6 +27,7 @@ import contextlib
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -39,12 +40,42 @@ from pmbc.model._checks import check_choice, check_int
 
 from .config import SweepConfig, config_hash
 from .evaluate import Evaluator, evaluate
-from .store import RunStore, arrow_to_columns, now_iso, to_arrow
+from .store import RunStore, arrow_to_columns, now_iso, run_lock, to_arrow
 from .uncertainty import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty, chunk_bounds
 
-__all__ = ["BACKENDS", "ChunkResult", "SweepRun", "compute_chunk", "run_sweep", "source_dict"]
+__all__ = ["BACKENDS", "MAX_JOBS", "ChunkResult", "SweepRun", "compute_chunk", "run_sweep", "source_dict",
+           "resolve_jobs", "usable_cores"]
 
 BACKENDS = ("loky", "dask")
+#: Hard upper limit of ``n_jobs`` (above it is a typo, not a machine).
+MAX_JOBS = 1024
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS tells it)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):  # pragma: no cover - no affinity API (macOS, Windows)
+        return os.cpu_count() or 1
+
+
+def resolve_jobs(n_jobs: int, *, remote: bool = False) -> int:
+    """One meaning of ``--jobs`` everywhere: ``-1`` = all usable cores, ``N >= 1`` = N workers.
+
+    ``0`` and values below ``-1`` are errors, as is anything above
+    :data:`MAX_JOBS`; more workers than usable cores are capped with a
+    warning (unless ``remote``: the workers of a Dask scheduler elsewhere).
+    """
+    check_int("n_jobs", n_jobs, lo=-1, hi=MAX_JOBS)
+    if n_jobs == 0:
+        raise ValueError("n_jobs = 0 is not allowed; use 1 (this process), N workers or -1 (all cores)")
+    cores = usable_cores()
+    if n_jobs == -1:
+        return cores
+    if n_jobs > cores and not remote:
+        warnings.warn(f"n_jobs = {n_jobs} exceeds the {cores} usable cores; using {cores}", stacklevel=2)
+        return cores
+    return n_jobs
 
 
 @dataclass(frozen=True)
@@ -220,15 +251,22 @@ def run_sweep(config: SweepConfig, source: Uncertainty | Perturbations = DEFAULT
         Run directory (manifest and Parquet chunks); None keeps the table in
         memory (nothing is written).
     n_jobs : int
-        Worker processes (loky) or local Dask workers; ``-1``: all cores.
+        Worker processes (loky) or local Dask workers; ``-1``: all usable
+        cores (:func:`resolve_jobs`: capped at the usable cores with a
+        warning, never more than the chunks to compute).
     backend : {"loky", "dask"}
     scheduler : str, optional
         Address of a running ``dask.distributed`` scheduler (implies dask).
     resume : bool
-        Reuse the finished chunks of ``out`` (verified); recompute missing
-        or corrupt ones. Refuses a directory of a different config.
+        Reuse the finished chunks of ``out`` (verified against the manifest's
+        SHA-256, range and row count); recompute exactly the missing or
+        damaged ones; rebuild a lost manifest from the chunks that verify.
+        Refuses a directory of a different config.
     force : bool
-        Discard whatever sweep ``out`` holds.
+        Discard whatever sweep ``out`` holds (not together with ``resume``).
+
+    The run holds the directory's lock (:func:`~robustness.store.run_lock`)
+    throughout; a second run on it raises ``DirectoryLocked``.
     progress : bool or None
         tqdm bar on stderr (samples/s and ETA); None: only on a terminal.
     chunks : iterable of int, optional
@@ -246,25 +284,36 @@ def run_sweep(config: SweepConfig, source: Uncertainty | Perturbations = DEFAULT
         config = config.with_overrides(samples=len(source))
     elif not isinstance(source, Uncertainty):
         raise ValueError(f"source must be an Uncertainty or Perturbations, got {type(source).__name__}")
-    check_int("n_jobs", n_jobs, lo=-1)
-    if n_jobs == 0:
-        raise ValueError("n_jobs = 0 is not allowed; use 1 (this process), N workers or -1 (all cores)")
     check_choice("backend", backend, BACKENDS)
     if scheduler:
         backend = "dask"
-    if n_jobs == -1:
-        n_jobs = os.cpu_count() or 1
+    n_jobs = resolve_jobs(n_jobs, remote=bool(scheduler))
+    if resume and force:
+        raise ValueError("resume and force contradict each other (keep or discard the old results?); "
+                         "give one of them")
+    if out is not None and not str(out).strip():
+        raise ValueError("the output directory is empty; give a directory such as out/sweep")
     n_chunks = config.n_chunks
     order = list(range(n_chunks)) if chunks is None else [int(c) for c in chunks]
     for c in order:
         chunk_bounds(c, config.samples, config.chunk_size)  # validates the index
     if len(set(order)) != len(order):
         raise ValueError("chunks lists a chunk twice")
-    n_methods = len(config.methods)
     t0 = time.perf_counter()
     src = source_dict(source)
     chash = config_hash(config, src)
     ev = Evaluator(config)  # validates the design once, before any worker starts
+    with contextlib.ExitStack() as held:
+        if out is not None:
+            held.enter_context(run_lock(out))
+        return _run(config, source, out, n_jobs, backend, scheduler, resume, force, progress, order, on_chunk,
+                    t0, src, chash, ev)
+
+
+def _run(config, source, out, n_jobs, backend, scheduler, resume, force, progress, order, on_chunk,
+         t0, src, chash, ev) -> SweepRun:
+    n_chunks = config.n_chunks
+    n_methods = len(config.methods)
     store = None
     skipped: list[int] = []
     if out is not None:
@@ -272,10 +321,12 @@ def run_sweep(config: SweepConfig, source: Uncertainty | Perturbations = DEFAULT
                               n_chunks=n_chunks, resume=resume, force=force)
         store.manifest.update(seed=config.seed, samples=config.samples, chunk_size=config.chunk_size,
                               methods=list(config.methods), nominal_stable=ev.nominal_stable)
-        expected = {c: _chunk_len(config, c) * n_methods for c in order}
+        expected = {c: (*chunk_bounds(c, config.samples, config.chunk_size), _chunk_len(config, c) * n_methods)
+                    for c in order}
         done = store.finished_chunks(expected) if resume else set()
         skipped = [c for c in order if c in done]
     todo = [c for c in order if c not in set(skipped)]
+    n_jobs = max(1, min(n_jobs, len(todo))) if not scheduler else n_jobs
     run = SweepRun(config, source, store, skipped=skipped, nominal_stable=ev.nominal_stable)
     record = {"started": now_iso(), "finished": None, "backend": backend, "n_jobs": n_jobs,
               "scheduler": scheduler, "computed": 0, "skipped": len(skipped), "status": "running"}
@@ -295,6 +346,8 @@ def run_sweep(config: SweepConfig, source: Uncertainty | Perturbations = DEFAULT
             bar.update(_chunk_len(config, res.chunk))
             if on_chunk is not None:
                 on_chunk(res)
+        if run.complete and store is not None:
+            store.check_complete()  # status last: complete only once every chunk verifies
         status = "complete" if run.complete else "partial"
     except KeyboardInterrupt:
         status = "interrupted"

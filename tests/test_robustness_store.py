@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 
 import numpy as np
@@ -9,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from pmbc import robustness as rb
-from pmbc.robustness.store import FORMAT, RunStore
+from pmbc.robustness.store import FORMAT, RunStore, run_lock
 
 CFG = rb.SweepConfig(samples=40, chunk_size=20, seed=1, worst_case=False)
 
@@ -19,7 +20,18 @@ def _columns(n=20):
     return tab
 
 
+_LOCKS = contextlib.ExitStack()
+
+
+@pytest.fixture(autouse=True)
+def _release_locks():
+    yield
+    _LOCKS.close()
+
+
 def _open(path, **kw):
+    if not path.is_file():
+        _LOCKS.enter_context(run_lock(path))
     return RunStore.open(path, config={"a": 1}, config_hash="f" * 64, n_chunks=2, **kw)
 
 
@@ -81,7 +93,8 @@ def test_reopen_rules(tmp_path):
     with pytest.raises(ValueError, match="already holds a sweep"):
         _open(tmp_path / "run")
     with pytest.raises(ValueError, match=r"config hash ffffffffffff .* hashes to 000000000000"):
-        RunStore.open(tmp_path / "run", config={}, config_hash="0" * 64, n_chunks=2, resume=True)
+        with run_lock(tmp_path / "run"):
+            RunStore.open(tmp_path / "run", config={}, config_hash="0" * 64, n_chunks=2, resume=True)
     again = _open(tmp_path / "run", resume=True)
     assert again.manifest["status"] == "running"
 
@@ -97,8 +110,10 @@ def test_temporaries_of_a_killed_writer_are_removed(tmp_path):
 def test_unreadable_manifest_and_bad_paths(tmp_path):
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "manifest.json").write_text("{not json")
-    with pytest.raises(ValueError, match="unreadable"):
-        _open(tmp_path / "run", resume=True)
+    with pytest.raises(ValueError, match="unreadable.*--resume to rebuild"):
+        _open(tmp_path / "run")
+    rebuilt = _open(tmp_path / "run", resume=True)  # a lost manifest is rebuilt, not a reason for --force
+    assert rebuilt.manifest["format"] == FORMAT and rebuilt.manifest["chunks"] == {}
     (tmp_path / "file").write_text("x")
     with pytest.raises(NotADirectoryError):
         _open(tmp_path / "file")
