@@ -61,7 +61,20 @@ class EmpiricalFit:
             object.__setattr__(self, name, check_real(name, getattr(self, name), lo=0.0, allow_array=True))
         object.__setattr__(self, "d", check_real("d", self.d, allow_array=True))
         common_batch(K=self.K, a1=self.a1, a2=self.a2, d=self.d)
-        k = self.K / self.a2
+        with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):
+            k = self.K / self.a2
+            m = k / self.a2
+            r = m * self.a1
+        # Table 2 must come out as finite positive numbers (K = 1e308, a2 = 1e-308 overflows k to inf)
+        for name, v, how in (("k", k, "K/a2"), ("m", m, "K/a2**2"), ("r", r, "K a1/a2**2")):
+            bad_v = ~np.isfinite(np.atleast_1d(v)) | (np.atleast_1d(v) <= 0)
+            if np.any(bad_v):
+                i = int(np.flatnonzero(bad_v)[0])
+                K, a1, a2 = (float(np.atleast_1d(x)[i] if np.ndim(x) else x) for x in (self.K, self.a1, self.a2))
+                raise ValueError(
+                    f"K = {K!r}, a1 = {a1!r}, a2 = {a2!r} give {name} = {how} = {float(np.atleast_1d(v)[i])!r}"
+                    f"{f' (sample {i})' if np.ndim(v) else ''}, not a finite positive number; give the fit of a "
+                    "real tube (Table 1 is model.PAPER_EMPIRICAL)")
         bad = np.asarray(self.d >= k)
         if np.any(bad):
             i = int(np.flatnonzero(np.atleast_1d(bad))[0])
@@ -177,6 +190,9 @@ class Tube:
     def from_empirical(cls, fit: EmpiricalFit, piston_pole: Scalar | None = None,
                        displacement_gain: Scalar = 1.0) -> Tube:
         """Tube of an eq. (4) fit, with an optional true piston pole."""
+        if not isinstance(fit, EmpiricalFit):
+            raise ValueError(f"fit must be an EmpiricalFit(K, a1, a2, d) (eq. 4), got {type(fit).__name__} "
+                             f"{fit!r}")
         return cls(fit.to_physical(), piston_pole=piston_pole, displacement_gain=displacement_gain)
 
     @property

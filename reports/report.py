@@ -474,7 +474,8 @@ def _provenance(run: _Run) -> dict:
     man = run.manifest
     rows = [["study directory", str(run.dir.name)], ["pmbc", man.get("pmbc")], ["config hash", man["config_hash"]],
             ["seed", str(man["config"]["study"]["seed"])], ["started", man.get("started")],
-            ["finished", man.get("finished", "—")]]
+            # the last computing stage: the study itself is marked finished only after this report is written
+            ["finished", (man["stages"].get("sweep") or {}).get("finished", "—")]]
     for stage in ("plant", "reproduce", "tune", "sweep"):
         rec = man["stages"].get(stage, {})
         rows.append([f"stage {stage}", f"{_f(rec.get('seconds'), 3)} s"])
@@ -490,7 +491,7 @@ def _provenance(run: _Run) -> dict:
 
 
 def _env() -> jinja2.Environment:
-    return jinja2.Environment(loader=jinja2.PackageLoader("reports", "templates"),
+    return jinja2.Environment(loader=jinja2.PackageLoader("pmbc.reports", "templates"),
                               autoescape=jinja2.select_autoescape(["html"]), undefined=jinja2.StrictUndefined,
                               trim_blocks=False, lstrip_blocks=False)
 
