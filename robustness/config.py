@@ -30,6 +30,9 @@ from .uncertainty import SAMPLERS
 
 __all__ = ["METHODS", "FEEDBACK_METHODS", "SweepConfig", "config_hash"]
 
+#: Most samples per chunk: a chunk is one unit of work held in a worker's memory (all methods, harmonics).
+MAX_CHUNK_SIZE = 100_000
+
 #: Methods, in the order of the sample table.
 METHODS = ("shaping", "feedback_shaping", "feedback_raw", "open_loop_raw")
 #: Methods that close the loop (their margins and damping exist).
@@ -100,7 +103,7 @@ class SweepConfig:
     def __post_init__(self):
         check_int("samples", self.samples, lo=1, hi=10**10)
         check_int("seed", self.seed, lo=0)
-        check_int("chunk_size", self.chunk_size, lo=1, hi=10**7)
+        check_int("chunk_size", self.chunk_size, lo=1, hi=MAX_CHUNK_SIZE)
         check_choice("sampler", self.sampler, SAMPLERS)
         check_choice("feedback_sign", self.feedback_sign, (1, -1))
         object.__setattr__(self, "feedback_sign", int(self.feedback_sign))

@@ -27,6 +27,9 @@ from pmbc.model._checks import check_choice, check_int, check_real
 
 __all__ = ["TuningSpec", "OBJECTIVES", "BAND", "solver_grid", "dense_grid", "check_range"]
 
+#: Largest solver grid (grid_points, band_points): far above any useful grid, below running out of memory.
+MAX_GRID_POINTS = 10_000
+
 #: Objectives: ``damping_db`` maximises the resonance-peak reduction of the tip
 #: displacement, ``20 log10(max|G_dq| / max|T_d|)`` (the paper's "about 25 dB",
 #: section 5.3); ``damping_ratio`` maximises the damping ratio of the
@@ -171,9 +174,10 @@ class TuningSpec:
                 f"grid_min = {self.grid_min:g} must be < grid_max = {self.grid_max:g} "
                 "(the frequency grid would be empty)"
             )
-        s(self, "grid_points", check_int("grid_points", self.grid_points, lo=2))
-        s(self, "band_points", check_int("band_points", self.band_points, lo=0))
-        s(self, "dense_factor", check_int("dense_factor", self.dense_factor, lo=2))
+        # upper bounds: every grid point is a constraint row of the NLP (a typo of 1e8 ends in std::bad_alloc)
+        s(self, "grid_points", check_int("grid_points", self.grid_points, lo=2, hi=MAX_GRID_POINTS))
+        s(self, "band_points", check_int("band_points", self.band_points, lo=0, hi=MAX_GRID_POINTS))
+        s(self, "dense_factor", check_int("dense_factor", self.dense_factor, lo=2, hi=1000))
         s(self, "n_starts", check_int("n_starts", self.n_starts, lo=1, hi=1000))
         s(self, "seed", check_int("seed", self.seed, lo=0))
         s(self, "max_exchange_rounds", check_int("max_exchange_rounds", self.max_exchange_rounds, lo=0, hi=100))
