@@ -357,10 +357,10 @@ class RunStore:
     @staticmethod
     def _clear(path: Path) -> None:
         """Remove what a sweep wrote (and nothing else) from ``path`` (the lock holder only)."""
-        chunks = inside(path, path / _CHUNKS)
-        if chunks.is_symlink():
-            chunks.unlink()
-        elif chunks.is_dir():
+        chunks = path / _CHUNKS
+        if chunks.is_symlink():  # the link goes, never what it points to
+            remove_inside(path, chunks)
+        elif inside(path, chunks).is_dir():
             for p in chunks.iterdir():
                 if p.name.startswith("chunk_") and ".parquet" in p.name:
                     remove_inside(path, p)
