@@ -96,6 +96,7 @@ class _Manifest:
         self.data["name"] = config.name
         self.data["status"] = "running"
         self.data["finished"] = None
+        self.data["stages"].pop("report", None)  # every run renders the report again, and records it last
         self.save()
 
     def done(self, stage: str) -> bool:

@@ -1,6 +1,7 @@
 """Report figures: inline SVG, deterministic, escaped, with axes and data."""
 
 import numpy as np
+import pytest
 
 from pmbc.reports import figures
 
@@ -31,3 +32,13 @@ def test_every_figure_kind_renders():
     assert "<path" in figures.pole_zero({"paper": np.array([-1 + 2j, -1 - 2j])}, {"open loop": np.array([3.0])})
     assert "<path" in figures.binned({"a": [1, 2, 3]}, {"a": [0.1, 0.2, 0.3]}, "x", "y", "t", log_y=True)
     assert "<path" in figures.probability_bars(["paper", "robust"], [0.1, 0.0], [0.05, 0.0], [0.2, 0.01], "p")
+
+
+@pytest.mark.parametrize("text", ["$\\frac{$", "cost $5", "$x$ and $", "a_{b}^c \\alpha"])
+def test_user_text_in_figures_is_plain_text_not_mathtext(text):
+    """A "$" in a design or study name must not start mathtext (which raises on "$\\frac{$")."""
+    f = np.logspace(1, 3, 20)
+    svg = figures.bode(f, {text: 1 / (1j * f + 1)}, title=text)
+    assert svg.startswith("<svg")
+    svg = figures.probability_bars([text], [0.1], [0.05], [0.2], title=text)
+    assert svg.startswith("<svg")

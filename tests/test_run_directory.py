@@ -424,3 +424,111 @@ def test_a_newline_in_a_string_is_written_as_valid_toml(tmp_path, capsys):
     assert main(["config", "--check", str(f)]) == 0
     f2.write_text(capsys.readouterr().out)
     assert main(["config", "--check", str(f2)]) == 0
+
+
+# ---------------------------------------------------------------------------
+# a finished study: verified by `pmbc report`, repaired stage by stage by --resume, status last
+# ---------------------------------------------------------------------------
+
+
+def _quick_study_config(out: Path):
+    from pmbc import model
+    from pmbc.reports.config import DesignsConfig, StudyConfig
+
+    p = model.PAPER_DESIGN
+    designs = DesignsConfig(nominal=False, robust=False,
+                            custom=(("mine", model.Design(p.g * 0.8, p.r_c_over_r, p.alpha, p.c_t)),))
+    cfg = StudyConfig(name="quick $\\frac{$ study", out=str(out), jobs=1, designs=designs)
+    cfg = cfg.with_overrides(samples=120)
+    return replace(cfg, sweep=cfg.sweep.with_overrides(chunk_size=40, worst_case=False))
+
+
+@pytest.fixture(scope="module")
+def study_dir(tmp_path_factory):
+    from pmbc.reports.study import run_study
+
+    out = tmp_path_factory.mktemp("study") / "run"
+    run_study(_quick_study_config(out), progress=None)
+    return out
+
+
+def _strip_run(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k != "run"}
+
+
+def _resume(d: Path) -> list[str]:
+    from pmbc.reports.study import run_study
+
+    lines: list[str] = []
+    run_study(_quick_study_config(d), resume=True, progress=lines.append)
+    return lines
+
+
+def test_a_finished_study_is_complete_and_its_user_text_in_figures_is_plain(study_dir):
+    man = json.loads((study_dir / "study.json").read_text())
+    assert man["status"] == "complete" and set(man["stages"]) == {"plant", "reproduce", "tune", "sweep", "report"}
+    assert set(man["stages"]["sweep"]["files"]) == {"sweeps/paper/summary.json", "sweeps/mine/summary.json"}
+
+
+STUDY_DAMAGE = {
+    # what to damage -> (damage, chunks recomputed per design, summaries recomputed)
+    "chunk_deleted": (lambda d: (d / "sweeps/mine/chunks/chunk_000001.parquet").unlink(), {"mine": 1}, {"mine"}),
+    "chunk_rewritten": (lambda d: _rewrite(d / "sweeps/paper/chunks/chunk_000002.parquet", lambda t: _set(
+        t, "rms_error", t.column("rms_error").to_numpy() * 1.01)), {"paper": 1}, {"paper"}),
+    "summary_deleted": (lambda d: (d / "sweeps/paper/summary.json").unlink(), {}, {"paper"}),
+}
+
+
+@pytest.mark.parametrize("damage", [pytest.param(k, marks=pytest.mark.slow) if k == "chunk_rewritten" else k
+                                    for k in STUDY_DAMAGE])
+def test_a_damaged_study_is_refused_by_report_and_repaired_by_resume(study_dir, tmp_path, capsys, damage):
+    d = tmp_path / "run"
+    shutil.copytree(study_dir, d)
+    before = {n: json.loads((d / f"sweeps/{n}/summary.json").read_text()) for n in ("paper", "mine")}
+    runs_before = {n: len(_manifest(d / "sweeps" / n)["runs"]) for n in ("paper", "mine")}
+    do, recomputed, resummarised = STUDY_DAMAGE[damage]
+    do(d)
+    err = _one_line_exit_2(capsys, ["report", str(d)])
+    assert "pmbc study --resume" in err
+    lines = _resume(d)
+    assert [line.split("]")[0] for line in lines if "] reused" in line] == ["[plant", "[reproduce", "[tune"]
+    for n in ("paper", "mine"):
+        last = _manifest(d / "sweeps" / n)["runs"][-1]
+        assert len(_manifest(d / "sweeps" / n)["runs"]) == runs_before[n] + 1
+        assert last["computed"] == recomputed.get(n, 0), n
+        after = json.loads((d / f"sweeps/{n}/summary.json").read_text())
+        assert _strip_run(after) == _strip_run(before[n])
+        if n not in resummarised:
+            assert after == before[n], "an intact summary is reused as it was"
+        RunStore.read(d / "sweeps" / n).check_complete()
+    assert json.loads((d / "study.json").read_text())["status"] == "complete"
+    assert main(["report", str(d)]) == 0
+
+
+@pytest.mark.parametrize("name", ["plant.json", pytest.param("tuning.json", marks=pytest.mark.slow),
+                                  pytest.param("reproduction.json", marks=pytest.mark.slow)])
+def test_a_damaged_stage_file_is_recomputed_by_resume(study_dir, tmp_path, capsys, name):
+    d = tmp_path / "run"
+    shutil.copytree(study_dir, d)
+    good = (d / name).read_text()
+    (d / name).write_text(good.replace("1", "2", 1))
+    assert "pmbc study --resume" in _one_line_exit_2(capsys, ["report", str(d)])
+    lines = _resume(d)
+    assert any("repairing" in line and name in line for line in lines)
+    assert json.loads((d / name).read_text()) == json.loads(good)
+
+
+def test_the_study_is_not_marked_complete_when_the_report_fails(study_dir, tmp_path, monkeypatch):
+    from pmbc.reports import report
+
+    d = tmp_path / "run"
+    shutil.copytree(study_dir, d)
+
+    def broken(run_dir, generated_at=None):
+        raise RuntimeError("renderer broke")
+
+    monkeypatch.setattr(report, "write_report", broken)
+    with pytest.raises(RuntimeError):
+        _resume(d)
+    man = json.loads((d / "study.json").read_text())
+    assert man["status"] == "running" and "report" not in man["stages"]
