@@ -9,6 +9,8 @@ import math
 import numpy as np
 import pytest
 
+from pmbc import model
+
 from pmbc.model import PAPER_EMPIRICAL, PAPER_PHYSICAL, PAPER_TUBE, EmpiricalFit, PhysicalParams, Tube
 
 TABLE2 = {"k0": 0.051666, "k": 0.081520, "m": 2.7959e-9, "r": 1.292e-7}  # printed, Table 2
@@ -117,3 +119,38 @@ def test_bad_perturbations(kw, field):
 def test_boolean_is_not_a_number():
     with pytest.raises(ValueError, match="boolean"):
         Tube(PAPER_PHYSICAL, piston_pole=True)
+
+
+@pytest.mark.parametrize("make, needle", [
+    (lambda: model.Tube.from_empirical("x"), "fit must be an EmpiricalFit"),
+    (lambda: model.Tube.from_empirical(None), "fit must be an EmpiricalFit"),
+    (lambda: model.EmpiricalFit(K=1e308, a1=1.0, a2=1e-308, d=0.0), "k = K/a2 = inf"),
+    (lambda: model.EmpiricalFit(K=1e-300, a1=1.0, a2=1e300, d=0.0), "not a finite positive number"),
+    (lambda: model.EmpiricalFit(K=np.array([1.0, 1e308]), a1=1.0, a2=np.array([1.0, 1e-308]), d=0.0),
+     "sample 1"),
+])
+def test_api_gaps_are_clear_value_errors(make, needle):
+    with pytest.raises(ValueError, match=needle):
+        make()
+
+
+@pytest.mark.parametrize("num, den, needle", [
+    ([], [1.0], "at least one numerator"),
+    ([1.0], [], "at least one numerator"),
+    ([1.0], [0.0], "identically zero"),
+    ([1.0, 2.0], [0, 0.0, 0.0], "identically zero"),
+])
+def test_rational_refuses_empty_and_zero_denominators(num, den, needle):
+    from pmbc.model.poly import Rational
+
+    with pytest.raises(ValueError, match=needle):
+        Rational(num, den)
+
+
+def test_rational_accepts_leading_zeros_and_batches():
+    from pmbc.model.poly import Rational
+
+    r = Rational((1.0,), (0.0, 1.0))  # 1/1: a zero leading coefficient is no zero denominator
+    assert r.at_jw(3.0) == 1.0
+    b = Rational((1.0,), (np.zeros(3), np.ones(3)))
+    np.testing.assert_array_equal(b.at_jw(2.0), np.ones(3))
