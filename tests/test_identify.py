@@ -24,8 +24,6 @@ from pmbc.model.identify import (
     FRFData,
     FRFDataError,
     IdentificationResult,
-    _eq3_jac,
-    _eq4_jac,
     eq3_response,
     eq4_response,
     fit_empirical,
@@ -35,6 +33,7 @@ from pmbc.model.identify import (
     peak_start,
     synthetic_frf,
 )
+from pmbc.model.identify.structures import _eq3_jac, _eq4_jac
 
 TABLE1 = {"K": 2.3768e6, "a1": 46.211, "a2": 2.9157e7, "d": 0.029854}
 TABLE1_VEC = np.array(list(TABLE1.values()))
