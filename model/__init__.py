@@ -11,12 +11,14 @@ Start with :data:`PAPER_TUBE` (Table 1, eq. 4), :data:`PAPER_DESIGN`
 """
 
 from ._checks import ConfigError, check_keys, json_safe
+from . import identify
 from .controller import PAPER_DESIGN, Design, augment, controller, controller_chain, shunt, shunt_as_printed
+from .identify import FRFData, IdentificationResult, fit_empirical, fit_full
 from .loop import OUTPUTS, STABILITY_TOL, ClosedLoop, LoopMetrics
 from .margins import Margins, peak_gain, peak_gains
 from .params import PAPER_EMPIRICAL, PAPER_PHYSICAL, PAPER_TUBE, EmpiricalFit, PhysicalParams, Tube
-from .plant import TubeTF, bending_impedance, g_dq, g_vi, g_vq_empirical, g_vq_full, tube_tf
-from .poly import Rational, routh_column, to_tf
+from .plant import TubeTF, bending_impedance, g_dq, g_vi, g_vq_empirical, g_vq_full, as_tube, tube_from_tf, tube_tf
+from .poly import Rational, as_rational, routh_column, to_tf
 from .scan import (
     PAPER_SCAN,
     Scan,
@@ -33,11 +35,12 @@ from .scan import (
 __all__ = [
     "ConfigError", "check_keys", "json_safe",
     "Design", "PAPER_DESIGN", "augment", "controller", "controller_chain", "shunt", "shunt_as_printed",
+    "identify", "FRFData", "IdentificationResult", "fit_empirical", "fit_full",
     "ClosedLoop", "LoopMetrics", "OUTPUTS", "STABILITY_TOL",
     "Margins", "peak_gain", "peak_gains",
     "EmpiricalFit", "PhysicalParams", "Tube", "PAPER_EMPIRICAL", "PAPER_PHYSICAL", "PAPER_TUBE",
-    "TubeTF", "bending_impedance", "g_dq", "g_vi", "g_vq_empirical", "g_vq_full", "tube_tf",
-    "Rational", "routh_column", "to_tf",
+    "TubeTF", "bending_impedance", "g_dq", "g_vi", "g_vq_empirical", "g_vq_full", "as_tube", "tube_from_tf", "tube_tf",
+    "Rational", "as_rational", "routh_column", "to_tf",
     "Scan", "PAPER_SCAN", "Tracking", "harmonic_response", "raw_reference", "shaped_reference",
     "simulate", "tracking_metrics", "triangle_harmonics", "waveforms",
 ]

@@ -31,6 +31,8 @@ from .margins import Margins, loop_margins, peak_gains
 from .params import Tube
 from .plant import g_dq_peak, tube_tf
 from .poly import Rational, padd, pmul, polyval_rows, pscale, roots_rows, stack, to_tf
+from .plant import as_tube  # noqa: I001 -- python-control at the edge (i10)
+from .poly import as_rational  # noqa: I001
 
 __all__ = ["ClosedLoop", "LoopMetrics", "STABILITY_TOL", "OUTPUTS"]
 
@@ -123,6 +125,9 @@ class ClosedLoop:
     _p: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
+        # python-control systems at the edge (pmbc.model.as_tube / as_rational)
+        object.__setattr__(self, "tube", as_tube(self.tube))
+        object.__setattr__(self, "controller", as_rational(self.controller))
         if not isinstance(self.tube, Tube):
             raise ValueError(f"tube must be a Tube, got {type(self.tube).__name__}")
         if not isinstance(self.controller, Rational):

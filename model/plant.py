@@ -25,8 +25,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from .params import Tube
-from .poly import Rational, padd, pmul, pscale
+import numpy as np
+
+from .params import EmpiricalFit, Tube
+from .poly import Rational, _is_control_lti, padd, pmul, pscale, to_tf
 
 __all__ = [
     "TubeTF",
@@ -37,7 +39,12 @@ __all__ = [
     "g_dq",
     "tube_tf",
     "g_dq_peak",
+    "tube_from_tf",
+    "as_tube",
 ]
+
+#: Relative tolerance of the structure check of :func:`tube_from_tf`.
+STRUCTURE_RTOL = 1e-9
 
 
 def _bending_den(k: Any, m: Any, r: Any) -> list:
@@ -98,11 +105,33 @@ class TubeTF:
 
     @property
     def g_vq(self) -> Rational:
+        """Sensor voltage per charge ``v2/q`` (V/C), eq. (4) or the corrected eq. (3)."""
         return Rational.of(self.num_v, self.den)
 
     @property
     def g_dq(self) -> Rational:
+        """Tip displacement per charge ``d/q`` (m/C with the tube's displacement gain)."""
         return Rational.of(self.num_d, self.den)
+
+    def to_control(self, index: int | None = None):
+        """Both outputs as one python-control system, input ``q``, outputs ``v2`` and ``d``.
+
+        Parameters
+        ----------
+        index : int, optional
+            Sample of a batched tube (required for a batch).
+
+        Returns
+        -------
+        control.TransferFunction
+            Two outputs, one input; ``sys[0, 0]`` is ``v2/q``, ``sys[1, 0]`` is ``d/q``.
+        """
+        import control
+
+        v = to_tf(self.num_v, self.den, index)
+        d = to_tf(self.num_d, self.den, index)
+        return control.TransferFunction([[v.num[0][0]], [d.num[0][0]]], [[v.den[0][0]], [d.den[0][0]]],
+                                        inputs=["q"], outputs=["v2", "d"])
 
 
 def tube_tf(tube: Tube | None = None, *, k=None, k0=None, m=None, r=None,
@@ -147,3 +176,113 @@ def g_dq_peak(tube: Tube):
         peak = np.where(resonant, c_d / (2 * zeta * np.sqrt(np.abs(1 - zeta**2))), c_d)
         w = np.where(resonant, np.sqrt(e.a2) * np.sqrt(np.abs(1 - 2 * zeta**2)), 0.0)
     return peak, w
+
+
+def _coeff_mismatch(label: str, got: np.ndarray, want: np.ndarray) -> str | None:
+    """The first coefficient of ``got`` that differs from the structure's ``want`` (or None)."""
+    n = max(got.size, want.size)
+    got, want = np.pad(got, (n - got.size, 0)), np.pad(want, (n - want.size, 0))
+    scale = np.max(np.abs(want))
+    for i, (g, w) in enumerate(zip(got, want)):
+        if abs(g - w) > STRUCTURE_RTOL * scale:
+            return f"the {label} coefficient of s^{n - 1 - i} is {g:.6g} but the structure needs {w:.6g}"
+    return None
+
+
+def tube_from_tf(sys: Any, *, displacement_gain: float = 1.0) -> Tube:
+    """The tube whose ``v2/q`` is the python-control system ``sys``.
+
+    Two structures are recognised: eq. (4), ``K/(s^2 + a1 s + a2) - d``
+    (second-order denominator), and the corrected eq. (3), which adds
+    ``-k0 alpha/(s + alpha)`` (third-order denominator, ``k0 = K/a2 - d``,
+    the real pole ``-alpha`` becomes the tube's piston pole).
+
+    Parameters
+    ----------
+    sys : control.TransferFunction or control.StateSpace or Rational
+        SISO, continuous time.
+    displacement_gain : float
+        Static tip displacement per coulomb (m/C) of the returned tube (the
+        voltage response does not contain it).
+
+    Returns
+    -------
+    Tube
+
+    Raises
+    ------
+    ValueError
+        Naming what does not fit: the denominator order, a pole that is not
+        in the left half plane, or the numerator coefficient that eq. (4)/(3)
+        does not allow (relative tolerance :data:`STRUCTURE_RTOL`).
+    """
+    g = sys if isinstance(sys, Rational) else Rational.from_tf(sys)
+    num = np.asarray(g.num, float)
+    den = np.asarray(g.den, float)
+    num = np.trim_zeros(num, "f") if np.any(num) else num[-1:]
+    den = np.trim_zeros(den, "f")
+    if den.size not in (3, 4):
+        raise ValueError(
+            f"the denominator has order {den.size - 1}; a tube is eq. (4) (order 2: s^2 + a1 s + a2) or the "
+            "corrected eq. (3) (order 3: (s^2 + a1 s + a2)(s + alpha))"
+        )
+    num, den = num / den[0], den / den[0]
+    if num.size > den.size:
+        raise ValueError(f"the numerator has order {num.size - 1} above the denominator's {den.size - 1}: "
+                         "not proper, not a tube")
+    alpha = None
+    bend = den
+    if den.size == 4:
+        roots = np.roots(den)
+        real = roots[np.abs(roots.imag) <= 1e-12 * np.abs(roots)].real
+        if real.size == 0 or np.all(real >= 0):
+            raise ValueError(f"the denominator's poles {np.round(roots, 6).tolist()} have no real pole in the "
+                             "left half plane to be the piston pole -alpha of eq. (3)")
+        # the piston pole is the slow real pole (the paper: alpha ~ 10 rad/s against ~5400 rad/s)
+        alpha = float(-real[real < 0][np.argmin(np.abs(real[real < 0]))])
+        bend = np.polydiv(den, [1.0, alpha])[0]
+    a1, a2 = float(bend[1]), float(bend[2])
+    if not (a1 > 0 and a2 > 0):
+        raise ValueError(f"the bending-mode denominator s^2 + {a1:.6g} s + {a2:.6g} is not stable "
+                         "(a1 and a2 must be > 0)")
+    full = np.pad(num, (den.size - num.size, 0))
+    d = -float(full[0])
+    if alpha is None:
+        K = float(full[-1]) + d * a2
+    else:
+        # residue at s = -alpha is -k0 alpha
+        k0 = -float(np.polyval(full, -alpha) / np.polyval(bend, -alpha)) / alpha
+        K = (k0 + d) * a2
+    if alpha is None:
+        want = np.polyadd(-d * den, [K])
+    else:
+        want = np.polyadd(np.polyadd(-d * den, K * np.array([1.0, alpha])), -k0 * alpha * bend)
+    miss = _coeff_mismatch("numerator", full, want)
+    if miss:
+        label = "eq. (4), K/(s^2 + a1 s + a2) - d" if alpha is None else \
+            "the corrected eq. (3), K/(s^2 + a1 s + a2) - d - k0 alpha/(s + alpha)"
+        raise ValueError(f"{miss}: the system does not have the structure of {label}")
+    try:
+        fit = EmpiricalFit(K=K, a1=a1, a2=a2, d=d)
+        tube = Tube.from_empirical(fit, piston_pole=alpha, displacement_gain=displacement_gain)
+    except ValueError as exc:
+        raise ValueError(f"the system is not a physical tube (K = {K:.6g}, a1 = {a1:.6g}, a2 = {a2:.6g}, "
+                         f"d = {d:.6g}): {exc}") from None
+    return tube
+
+
+def as_tube(x: Any) -> Any:
+    """A python-control system of ``v2/q`` converted with :func:`tube_from_tf`; anything else unchanged.
+
+    Entry points that expect a plant call this first, so that a
+    ``control.tf(...)`` works wherever a :class:`~model.Tube` does.
+
+    Parameters
+    ----------
+    x : control.TransferFunction, control.StateSpace or any object
+
+    Returns
+    -------
+    Tube or x
+    """
+    return tube_from_tf(x) if _is_control_lti(x) else x

@@ -47,6 +47,7 @@ __all__ = [
     "polyval_rows",
     "roots_rows",
     "to_tf",
+    "as_rational",
 ]
 
 
@@ -204,23 +205,102 @@ class Rational:
     num: tuple
     den: tuple
 
+    def __post_init__(self):
+        # only the cheap structural checks: coefficients may be CasADi symbols
+        for name in ("num", "den"):
+            if len(getattr(self, name)) == 0:
+                raise ValueError(f"Rational.{name} is empty; give at least one coefficient (highest power first)")
+        if all(isinstance(c, (int, float)) for c in self.den) and not any(self.den):
+            raise ValueError(f"Rational.den = {self.den!r} is identically zero; the ratio is undefined")
+
     @classmethod
     def of(cls, num: Sequence[Any], den: Sequence[Any]) -> Rational:
+        """A rational function from coefficient sequences (highest power first)."""
         return cls(tuple(num), tuple(den))
 
+    @classmethod
+    def from_tf(cls, sys: Any) -> Rational:
+        """A rational function from a SISO, continuous-time python-control system.
+
+        Parameters
+        ----------
+        sys : control.TransferFunction or control.StateSpace
+            One input, one output, ``dt = 0`` (continuous time).
+
+        Returns
+        -------
+        Rational
+            Plain float coefficients, highest power first, as python-control
+            stores them (no cancellation, no normalisation).
+
+        Raises
+        ------
+        ValueError
+            For a MIMO or discrete-time system, or anything that is not a
+            python-control LTI system.
+        """
+        import control
+
+        if isinstance(sys, control.StateSpace):
+            sys = control.ss2tf(sys)
+        if not isinstance(sys, control.TransferFunction):
+            raise ValueError(
+                f"expected a control.TransferFunction or control.StateSpace, got {type(sys).__name__}; "
+                "build one with control.tf(num, den)"
+            )
+        if (sys.ninputs, sys.noutputs) != (1, 1):
+            raise ValueError(
+                f"the system has {sys.ninputs} inputs and {sys.noutputs} outputs; pass one SISO channel, "
+                "e.g. sys[0, 0]"
+            )
+        if sys.dt not in (0, None):
+            raise ValueError(f"the system is discrete-time (dt = {sys.dt}); pmbc needs continuous time "
+                             "(convert with control.d2c or give the continuous model)")
+        num = np.atleast_1d(np.asarray(sys.num[0][0], float))
+        den = np.atleast_1d(np.asarray(sys.den[0][0], float))
+        return cls(tuple(float(c) for c in num), tuple(float(c) for c in den))
+
+    def to_control(self, index: int | None = None):
+        """This function as a ``control.TransferFunction``.
+
+        Parameters
+        ----------
+        index : int, optional
+            Sample to take when the coefficients are batched (one per
+            Monte-Carlo sample); ``None`` for a scalar function.
+
+        Returns
+        -------
+        control.TransferFunction
+        """
+        return to_tf(self.num, self.den, index)
+
+    def __call__(self, s: Any) -> Any:
+        """Value at complex ``s`` (numpy; batched coefficients broadcast against ``s``).
+
+        ``G(2j * np.pi * f_hz)`` is the frequency response at ``f_hz``; see
+        :meth:`at_jw` for ``s = j w`` in rad/s.
+        """
+        s = np.asarray(s, dtype=complex)
+        return peval(self.num, s) / peval(self.den, s)
+
     def __mul__(self, other: Rational) -> Rational:
+        """Product (series connection); no common factor is cancelled."""
         return Rational.of(pmul(self.num, other.num), pmul(self.den, other.den))
 
     def __add__(self, other: Rational) -> Rational:
+        """Sum (parallel connection) over the product of the denominators."""
         return Rational.of(
             padd(pmul(self.num, other.den), pmul(other.num, self.den)),
             pmul(self.den, other.den),
         )
 
     def __sub__(self, other: Rational) -> Rational:
+        """Difference ``self - other``."""
         return self + other.scaled(-1.0)
 
     def scaled(self, c: Any) -> Rational:
+        """The function times the (any-scalar) gain ``c``."""
         return Rational.of(pscale(self.num, c), self.den)
 
     def eval_jw(self, w: Any) -> tuple[Any, Any, Any, Any]:
@@ -347,3 +427,29 @@ def to_tf(num: Sequence[Any], den: Sequence[Any], index: int | None = None):
         return a
 
     return control.TransferFunction(pick(num), pick(den))
+
+
+def _is_control_lti(x: Any) -> bool:
+    """A python-control LTI system (checked without importing control for pmbc's own types)."""
+    if not type(x).__module__.startswith("control"):
+        return False
+    import control
+
+    return isinstance(x, control.LTI)
+
+
+def as_rational(x: Any) -> Any:
+    """A python-control system converted with :meth:`Rational.from_tf`; anything else unchanged.
+
+    The conversion at the edges: entry points that expect a controller call
+    this first, so that ``control.tf(...)`` works wherever a :class:`Rational` does.
+
+    Parameters
+    ----------
+    x : control.TransferFunction, control.StateSpace or any object
+
+    Returns
+    -------
+    Rational or x
+    """
+    return Rational.from_tf(x) if _is_control_lti(x) else x

@@ -493,3 +493,42 @@ def test_full_fit_from_user_starts_agrees():
         assert r.converged
         np.testing.assert_allclose(list(r.params.values()), list(default.params.values()), rtol=1e-6)
     assert five.start == "user" and default.start.startswith("eq. (4) fit")
+
+
+@pytest.mark.parametrize("scale, fragment", [(1e150, r"outside 1e-100\.\.1e\+100"), (1e-150, r"outside 1e-100\.\.1e\+100")])
+def test_extreme_magnitudes_are_one_error_naming_the_response(scale, fragment, capfd):
+    good = synthetic_frf(model.PAPER_TUBE, frequency_grid(n_points=200))
+    data = FRFData(good.freq_hz, good.response * scale)
+    with pytest.raises(FRFDataError, match=fragment) as info:
+        fit_empirical(data)
+    assert info.value.field == "response" and info.value.index == 0
+    assert "LAPACK" not in capfd.readouterr().err
+
+
+def test_a_constant_response_is_not_identified_as_a_tube():
+    f = frequency_grid(n_points=200)
+    with pytest.raises(FRFDataError, match="same value .* at every frequency"):
+        fit_empirical(FRFData(f, np.full(f.size, 0.3 + 0.0j)))
+
+
+def test_an_overdamped_response_warns_that_it_has_no_resonant_peak():
+    f = frequency_grid(n_points=300)
+    s = 2j * np.pi * f
+    data = FRFData(f, 1e6 / (s * s + 2 * 3.0 * 3000.0 * s + 3000.0**2) - 0.01)
+    res = fit_empirical(data)
+    assert res.damping_ratio == pytest.approx(3.0, rel=1e-6)
+    assert any("no resonant peak" in w for w in res.warnings)
+
+
+def test_fit_accepts_a_python_control_frd():
+    f = frequency_grid(n_points=300)
+    G = model.PAPER_TUBE.to_control()[0, 0]
+    frd = control.frd(G, 2 * np.pi * f)
+    data = FRFData.from_control(frd)
+    np.testing.assert_allclose(data.freq_hz, f, rtol=1e-15)
+    np.testing.assert_allclose(data.response, G(2j * np.pi * f), rtol=1e-12)
+    res = fit_empirical(frd)
+    for name, ref in TABLE1.items():
+        assert res.params[name] == pytest.approx(ref, rel=1e-8)
+    with pytest.raises(FRFDataError, match="control.FrequencyResponseData"):
+        FRFData.from_control([1, 2])

@@ -105,3 +105,103 @@ def test_batched_numpy_matches_scalar_evaluation():
 def test_tube_tf_needs_parameters():
     with pytest.raises(ValueError, match="k, k0, m and r"):
         tube_tf(k=1.0)
+
+
+# --------------------------------------------------------------------------
+# python-control at the edges (reference: python-control itself)
+# --------------------------------------------------------------------------
+
+import control  # noqa: E402
+
+
+def _coeffs(tf, i=0, j=0):
+    return np.asarray(tf.num[i][j], float), np.asarray(tf.den[i][j], float)
+
+
+@pytest.mark.parametrize("piston_pole", [None, 10.0, 250.0])
+def test_tube_round_trip_through_control_to_1e_12(piston_pole):
+    tube = model.Tube.from_empirical(E, piston_pole=piston_pole)
+    G = tube.to_control()
+    assert (G.noutputs, G.ninputs) == (2, 1) and G.output_labels == ["v2", "d"]
+    back = model.Tube.from_tf(G[0, 0])
+    for name in ("K", "a1", "a2", "d"):
+        assert getattr(back.empirical, name) == pytest.approx(getattr(E, name), rel=1e-12)
+    if piston_pole is None:
+        assert back.piston_pole is None
+    else:
+        assert back.piston_pole == pytest.approx(piston_pole, rel=1e-12)
+    n0, d0 = _coeffs(G)
+    n1, d1 = _coeffs(back.to_control())
+    np.testing.assert_allclose(n1, n0, rtol=1e-12, atol=1e-12 * np.abs(n0).max())
+    np.testing.assert_allclose(d1, d0, rtol=1e-12)
+
+
+def test_tube_to_control_matches_the_formulas_of_eq4():
+    G = model.PAPER_TUBE.to_control()
+    w = np.array([100.0, 5000.0, 5400.0, 2e4])
+    # eq. (4) written in the test: K/(s^2 + a1 s + a2) - d
+    s = 1j * w
+    ref = E.K / (s * s + E.a1 * s + E.a2) - E.d
+    np.testing.assert_allclose(G[0, 0](s), ref, rtol=1e-12)
+    np.testing.assert_allclose(G[1, 0](s), E.a2 / (s * s + E.a1 * s + E.a2), rtol=1e-12)
+
+
+@pytest.mark.parametrize("sys, fragment", [
+    (control.tf([1.0, 2.0, 3.0], [1.0, 46.0, 2.9e7]), "coefficient of s\\^1 is 2 but"),
+    (control.tf([1.0], [1.0, 2.0, 3.0, 4.0, 5.0]), "denominator has order 4"),
+    (control.tf([1.0], [1.0, -46.0, 2.9e7]), "not stable"),
+    (control.tf([1.0, 0, 0, 0], [1.0, 46.0, 2.9e7]), "not proper"),
+    (control.tf([[[1.0]], [[1.0]]], [[[1.0, 1.0]], [[1.0, 1.0]]]), "2 outputs"),
+    (control.tf([1.0], [1.0, 1.0], dt=0.1), "discrete-time"),
+    ("G", "control.TransferFunction"),
+])
+def test_tube_from_tf_names_what_does_not_fit(sys, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        model.Tube.from_tf(sys)
+
+
+def test_rational_round_trip_and_call():
+    r = model.controller(model.PAPER_DESIGN, P)
+    tf = r.to_control()
+    back = model.Rational.from_tf(tf)
+    np.testing.assert_allclose(back.num, r.num, rtol=1e-12)
+    np.testing.assert_allclose(back.den, r.den, rtol=1e-12)
+    s = np.array([1j * 50.0, 2.0 + 3000j, -7.0])
+    np.testing.assert_allclose(r(s), tf(s), rtol=1e-12)
+    np.testing.assert_allclose(r(1j * np.array([10.0, 5e3])), r.at_jw(np.array([10.0, 5e3])), rtol=1e-14)
+    ss = model.Rational.from_tf(control.tf2ss(tf))
+    np.testing.assert_allclose(ss(s), tf(s), rtol=1e-9)
+
+
+@pytest.mark.parametrize("num, den, fragment", [([], [1.0], "num is empty"), ([1.0], [], "den is empty"),
+                                                ([1.0], [0.0, 0.0], "identically zero")])
+def test_rational_rejects_empty_or_zero(num, den, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        model.Rational.of(num, den)
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_python_control_controller_in_closed_loop_gives_control_feedback_poles(sign):
+    K = model.controller(model.PAPER_DESIGN, P).to_control()
+    G = model.PAPER_TUBE.to_control()[0, 0]
+    loop = model.ClosedLoop(G, K, sign=sign)
+    ref = np.sort_complex(control.poles(control.feedback(G, K, sign=sign)))
+    got = np.sort_complex(np.asarray(loop.poles).ravel())
+    np.testing.assert_allclose(got, ref, rtol=1e-9)
+    assert bool(loop.stable) == bool(np.all(ref.real < 0))
+
+
+def test_tube_from_frd_identifies_table1():
+    w = 2 * np.pi * np.linspace(10.0, 2500.0, 1600)
+    frd = control.frd(model.PAPER_TUBE.to_control()[0, 0], w)
+    tube = model.Tube.from_frd(frd)
+    for name in ("K", "a1", "a2", "d"):
+        assert getattr(tube.empirical, name) == pytest.approx(getattr(E, name), rel=1e-8)
+    flat = control.frd(np.full(w.size, 0.3 + 0j), w)
+    with pytest.raises(ValueError, match="same value .* at every frequency: it has no resonance"):
+        model.Tube.from_frd(flat)
+    # an overdamped response (zeta = 3): no resonant peak, so no tube
+    s = 1j * w
+    over = control.frd(1e6 / (s * s + 2 * 3.0 * 3000.0 * s + 3000.0**2) - 0.01, w)
+    with pytest.raises(ValueError, match="no resonant peak"):
+        model.Tube.from_frd(over)

@@ -276,6 +276,7 @@ def tune(tube: model.Tube, spec: TuningSpec | None = None, *,
     spec = TuningSpec() if spec is None else spec
     if not isinstance(spec, TuningSpec):
         raise ValueError(f"spec must be a TuningSpec, got {type(spec).__name__}")
+    tube, nominal = model.as_tube(tube), model.as_tube(nominal)  # python-control systems at the edge
     if not isinstance(tube, model.Tube):
         raise ValueError(f"tube must be a model.Tube, got {type(tube).__name__}")
     if tube.batch_size is not None:
@@ -301,6 +302,7 @@ def tune_robust(tubes: model.Tube | ScenarioSet, spec: TuningSpec | None = None,
     if not isinstance(spec, TuningSpec):
         raise ValueError(f"spec must be a TuningSpec, got {type(spec).__name__}")
     scen = None
+    nominal = model.as_tube(nominal)  # python-control systems at the edge
     if isinstance(tubes, ScenarioSet):
         scen = tubes.to_dict()
         if nominal is None:

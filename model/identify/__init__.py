@@ -54,7 +54,7 @@ scaled least squares and the covariance), :mod:`.result`, :mod:`.diagnostics`
 """
 
 from .data import FRFData, FRFDataError
-from .fit import LOSSES, fit_empirical, fit_full
+from .fit import LOSSES, fit_empirical, fit_full, tube_from_frd
 from .result import DecadeResidual, IdentificationResult
 from .start import linear_start, peak_start
 from .structures import EMPIRICAL_NAMES, FULL_NAMES, eq3_response, eq4_response
@@ -75,6 +75,7 @@ __all__ = [
     "linear_start",
     "fit_empirical",
     "fit_full",
+    "tube_from_frd",
     "eq4_response",
     "eq3_response",
 ]

@@ -174,8 +174,29 @@ class FRFData:
         rad = ph if phase_unit == "rad" else np.deg2rad(ph)
         return cls(freq, lin * np.exp(1j * rad))
 
+    @classmethod
+    def from_control(cls, frd: Any) -> FRFData:
+        """FRF from a SISO ``control.FrequencyResponseData`` (its ``omega`` in rad/s).
+
+        Raises
+        ------
+        FRFDataError
+            For a MIMO response or anything that is not an FRD object.
+        """
+        import control
+
+        if not isinstance(frd, control.FrequencyResponseData):
+            raise FRFDataError("response", None, f"must be a control.FrequencyResponseData, got "
+                               f"{type(frd).__name__}", "build one with control.frd(response, omega)")
+        if (frd.ninputs, frd.noutputs) != (1, 1):
+            raise FRFDataError("response", None, f"has {frd.ninputs} inputs and {frd.noutputs} outputs",
+                               "pass the single v2/q channel, e.g. frd[0, 0]")
+        return cls(np.asarray(frd.omega, float) / (2 * np.pi), np.asarray(getattr(frd, "frdata", None) if hasattr(frd, "frdata") else frd.fresp,
+                                                                          complex).reshape(-1))
+
     @property
     def n_points(self) -> int:
+        """Number of measured frequencies."""
         return int(self.freq_hz.size)
 
     @property
@@ -185,14 +206,17 @@ class FRFData:
 
     @property
     def band_hz(self) -> tuple[float, float]:
+        """Lowest and highest measured frequency (Hz)."""
         return float(self.freq_hz[0]), float(self.freq_hz[-1])
 
     @property
     def magnitude(self) -> np.ndarray:
+        """``|G|`` at each frequency (V/C)."""
         return np.abs(self.response)
 
     @property
     def phase_deg(self) -> np.ndarray:
+        """``arg G`` in degrees, wrapped to (-180, 180]."""
         return np.rad2deg(np.angle(self.response))
 
     def band(self, fmin_hz: float | None = None, fmax_hz: float | None = None) -> FRFData:

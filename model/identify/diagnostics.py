@@ -16,6 +16,7 @@ _EDGE_RATIO = 1.1             # ... or closer than 10 % in frequency
 _OUTLIER_SIGMAS = 3.0         # robust fits: |residual| > 3 sigma marks a point as an outlier
 _ALPHA_BELOW_BAND = 0.1       # alpha below 0.1 * w_min cannot be seen in the data
 _SYSTEMATIC_LAG1 = 0.5        # neighbouring residuals this correlated: a misfit, not noise
+_NO_PEAK_ZETA = 2 ** -0.5     # damping ratio at and above which |G| has no resonant peak
 _ROUND_OFF = 1e-9             # relative RMS residual of an exact fit: no residual diagnostics
 
 
@@ -26,6 +27,11 @@ def _band_warnings(data: FRFData, theta: np.ndarray) -> list:
     zeta = float(a1 / (2 * np.sqrt(a2)))
     bw = 2 * zeta * fn          # half-power bandwidth, Hz
     out = []
+    if zeta >= _NO_PEAK_ZETA:
+        out.append(
+            f"the fitted damping ratio {zeta:.3g} is at or above 1/sqrt(2): the fitted model has no resonant peak, "
+            "so the data show no bending mode to identify; check the band and the data columns"
+        )
     if fn < f_lo or fn > f_hi:
         side = "below" if fn < f_lo else "above"
         out.append(

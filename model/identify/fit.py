@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
 from types import MappingProxyType
 from typing import Any
@@ -9,8 +10,9 @@ from typing import Any
 import numpy as np
 
 from .._checks import check_choice, check_int, check_real
-from .data import FRFData
-from .diagnostics import (_ALPHA_BELOW_BAND, _OUTLIER_SIGMAS, _POOR_FIT_RMS, _ROUND_OFF, _WEAK_REL_ERROR,
+from ..params import Tube
+from .data import FRFData, FRFDataError, _reject
+from .diagnostics import (_ALPHA_BELOW_BAND, _NO_PEAK_ZETA, _OUTLIER_SIGMAS, _POOR_FIT_RMS, _ROUND_OFF, _WEAK_REL_ERROR,
                           _fit_warnings, _lag1_correlation)
 from .nls import _covariance, _mad_sigma, _Problem, _run_nls, _weights
 from .result import IdentificationResult, _derived_errors, _per_decade
@@ -19,6 +21,15 @@ from .structures import _EQ3, _EQ4, EMPIRICAL_NAMES, FULL_NAMES, _Structure
 
 #: The robust losses of ``scipy.optimize.least_squares`` (and plain least squares).
 LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
+_MAG_RANGE = (1e-100, 1e100)   # |G| the fit handles (squares and normal equations stay finite)
+_CONSTANT_RTOL = 1e-12         # a response this flat is a constant, not a measurement
+
+
+def _as_data(data: Any) -> FRFData:
+    """An FRFData, or a python-control FRD converted to one."""
+    import control
+
+    return FRFData.from_control(data) if isinstance(data, control.FrequencyResponseData) else data
 
 
 def _check_fit_args(data: FRFData, loss: str, n_params: int, label: str, names: tuple) -> None:
@@ -30,6 +41,17 @@ def _check_fit_args(data: FRFData, loss: str, n_params: int, label: str, names: 
     check_choice("loss", loss, LOSSES)
     if not np.any(data.response):
         raise ValueError("the response is zero at every frequency; check the data columns")
+    mag = np.abs(data.response)
+    # |G|^2 and the normal equations of the linear start must stay inside double
+    # range, or LAPACK prints its own noise and the fit returns garbage
+    _reject("response", mag, (mag > _MAG_RANGE[1]) | ((mag < _MAG_RANGE[0]) & (mag > 0)),
+            f"magnitude {{v:.3g}} is outside {_MAG_RANGE[0]:g}..{_MAG_RANGE[1]:g}, beyond what the fit can handle",
+            "check the unit of the column (dB read as linear?) or rescale it")
+    spread = float(np.max(np.abs(data.response - data.response[0])))
+    if spread <= _CONSTANT_RTOL * mag[0]:
+        raise FRFDataError("response", None, f"is the same value {data.response[0]:.6g} at every frequency: it has "
+                           f"no resonance, so the {label} structure cannot be identified from it",
+                           "check that the response columns are the measurement and not a constant")
     if data.n_points < n_params:
         raise ValueError(
             f"the FRF has {data.n_points} point{'s' if data.n_points != 1 else ''} but the {label} fit has "
@@ -131,8 +153,9 @@ def fit_empirical(data: FRFData, *, start: Any = None, loss: str = "linear", wei
 
     Parameters
     ----------
-    data : FRFData
-        At least 4 points (one per parameter).
+    data : FRFData or control.FrequencyResponseData
+        At least 4 points (one per parameter); a SISO python-control FRD is
+        converted with :meth:`FRFData.from_control`.
     start : EmpiricalFit, mapping or sequence (K, a1, a2, d), optional
         Starting point of the nonlinear fit. Default: the Levy /
         Sanathanan-Koerner linear fit (:func:`linear_start`) of the data, or
@@ -171,6 +194,7 @@ def fit_empirical(data: FRFData, *, start: Any = None, loss: str = "linear", wei
     ValueError
         Fewer points than parameters, an unknown loss, bad weights or start.
     """
+    data = _as_data(data)
     _check_fit_args(data, loss, 4, "eq. (4)", EMPIRICAL_NAMES)
     max_nfev = check_int("max_nfev", max_nfev, lo=1)
     if start is None:
@@ -235,6 +259,7 @@ def fit_full(data: FRFData, *, start: Any = None, piston_pole_start: float | Non
     IdentificationResult
         ``model = "eq3"``; ``params["piston_pole"]``; ``tube()`` carries it.
     """
+    data = _as_data(data)
     _check_fit_args(data, loss, 5, "eq. (3)", FULL_NAMES)
     max_nfev = check_int("max_nfev", max_nfev, lo=1)
     alpha0 = None
@@ -281,3 +306,45 @@ def fit_full(data: FRFData, *, start: Any = None, piston_pole_start: float | Non
             "plant parameter and use the eq. (4) fit"
         )
     return replace(res, warnings=tuple(warnings_), piston_pole_identified=not reasons)
+
+
+def tube_from_frd(frd: Any, *, full: bool = False, **fit_options: Any) -> Tube:
+    """The tube identified from a measured (or simulated) FRF of ``v2/q``.
+
+    Parameters
+    ----------
+    frd : control.FrequencyResponseData or FRFData
+        SISO response; ``omega`` in rad/s.
+    full : bool
+        Fit the corrected eq. (3) with the piston pole (:func:`fit_full`)
+        instead of eq. (4) (:func:`fit_empirical`).
+    **fit_options
+        Passed to the fit (``loss``, ``weights``, ``start``, ...).
+
+    Returns
+    -------
+    Tube
+        The fit's warnings are issued as :class:`UserWarning`.
+
+    Raises
+    ------
+    ValueError
+        When the data do not fit the structure: a non-physical or
+        unconverged fit, or a relative RMS residual above 10 %.
+    """
+    res = (fit_full if full else fit_empirical)(frd, **fit_options)
+    label = "eq. (3)" if full else "eq. (4)"
+    if res.fit is None or not res.converged:
+        raise ValueError(f"the response does not fit {label}: {res.reason}")
+    band = res.band_hz
+    if not band[0] <= res.resonance_hz <= band[1] or res.damping_ratio >= _NO_PEAK_ZETA:
+        raise ValueError(f"the response does not fit {label}: the fitted resonance {res.resonance_hz:.4g} Hz "
+                         f"(damping ratio {res.damping_ratio:.3g}) is no resonant peak inside the measured band "
+                         f"{band[0]:g}-{band[1]:g} Hz")
+    if res.residual_rms > _POOR_FIT_RMS:
+        raise ValueError(f"the response does not fit {label}: the best fit misses it by "
+                         f"{100 * res.residual_rms:.3g} % RMS (above {100 * _POOR_FIT_RMS:g} %); "
+                         + "; ".join(res.warnings))
+    for text in res.warnings:
+        warnings.warn(text, UserWarning, stacklevel=2)
+    return res.tube()
