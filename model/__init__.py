@@ -13,7 +13,7 @@ Start with :data:`PAPER_TUBE` (Table 1, eq. 4), :data:`PAPER_DESIGN`
 from ._checks import ConfigError, check_keys, json_safe
 from . import identify
 from .controller import PAPER_DESIGN, Design, augment, controller, controller_chain, shunt, shunt_as_printed
-from .identify import FRFData, IdentificationResult, fit_empirical, fit_full
+from .identify import FRFData, IdentificationResult, fit_empirical, fit_full, tube_from_frd
 from .loop import OUTPUTS, STABILITY_TOL, ClosedLoop, LoopMetrics
 from .margins import Margins, peak_gain, peak_gains
 from .params import PAPER_EMPIRICAL, PAPER_PHYSICAL, PAPER_TUBE, EmpiricalFit, PhysicalParams, Tube
@@ -35,7 +35,7 @@ from .scan import (
 __all__ = [
     "ConfigError", "check_keys", "json_safe",
     "Design", "PAPER_DESIGN", "augment", "controller", "controller_chain", "shunt", "shunt_as_printed",
-    "identify", "FRFData", "IdentificationResult", "fit_empirical", "fit_full",
+    "identify", "FRFData", "IdentificationResult", "fit_empirical", "fit_full", "tube_from_frd",
     "ClosedLoop", "LoopMetrics", "OUTPUTS", "STABILITY_TOL",
     "Margins", "peak_gain", "peak_gains",
     "EmpiricalFit", "PhysicalParams", "Tube", "PAPER_EMPIRICAL", "PAPER_PHYSICAL", "PAPER_TUBE",

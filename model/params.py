@@ -179,32 +179,6 @@ class Tube:
         """Tube of an eq. (4) fit, with an optional true piston pole."""
         return cls(fit.to_physical(), piston_pole=piston_pole, displacement_gain=displacement_gain)
 
-    @classmethod
-    def from_tf(cls, sys: Any, *, displacement_gain: Scalar = 1.0) -> Tube:
-        """Tube whose ``v2/q`` is a python-control system of the eq. (4) or (3) structure.
-
-        See :func:`model.plant.tube_from_tf` (the error names the coefficient that does not fit).
-        """
-        from .plant import tube_from_tf  # plant imports this module
-
-        return tube_from_tf(sys, displacement_gain=displacement_gain)
-
-    @classmethod
-    def from_frd(cls, frd: Any, *, full: bool = False, **fit_options: Any) -> Tube:
-        """Tube identified from a ``control.FrequencyResponseData`` of ``v2/q``.
-
-        See :func:`model.identify.tube_from_frd` (eq. 4, or eq. 3 with ``full=True``).
-        """
-        from .identify import tube_from_frd  # identify imports this module
-
-        return tube_from_frd(frd, full=full, **fit_options)
-
-    def to_control(self, index: int | None = None):
-        """Both outputs (``v2``, ``d``) per charge as one python-control system (see :meth:`model.TubeTF.to_control`)."""
-        from .plant import tube_tf  # plant imports this module
-
-        return tube_tf(self).to_control(index)
-
     @property
     def empirical(self) -> EmpiricalFit:
         return self.params.to_empirical()

@@ -192,6 +192,11 @@ def _coeff_mismatch(label: str, got: np.ndarray, want: np.ndarray) -> str | None
 def tube_from_tf(sys: Any, *, displacement_gain: float = 1.0) -> Tube:
     """The tube whose ``v2/q`` is the python-control system ``sys``.
 
+    The way back is ``tube_tf(tube).to_control()`` (both outputs). These are
+    functions, not ``Tube`` classmethods, because ``Tube`` lives in
+    :mod:`model.params`, which this module imports: a classmethod would close
+    an import circle.
+
     Two structures are recognised: eq. (4), ``K/(s^2 + a1 s + a2) - d``
     (second-order denominator), and the corrected eq. (3), which adds
     ``-k0 alpha/(s + alpha)`` (third-order denominator, ``k0 = K/a2 - d``,

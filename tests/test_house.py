@@ -25,8 +25,8 @@ def _modules() -> dict[str, Path]:
 
 
 def module_imports(name: str, path: Path, known: set[str]) -> set[str]:
-    """Modules of ``known`` that ``name`` imports at module level (not inside functions:
-    a deferred import is how a module may use one that imports it)."""
+    """Modules of ``known`` that ``name`` imports, at module level or deferred inside a
+    function (a deferred import hides a circle, it does not remove it)."""
     tree = ast.parse(path.read_text(), filename=str(path))
     is_pkg = path.name == "__init__.py"
     base = name.split(".") if is_pkg else name.split(".")[:-1]
@@ -40,12 +40,9 @@ def module_imports(name: str, path: Path, known: set[str]) -> set[str]:
             found.add(target)
 
     for node in tree.body:
-        nodes = [node]
         if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
             continue
-        if isinstance(node, (ast.If, ast.Try)):
-            nodes = list(ast.walk(node))
-        for n in nodes:
+        for n in ast.walk(node):
             if isinstance(n, ast.Import):
                 for a in n.names:
                     add(a.name)
@@ -130,4 +127,4 @@ def test_relative_imports_resolve(tmp_path):
     f.write_text("from .poly import Rational\nfrom . import plant\nimport numpy\n"
                  "def g():\n    from .loop import ClosedLoop\n")
     known = {"pmbc.model.poly", "pmbc.model.plant", "pmbc.model.loop", "pmbc.model"}
-    assert module_imports("pmbc.model.m", f, known) == {"pmbc.model.poly", "pmbc.model.plant"}
+    assert module_imports("pmbc.model.m", f, known) == {"pmbc.model.poly", "pmbc.model.plant", "pmbc.model.loop"}

@@ -522,7 +522,7 @@ def test_an_overdamped_response_warns_that_it_has_no_resonant_peak():
 
 def test_fit_accepts_a_python_control_frd():
     f = frequency_grid(n_points=300)
-    G = model.PAPER_TUBE.to_control()[0, 0]
+    G = model.tube_tf(model.PAPER_TUBE).to_control()[0, 0]
     frd = control.frd(G, 2 * np.pi * f)
     data = FRFData.from_control(frd)
     np.testing.assert_allclose(data.freq_hz, f, rtol=1e-15)

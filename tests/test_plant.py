@@ -121,9 +121,9 @@ def _coeffs(tf, i=0, j=0):
 @pytest.mark.parametrize("piston_pole", [None, 10.0, 250.0])
 def test_tube_round_trip_through_control_to_1e_12(piston_pole):
     tube = model.Tube.from_empirical(E, piston_pole=piston_pole)
-    G = tube.to_control()
+    G = model.tube_tf(tube).to_control()
     assert (G.noutputs, G.ninputs) == (2, 1) and G.output_labels == ["v2", "d"]
-    back = model.Tube.from_tf(G[0, 0])
+    back = model.tube_from_tf(G[0, 0])
     for name in ("K", "a1", "a2", "d"):
         assert getattr(back.empirical, name) == pytest.approx(getattr(E, name), rel=1e-12)
     if piston_pole is None:
@@ -131,13 +131,13 @@ def test_tube_round_trip_through_control_to_1e_12(piston_pole):
     else:
         assert back.piston_pole == pytest.approx(piston_pole, rel=1e-12)
     n0, d0 = _coeffs(G)
-    n1, d1 = _coeffs(back.to_control())
+    n1, d1 = _coeffs(model.tube_tf(back).to_control())
     np.testing.assert_allclose(n1, n0, rtol=1e-12, atol=1e-12 * np.abs(n0).max())
     np.testing.assert_allclose(d1, d0, rtol=1e-12)
 
 
 def test_tube_to_control_matches_the_formulas_of_eq4():
-    G = model.PAPER_TUBE.to_control()
+    G = model.tube_tf(model.PAPER_TUBE).to_control()
     w = np.array([100.0, 5000.0, 5400.0, 2e4])
     # eq. (4) written in the test: K/(s^2 + a1 s + a2) - d
     s = 1j * w
@@ -157,7 +157,7 @@ def test_tube_to_control_matches_the_formulas_of_eq4():
 ])
 def test_tube_from_tf_names_what_does_not_fit(sys, fragment):
     with pytest.raises(ValueError, match=fragment):
-        model.Tube.from_tf(sys)
+        model.tube_from_tf(sys)
 
 
 def test_rational_round_trip_and_call():
@@ -183,7 +183,7 @@ def test_rational_rejects_empty_or_zero(num, den, fragment):
 @pytest.mark.parametrize("sign", [1, -1])
 def test_python_control_controller_in_closed_loop_gives_control_feedback_poles(sign):
     K = model.controller(model.PAPER_DESIGN, P).to_control()
-    G = model.PAPER_TUBE.to_control()[0, 0]
+    G = model.tube_tf(model.PAPER_TUBE).to_control()[0, 0]
     loop = model.ClosedLoop(G, K, sign=sign)
     ref = np.sort_complex(control.poles(control.feedback(G, K, sign=sign)))
     got = np.sort_complex(np.asarray(loop.poles).ravel())
@@ -193,15 +193,15 @@ def test_python_control_controller_in_closed_loop_gives_control_feedback_poles(s
 
 def test_tube_from_frd_identifies_table1():
     w = 2 * np.pi * np.linspace(10.0, 2500.0, 1600)
-    frd = control.frd(model.PAPER_TUBE.to_control()[0, 0], w)
-    tube = model.Tube.from_frd(frd)
+    frd = control.frd(model.tube_tf(model.PAPER_TUBE).to_control()[0, 0], w)
+    tube = model.tube_from_frd(frd)
     for name in ("K", "a1", "a2", "d"):
         assert getattr(tube.empirical, name) == pytest.approx(getattr(E, name), rel=1e-8)
     flat = control.frd(np.full(w.size, 0.3 + 0j), w)
     with pytest.raises(ValueError, match="same value .* at every frequency: it has no resonance"):
-        model.Tube.from_frd(flat)
+        model.tube_from_frd(flat)
     # an overdamped response (zeta = 3): no resonant peak, so no tube
     s = 1j * w
     over = control.frd(1e6 / (s * s + 2 * 3.0 * 3000.0 * s + 3000.0**2) - 0.01, w)
     with pytest.raises(ValueError, match="no resonant peak"):
-        model.Tube.from_frd(over)
+        model.tube_from_frd(over)
