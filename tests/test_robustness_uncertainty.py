@@ -171,3 +171,60 @@ def test_bad_explicit_perturbations(kw, fragment):
     with pytest.raises(ValueError) as err:
         rb.Perturbations(**kw)
     assert fragment in str(err.value)
+
+
+# --------------------------------------------------------------------------
+# ergonomics (issue 10)
+# --------------------------------------------------------------------------
+
+from scipy import stats as _stats  # noqa: E402
+
+from pmbc import model as _model  # noqa: E402
+from pmbc.robustness import uncertainty as _unc  # noqa: E402
+
+
+def test_only_varies_the_named_parameter_and_keeps_the_rest_nominal():
+    u = _unc.Uncertainty.only(resonance_factor=_unc.Uniform(0.95, 1.05))
+    assert u.random_parameters == ("resonance_factor",)
+    p = u.sample(64, seed=1)
+    np.testing.assert_array_equal(p.gain_factor, 1.0)
+    np.testing.assert_array_equal(p.damping_factor, 1.0)
+    assert np.isnan(p.piston_pole).all()
+    assert ((p.resonance_factor >= 0.95) & (p.resonance_factor <= 1.05)).all()
+    with pytest.raises(Exception, match="resonance_factr"):
+        _unc.Uncertainty.only(resonance_factr=1.1)
+
+
+@pytest.mark.parametrize("frozen, expected", [
+    (_stats.uniform(0.9, 0.2), _unc.Uniform(0.9, 1.1)),
+    (_stats.loguniform(0.5, 2.0), _unc.LogUniform(0.5, 2.0)),
+    (_stats.norm(1.0, 0.02), _unc.Normal(1.0, 0.02)),
+    (_stats.truncnorm(-2.0, 2.0, loc=1.0, scale=0.05), _unc.TruncatedNormal(1.0, 0.05, 0.9, 1.1)),
+    (_stats.lognorm(0.1, scale=1.2), _unc.LogNormal(1.2, 0.1)),
+])
+def test_frozen_scipy_distributions_convert_with_the_same_quantiles_and_toml(frozen, expected):
+    u = _unc.Uncertainty(gain_factor=frozen)
+    got = u.gain_factor
+    assert got.to_dict() == pytest.approx(expected.to_dict())
+    q = np.array([0.01, 0.3, 0.5, 0.9, 0.99])
+    np.testing.assert_allclose(got.ppf(q), frozen.ppf(q), rtol=1e-10)  # reference: scipy itself
+    assert _unc.Uncertainty.from_dict(u.to_dict()).gain_factor == got
+
+
+def test_a_scipy_distribution_without_toml_form_is_a_clear_error():
+    with pytest.raises(ValueError, match="scipy.stats.gamma.*no TOML form.*stats.uniform"):
+        _unc.Uncertainty(gain_factor=_stats.gamma(2.0))
+
+
+def test_columns_feed_tube_perturbed_with_an_absent_piston_pole():
+    p = _unc.Uncertainty(piston_pole=None).sample(8, seed=2)
+    batch = _model.PAPER_TUBE.perturbed(**p.columns())
+    assert batch.batch_size == 8 and batch.piston_pole is None
+    ref = _model.PAPER_TUBE.perturbed(resonance_factor=p.resonance_factor[3], gain_factor=p.gain_factor[3],
+                                     damping_factor=p.damping_factor[3], piston_pole=None)
+    assert batch.sample(3).empirical.a2 == pytest.approx(ref.empirical.a2, rel=1e-15)
+    with_pole = _unc.Uncertainty().sample(8, seed=2)
+    assert _model.PAPER_TUBE.perturbed(**with_pole.columns()).piston_pole.shape == (8,)
+    mixed = _unc.Perturbations(np.ones(2), np.ones(2), np.ones(2), np.array([np.nan, 5.0]))
+    with pytest.raises(ValueError, match="1 of 2 samples have no piston pole"):
+        mixed.columns()
