@@ -57,6 +57,7 @@ class Distribution:
 
     @property
     def is_fixed(self) -> bool:
+        """True for :class:`Fixed` (no sampling dimension)."""
         return False
 
     def ppf(self, u: np.ndarray) -> np.ndarray:
@@ -69,10 +70,12 @@ class Distribution:
 
     @property
     def support(self) -> tuple[float, float]:
+        """Values at :meth:`search_quantiles` (the worst-case search box of this parameter)."""
         lo, hi = self.search_quantiles()
         return float(self.ppf(np.array([lo]))[0]), float(self.ppf(np.array([hi]))[0])
 
     def to_dict(self) -> dict:
+        """The TOML table of the distribution (``distribution`` plus its parameters)."""
         out = {"distribution": self.kind}
         out.update({f.name: json_safe(getattr(self, f.name)) for f in fields(self)})
         return out
@@ -104,6 +107,7 @@ class Fixed(Distribution):
 
     @property
     def is_fixed(self) -> bool:
+        """Always True: a fixed value is not sampled."""
         return True
 
     def ppf(self, u):

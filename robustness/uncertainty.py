@@ -91,11 +91,12 @@ def chunk_seed(seed: int, chunk: int) -> np.random.SeedSequence:
 
 
 def n_chunks(samples: int, chunk_size: int) -> int:
+    """Number of chunks of ``chunk_size`` samples that hold ``samples`` (the last may be short)."""
     return -(-samples // chunk_size)
 
 
 def chunk_bounds(chunk: int, samples: int, chunk_size: int) -> tuple[int, int]:
-    """Global sample indices ``[start, stop)`` of a chunk."""
+    """Global sample indices ``[start, stop)`` of chunk ``chunk`` of ``samples`` in chunks of ``chunk_size``."""
     start = chunk * chunk_size
     if not 0 <= start < samples:
         raise ValueError(f"chunk {chunk} is outside a sweep of {samples} samples in chunks of {chunk_size}")
@@ -303,7 +304,18 @@ class Uncertainty:
 
     def sample_chunk(self, chunk: int, samples: int, chunk_size: int, seed: int,
                      sampler: str = "random") -> Perturbations:
-        """The samples of chunk ``chunk`` of a sweep (see the module notes on seeding)."""
+        """The samples of chunk ``chunk`` of a sweep (see the module notes on seeding).
+
+        Parameters
+        ----------
+        chunk : int
+            0-based chunk index.
+        samples, chunk_size : int
+            Size of the whole sweep and of its chunks.
+        seed : int
+            Seed of the sweep; chunk ``i`` draws from ``SeedSequence(seed, spawn_key=(i,))``.
+        sampler : {"random", "lhs", "sobol"}
+        """
         check_choice("sampler", sampler, SAMPLERS)
         start, stop = chunk_bounds(chunk, samples, chunk_size)
         rng = np.random.default_rng(chunk_seed(seed, chunk))
@@ -311,10 +323,18 @@ class Uncertainty:
         return self.from_unit(u, sample=np.arange(start, stop, dtype=np.int64))
 
     def sample(self, n: int, seed: int = 0, sampler: str = "random") -> Perturbations:
-        """``n`` samples as one chunk (convenience for interactive use)."""
+        """``n`` samples as one chunk (convenience for interactive use).
+
+        Parameters
+        ----------
+        n : int
+        seed : int
+        sampler : {"random", "lhs", "sobol"}
+        """
         return self.sample_chunk(0, n, n, seed, sampler)
 
     def to_dict(self) -> dict:
+        """The ``[uncertainty]`` TOML table (None for an absent piston pole)."""
         return {n: (None if getattr(self, n) is None else getattr(self, n).to_dict()) for n in PARAMETERS}
 
     @classmethod
