@@ -76,6 +76,7 @@ class Design:
         object.__setattr__(self, "integrator", check_bool("integrator", self.integrator))
 
     def to_dict(self) -> dict:
+        """JSON-safe dict of the knobs (``alpha`` in rad/s, ``c_t`` in F)."""
         return json_safe({"g": self.g, "r_c_over_r": self.r_c_over_r, "alpha": self.alpha,
                           "c_t": self.c_t, "integrator": self.integrator})
 
@@ -108,10 +109,24 @@ def controller_chain(k: Any, k0: Any, m: Any, r: Any, g: Any, r_c_over_r: Any,
                      alpha: Any, c_t: Any) -> dict[str, Rational]:
     """Every stage of the chain, eqs. (6)-(10), as any-scalar rationals.
 
-    Returns a dict with ``N`` (eq. 6), ``N_a`` (eq. 7 without the c_t
-    scaling, the form eq. (8) claims), ``N_a_scaled`` (eq. 7 applied to
-    ``N / c_t``: the denominator printed in eqs. 8-10), ``N_q`` (exact,
-    ``N_a_scaled / s``) and ``K`` (eq. 10).
+    Parameters
+    ----------
+    k, k0, m, r : any scalar
+        The designer's model of the tube (Table 2).
+    g, r_c_over_r : any scalar
+        Shunt coupling gain and shunt damping ``r_c / r`` (eq. 6).
+    alpha : any scalar
+        The designer's augmentation pole of eq. (7), rad/s.
+    c_t : any scalar
+        Tube capacitance, F (the ``1/c_t`` scaling of eqs. 8-10).
+
+    Returns
+    -------
+    dict of str to Rational
+        ``N`` (eq. 6), ``N_a`` (eq. 7 without the c_t scaling, the form
+        eq. (8) claims), ``N_a_scaled`` (eq. 7 applied to ``N / c_t``: the
+        denominator printed in eqs. 8-10), ``N_q`` (exact, ``N_a_scaled / s``)
+        and ``K`` (eq. 10).
     """
     N = shunt(k, m, r_c_over_r * r, g)
     Nc = N.scaled(1.0 / c_t)

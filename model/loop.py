@@ -98,9 +98,53 @@ class LoopMetrics:
     margins: Margins
 
     def to_dict(self) -> dict:
+        """JSON-safe dict of every figure and margin (inf as ``"inf"``, NaN as None: for the JSON writers)."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "margins"}
         out.update({f.name: getattr(self.margins, f.name) for f in fields(self.margins)})
         return json_safe(out)
+
+    # i10: pandas and notebooks take the results as they are
+    def _columns(self) -> dict:
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "margins"}
+        out.update({f.name: getattr(self.margins, f.name) for f in fields(self.margins)})
+        return out
+
+    def to_frame(self):
+        """The figures as a ``pandas.DataFrame``, one row per tube of the batch.
+
+        Returns
+        -------
+        pandas.DataFrame
+            ``stable`` is bool, ``sign`` and the crossover counts int, every
+            other column float (inf and NaN stay numbers; a figure not
+            computed is NaN), so ``df.median()`` works on every numeric column.
+        """
+        import pandas as pd
+
+        cols = self._columns()
+        n = max((np.size(v) for v in cols.values() if v is not None), default=1)
+        data = {}
+        for name, v in cols.items():
+            arr = np.broadcast_to(np.asarray(np.nan if v is None else v), (n,))
+            kind = bool if name == "stable" else int if name == "sign" or name.startswith("n_") else float
+            data[name] = arr.astype(kind)
+        return pd.DataFrame(data)
+
+    def __repr__(self) -> str:
+        df = self.to_frame()
+        head = f"LoopMetrics(sign={self.sign:+d}, "
+        if len(df) == 1:
+            row = df.iloc[0]
+            lines = [head + f"stable={bool(row['stable'])})"]
+            keys = [c for c in df.columns if c not in ("sign", "stable")]
+            fmt = [f"{k}={float(row[k]):.6g}" for k in keys]
+        else:
+            lines = [head + f"{len(df)} tubes, {int(df['stable'].sum())} stable)"]
+            med = df.drop(columns=["sign", "stable"]).median()
+            fmt = [f"{k}={float(v):.6g}" for k, v in med.items()]
+            lines[0] += " medians:"
+        lines += ["  " + ", ".join(fmt[i:i + 4]) for i in range(0, len(fmt), 4)]
+        return "\n".join(lines)
 
 
 @dataclass(frozen=True)
@@ -165,7 +209,10 @@ class ClosedLoop:
         return self._p["n"] if self._p["batched"] else None
 
     def _out(self, v):
-        return v if self._p["batched"] else (v[0] if np.ndim(v) else v)
+        if self._p["batched"]:
+            return v
+        x = v[0] if np.ndim(v) else v
+        return x.item() if isinstance(x, np.generic) else x  # i10: plain bool/float for one loop
 
     # ------------------------------------------------------------ polynomials
     def _rows(self, output: str) -> tuple[np.ndarray, np.ndarray]:

@@ -43,3 +43,49 @@ def test_bare_names_are_not_importable_from_pmbc_users_directory(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.split() == ["True", "pmbc.model", "pmbc.model.params"]
+
+
+# --------------------------------------------------------------------------
+# results that pandas and notebooks take as they are
+# --------------------------------------------------------------------------
+
+import math  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from pmbc import model  # noqa: E402
+
+
+def _loop(factors=None):
+    K = model.controller(model.PAPER_DESIGN, model.PAPER_PHYSICAL)
+    tube = model.PAPER_TUBE if factors is None else model.PAPER_TUBE.perturbed(gain_factor=np.asarray(factors))
+    return model.ClosedLoop(tube, K, sign=1)
+
+
+def test_scalar_loop_gives_python_bool_and_float():
+    loop = _loop()
+    m = loop.metrics()
+    assert type(loop.stable) is bool and type(m.stable) is bool
+    assert type(m.damping_db) is float and type(m.max_real_pole) is float
+    r = repr(m)
+    assert len(r.splitlines()) <= 8 and "np." not in r and "stable=True" in r
+
+
+def test_to_frame_dtypes_numbers_and_median():
+    # one tube destabilised (twice the gain) so that NaN figures appear
+    loop = _loop([0.9, 1.0, 2.0])
+    m = loop.metrics()
+    df = m.to_frame()
+    assert len(df) == 3
+    assert df["stable"].dtype == bool and df["sign"].dtype.kind == "i"
+    assert all(df[c].dtype == np.float64 for c in df.columns
+               if c not in ("stable", "sign", "n_gain_crossovers", "n_phase_crossovers"))
+    # values equal the batched arrays (reference: the metrics object itself and the poles)
+    np.testing.assert_array_equal(df["stable"].to_numpy(), np.all(np.asarray(loop.poles).real < 0, axis=1))
+    np.testing.assert_array_equal(df["damping_db"].to_numpy(), np.asarray(m.damping_db, float))
+    med = df.median(numeric_only=False)
+    stable_rows = df[df["stable"]]
+    assert med["max_real_pole"] == np.median(np.asarray(m.max_real_pole))
+    assert math.isclose(stable_rows["damping_db"].median(), np.nanmedian(np.asarray(m.damping_db)))
+    assert not df["stable"].all() and df.loc[~df["stable"], "damping_db"].isna().all()
+    assert len(repr(m).splitlines()) <= 8
