@@ -40,6 +40,7 @@ from pmbc.model._checks import check_choice, check_int
 from .config import SweepConfig, config_hash
 from .evaluate import Evaluator, evaluate
 from .store import RunStore, arrow_to_columns, now_iso, to_arrow
+from .summary import summarise_run  # i10: SweepRun.summary()
 from .uncertainty import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty, chunk_bounds
 
 __all__ = ["BACKENDS", "ChunkResult", "SweepRun", "compute_chunk", "run_sweep", "source_dict"]
@@ -146,6 +147,18 @@ class SweepRun:
     def columns(self, columns: Iterable[str]) -> dict:
         """Some columns as numpy arrays (``method``/``status`` as strings)."""
         return arrow_to_columns(self.arrow(columns))
+
+    # i10: pandas-native results without repeating the run's inputs
+    def to_frame(self, columns: Iterable[str] | None = None):
+        """The sample table as a pandas DataFrame (:meth:`table`: floats with inf/NaN, categorical method/status)."""
+        return self.table(columns)
+
+    def summary(self, *, worst_case: bool | None = None, n_bins: int = 10) -> dict:
+        """:func:`robustness.summarise_run` of this run with its own config and source (JSON-safe dict).
+
+        Tables of it: :func:`robustness.summary_frame`, :func:`robustness.stability_frame`.
+        """
+        return summarise_run(self, self.config, self.source, worst_case=worst_case, n_bins=n_bins)
 
 
 def _chunk_len(config: SweepConfig, chunk: int) -> int:

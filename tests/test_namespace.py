@@ -89,3 +89,30 @@ def test_to_frame_dtypes_numbers_and_median():
     assert math.isclose(stable_rows["damping_db"].median(), np.nanmedian(np.asarray(m.damping_db)))
     assert not df["stable"].all() and df.loc[~df["stable"], "damping_db"].isna().all()
     assert len(repr(m).splitlines()) <= 8
+
+
+def test_sweep_to_frame_and_summary_frames_keep_numbers():
+    from pmbc import robustness as rb
+
+    cfg = rb.SweepConfig(samples=24, chunk_size=8, seed=5, methods=("shaping", "feedback_shaping"))
+    # gain drift up to 2.2x destabilises some loops (paper tube: unstable above ~1.8x)
+    u = rb.Uncertainty.only(gain_factor=rb.Uniform(0.8, 2.2))
+    run = rb.run_sweep(cfg, u, out=None, n_jobs=1, progress=False)
+    df = run.to_frame()
+    assert len(df) == 24 * 2
+    assert df["stable"].dtype == bool and df["method"].dtype.name == "category"
+    assert df["max_real_pole"].dtype == np.float64
+    df.select_dtypes("number").median()  # must not raise on any numeric column
+    summary = run.summary(worst_case=False)
+    assert summary == rb.summarise_run(run, cfg, u, worst_case=False)
+    st = rb.stability_frame(summary)
+    fb = df[df["method"] == "feedback_shaping"]
+    n_unstable = int((fb["status"] == rb.STATUS_UNSTABLE).sum())
+    assert 0 < n_unstable < 24 and st.loc["feedback_shaping", "n_unstable"] == n_unstable
+    assert st.loc["feedback_shaping", "p_unstable"] == pytest.approx(n_unstable / 24, rel=1e-15)
+    assert st.dtypes["p_unstable"] == np.float64
+    q = rb.summary_frame(summary)
+    ok = fb.loc[fb["status"] == rb.STATUS_OK, "damping_db"].to_numpy()
+    assert q.loc[("feedback_shaping", "damping_db"), "n"] == ok.size
+    assert all(q[c].dtype == np.float64 for c in q.columns if c != "n")
+    assert q.loc[("feedback_shaping", "damping_db"), "mean"] == pytest.approx(ok.mean(), rel=1e-12)
