@@ -179,8 +179,16 @@ def _dask_client(scheduler: str | None, n_jobs: int):
         except (OSError, TimeoutError) as exc:
             raise ValueError(f"cannot reach the Dask scheduler at {scheduler!r}: {exc}") from None
     else:
-        cluster = LocalCluster(n_workers=max(n_jobs, 1), threads_per_worker=1, processes=True,
-                               dashboard_address=None, host="127.0.0.1")
+        import dask
+
+        # i10: spawned nannies re-import the user's script, so one without an
+        # ``if __name__ == "__main__":`` guard failed ("Nanny failed to start");
+        # forked ones do not. Fork only on Linux (unsafe on macOS, absent on Windows).
+        method = "fork" if sys.platform.startswith("linux") else \
+            dask.config.get("distributed.worker.multiprocessing-method")
+        with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+            cluster = LocalCluster(n_workers=max(n_jobs, 1), threads_per_worker=1, processes=True,
+                                   dashboard_address=None, host="127.0.0.1")
         client = Client(cluster)
     try:
         yield client
@@ -206,11 +214,18 @@ def _results(config, source, todo: list[int], n_jobs: int, backend: str, schedul
         yield from Parallel(return_as="generator_unordered")(tasks)
 
 
+def _in_notebook() -> bool:
+    """Running in a Jupyter kernel (stderr is not a TTY there, yet tqdm.auto draws a widget)."""
+    ipython = sys.modules.get("IPython")
+    shell = ipython.get_ipython() if ipython is not None and hasattr(ipython, "get_ipython") else None
+    return shell is not None and "IPKernelApp" in getattr(shell, "config", {})
+
+
 def _progress(total: int, initial: int, enabled: bool | None):
     from tqdm.auto import tqdm
 
     if enabled is None:
-        enabled = sys.stderr.isatty()
+        enabled = sys.stderr.isatty() or _in_notebook()
     return tqdm(total=total, initial=initial, unit="sample", unit_scale=True, desc="sweep",
                 file=sys.stderr, disable=not enabled, smoothing=0.1, dynamic_ncols=True)
 
@@ -235,6 +250,10 @@ def run_sweep(config: SweepConfig, source: Uncertainty | Perturbations = DEFAULT
     n_jobs : int
         Worker processes (loky) or local Dask workers; ``-1``: all cores.
     backend : {"loky", "dask"}
+        ``"dask"`` without ``scheduler`` starts a local cluster of
+        ``n_jobs`` worker processes; on Linux they are forked, so a script
+        needs no ``if __name__ == "__main__":`` guard (elsewhere they are
+        spawned and re-import the script: guard it, or pass ``scheduler``).
     scheduler : str, optional
         Address of a running ``dask.distributed`` scheduler (implies dask).
     resume : bool
@@ -243,7 +262,8 @@ def run_sweep(config: SweepConfig, source: Uncertainty | Perturbations = DEFAULT
     force : bool
         Discard whatever sweep ``out`` holds.
     progress : bool or None
-        tqdm bar on stderr (samples/s and ETA); None: only on a terminal.
+        tqdm bar on stderr (samples/s and ETA); None: only on a terminal or
+        in a Jupyter notebook (a widget), never in a non-interactive log.
     chunks : iterable of int, optional
         Compute only these chunks, in this order (default: all, ascending).
     on_chunk : callable, optional

@@ -116,3 +116,35 @@ def test_sweep_to_frame_and_summary_frames_keep_numbers():
     assert q.loc[("feedback_shaping", "damping_db"), "n"] == ok.size
     assert all(q[c].dtype == np.float64 for c in q.columns if c != "n")
     assert q.loc[("feedback_shaping", "damping_db"), "mean"] == pytest.approx(ok.mean(), rel=1e-12)
+
+
+@pytest.mark.slow
+def test_dask_backend_from_a_script_without_main_guard(tmp_path):
+    (tmp_path / "script.py").write_text(textwrap.dedent("""
+        from pmbc import robustness as rb
+        cfg = rb.SweepConfig(samples=16, chunk_size=8, seed=1)
+        run = rb.run_sweep(cfg, rb.Uncertainty(), out=None, n_jobs=2, backend="dask", progress=False)
+        print("rows", len(run.table()))
+    """))
+    proc = subprocess.run([sys.executable, "script.py"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.split()[-2:] == ["rows", str(16 * 4)]
+
+
+def test_progress_bar_shows_in_a_notebook_and_not_in_a_log(monkeypatch):
+    from pmbc.robustness import sweep
+
+    class Shell:
+        config = {"IPKernelApp": {"connection_file": "kernel.json"}}
+
+    class FakeIPython:
+        @staticmethod
+        def get_ipython():
+            return Shell()
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
+    monkeypatch.delitem(sys.modules, "IPython", raising=False)
+    assert sweep._progress(10, 0, None).disable  # a log: no bar
+    monkeypatch.setitem(sys.modules, "IPython", FakeIPython)
+    assert not sweep._progress(10, 0, None).disable  # a Jupyter kernel: a bar
+    assert sweep._progress(10, 0, False).disable  # asked off
