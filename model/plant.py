@@ -57,7 +57,15 @@ def bending_impedance(k: Any, m: Any, r: Any) -> Rational:
 
 
 def g_vi(k: Any, k0: Any, m: Any, r: Any, alpha: Any) -> Rational:
-    """Eq. (2): ``G_vi = k0/(s + alpha) - P(s)`` (sensor voltage per current)."""
+    """Eq. (2): ``G_vi = k0/(s + alpha) - P(s)`` (sensor voltage per current).
+
+    Parameters
+    ----------
+    k, k0, m, r : any scalar
+        Table 2 parameters (bending stiffness, piston stiffness, mass, damping).
+    alpha : any scalar
+        The piston-mode pole, rad/s.
+    """
     return Rational.of([k0], [1.0, alpha]) - bending_impedance(k, m, r)
 
 
@@ -143,6 +151,21 @@ def tube_tf(tube: Tube | None = None, *, k=None, k0=None, m=None, r=None,
     voltage output is eq. (4); with one it is the corrected eq. (3), and the
     displacement output carries the extra pole as a cancelled factor so that
     both outputs share one denominator.
+
+    Parameters
+    ----------
+    tube : Tube, optional
+        The tube (scalar or batched); its parameters win over the keywords.
+    k, k0, m, r : any scalar, optional
+        Table 2 parameters, when no tube is given.
+    piston_pole : any scalar or None
+        The true piston pole ``alpha`` (rad/s); None: eq. (4).
+    c_d : any scalar
+        Static tip displacement per coulomb (m/C).
+
+    Returns
+    -------
+    TubeTF
     """
     if tube is not None:
         p = tube.params

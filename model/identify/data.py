@@ -140,7 +140,15 @@ class FRFData:
 
     @classmethod
     def from_re_im(cls, freq_hz: Any, re: Any, im: Any) -> FRFData:
-        """FRF from its real and imaginary parts."""
+        """FRF from its real and imaginary parts.
+
+        Parameters
+        ----------
+        freq_hz : array_like
+            Frequencies in Hz (> 0, strictly increasing).
+        re, im : array_like
+            Real and imaginary parts of ``v2/q`` (V/C), one per frequency.
+        """
         freq, (re_, im_) = _columns(freq_hz, re=re, im=im)
         return cls(freq, re_ + 1j * im_)
 

@@ -22,6 +22,7 @@ class DecadeResidual:
     residual_rms: float
 
     def to_dict(self) -> dict:
+        """JSON-safe dict (a NaN residual as None)."""
         return {"f_lo_hz": self.f_lo_hz, "f_hi_hz": self.f_hi_hz, "n_points": self.n_points,
                 "residual_rms": json_safe(self.residual_rms)}
 
@@ -103,6 +104,7 @@ class IdentificationResult:
 
     @property
     def param_names(self) -> tuple:
+        """Names of the fitted parameters, in the order of ``correlation``."""
         return tuple(self.params)
 
     @property
@@ -112,6 +114,7 @@ class IdentificationResult:
 
     @property
     def piston_pole(self) -> float | None:
+        """The fitted piston pole ``alpha`` in rad/s (eq. 3 fits), None for eq. (4)."""
         return self.params.get("piston_pole")
 
     def tube(self) -> Tube:

@@ -63,6 +63,16 @@ def linear_start(data: FRFData, weights: np.ndarray | None = None, *, max_iter: 
     the first one is Levy's. ``K`` and ``d`` are then solved exactly for the
     final ``a1, a2``.
 
+    Parameters
+    ----------
+    data : FRFData
+    weights : array, optional
+        One positive weight per point (default uniform).
+    max_iter : int
+        Sanathanan-Koerner iterations at most.
+    tol : float
+        Relative change of the coefficients that ends the iterations.
+
     Returns
     -------
     theta : ndarray

@@ -23,6 +23,19 @@ def frequency_grid(f_lo_hz: float = PAPER_BAND_HZ[0], f_hi_hz: float = PAPER_BAN
     1.56 Hz apart), is what a swept-sine analyser exports over the paper's
     band; it puts about 5 points inside the 7.4 Hz half-power band of the
     Table 1 resonance. A log grid of the same size would put fewer there.
+
+    Parameters
+    ----------
+    f_lo_hz, f_hi_hz : float
+        Band edges in Hz, ``0 < f_lo_hz < f_hi_hz``.
+    n_points : int
+        Number of frequencies, >= 1.
+    spacing : {"linear", "log"}
+
+    Returns
+    -------
+    ndarray
+        Frequencies in Hz, increasing.
     """
     lo = check_real("f_lo_hz", f_lo_hz, lo=0.0)
     hi = check_real("f_hi_hz", f_hi_hz, lo=lo)
