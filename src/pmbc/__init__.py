@@ -5,8 +5,14 @@ The everyday API, re-exported from the four packages:
 >>> import pmbc
 >>> K = pmbc.controller(pmbc.PAPER_DESIGN, pmbc.PAPER_PHYSICAL)       # eq. (10)
 >>> loop = pmbc.ClosedLoop(pmbc.PAPER_TUBE, K, sign=+1)               # q = r + sign K v2
->>> bool(loop.stable)
+>>> loop.stable
 True
+
+python-control at the edges: ``pmbc.tube_from_tf(G)``, ``pmbc.tube_tf(tube).to_control()``,
+``pmbc.Rational.from_tf(K)`` / ``K.to_control()``; ``ClosedLoop`` and ``tune`` take
+``control.TransferFunction`` plants and controllers; ``fit_empirical`` takes a
+``control.frd``. Results as DataFrames: ``loop.metrics().to_frame()``,
+``run.to_frame()``, ``pmbc.summary_frame(run.summary())``.
 
 Subpackages: :mod:`pmbc.model` (physics and signals), :mod:`pmbc.tuning`
 (CasADi/cvxpy optimisers), :mod:`pmbc.robustness` (uncertainty, sweeps,
@@ -25,14 +31,18 @@ from .model import (
     ClosedLoop,
     Design,
     EmpiricalFit,
+    FRFData,
     PhysicalParams,
     Rational,
     Scan,
     Tube,
     controller,
+    fit_empirical,
+    tube_from_frd,
+    tube_from_tf,
     tube_tf,
 )
-from .robustness import SweepConfig, Uncertainty, run_sweep
+from .robustness import SweepConfig, Uncertainty, run_sweep, stability_frame, summary_frame
 from .tuning import TuningSpec, scenario_box, tune, tune_robust
 
 try:
@@ -44,7 +54,7 @@ __all__ = [
     "model", "tuning", "robustness", "__version__",
     "PAPER_DESIGN", "PAPER_EMPIRICAL", "PAPER_PHYSICAL", "PAPER_SCAN", "PAPER_TUBE",
     "ClosedLoop", "Design", "EmpiricalFit", "PhysicalParams", "Rational", "Scan", "Tube",
-    "controller", "tube_tf",
-    "SweepConfig", "Uncertainty", "run_sweep",
+    "controller", "tube_tf", "FRFData", "fit_empirical", "tube_from_tf", "tube_from_frd",
+    "SweepConfig", "Uncertainty", "run_sweep", "summary_frame", "stability_frame",
     "TuningSpec", "scenario_box", "tune", "tune_robust",
 ]
