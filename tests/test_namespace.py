@@ -148,3 +148,21 @@ def test_progress_bar_shows_in_a_notebook_and_not_in_a_log(monkeypatch):
     monkeypatch.setitem(sys.modules, "IPython", FakeIPython)
     assert not sweep._progress(10, 0, None).disable  # a Jupyter kernel: a bar
     assert sweep._progress(10, 0, False).disable  # asked off
+
+
+def test_summary_frame_turns_json_specials_back_into_numbers():
+    from pmbc import robustness as rb
+
+    q = {"n": 3, "mean": None, "median": "inf", "p05": "-inf", "p95": 2.5}
+    summary = {"per_method": {"shaping": {
+        "n": 4, "n_ok": 3, "n_unstable": 0, "n_failed": 1,
+        "p_unstable": {"k": 0, "n": 3, "estimate": 0.0, "wilson95": [0.0, 0.5]},
+        "quantiles": {"rms_error": q}}}}
+    df = rb.summary_frame(summary)
+    row = df.loc[("shaping", "rms_error")]
+    assert row["median"] == math.inf and row["p05"] == -math.inf and math.isnan(row["mean"]) and row["p95"] == 2.5
+    assert df["n"].dtype.kind == "i" and df["median"].dtype == np.float64
+    st = rb.stability_frame(summary)
+    assert st.loc["shaping", "p_unstable_hi"] == 0.5 and st["n_failed"].dtype.kind == "i"
+    with pytest.raises(ValueError, match="per_method"):
+        rb.summary_frame({"samples": 3})
