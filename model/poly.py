@@ -206,12 +206,13 @@ class Rational:
     den: tuple
 
     def __post_init__(self):
-        # only the cheap structural checks: coefficients may be CasADi symbols
-        for name in ("num", "den"):
-            if len(getattr(self, name)) == 0:
-                raise ValueError(f"Rational.{name} is empty; give at least one coefficient (highest power first)")
-        if all(isinstance(c, (int, float)) for c in self.den) and not any(self.den):
-            raise ValueError(f"Rational.den = {self.den!r} is identically zero; the ratio is undefined")
+        if len(self.num) == 0 or len(self.den) == 0:
+            raise ValueError(f"Rational needs at least one numerator and one denominator coefficient, "
+                             f"got num = {self.num!r}, den = {self.den!r}")
+        # plain numbers can be checked here; numpy batches and CasADi symbols are checked where evaluated
+        if all(isinstance(c, (int, float, np.number)) for c in self.den) and not any(self.den):
+            raise ValueError(f"Rational denominator den = {self.den!r} is identically zero; give a non-zero "
+                             "coefficient")
 
     @classmethod
     def of(cls, num: Sequence[Any], den: Sequence[Any]) -> Rational:

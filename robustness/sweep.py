@@ -40,8 +40,8 @@ from pmbc.model._checks import check_choice, check_int
 from .config import SweepConfig, config_hash
 from .evaluate import Evaluator, evaluate
 from .store import RunStore, arrow_to_columns, now_iso, to_arrow
-from .summary import summarise_run  # i10: SweepRun.summary()
 from .uncertainty import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty, chunk_bounds
+from .summary import summarise_run  # i10: SweepRun.summary()  # noqa: I001
 
 __all__ = ["BACKENDS", "ChunkResult", "SweepRun", "compute_chunk", "run_sweep", "source_dict"]
 

@@ -173,7 +173,8 @@ def test_rational_round_trip_and_call():
     np.testing.assert_allclose(ss(s), tf(s), rtol=1e-9)
 
 
-@pytest.mark.parametrize("num, den, fragment", [([], [1.0], "num is empty"), ([1.0], [], "den is empty"),
+@pytest.mark.parametrize("num, den, fragment", [([], [1.0], "at least one numerator"),
+                                                ([1.0], [], "at least one numerator"),
                                                 ([1.0], [0.0, 0.0], "identically zero")])
 def test_rational_rejects_empty_or_zero(num, den, fragment):
     with pytest.raises(ValueError, match=fragment):
