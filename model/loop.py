@@ -118,13 +118,18 @@ class LoopMetrics:
             ``stable`` is bool, ``sign`` and the crossover counts int, every
             other column float (inf and NaN stay numbers; a figure not
             computed is NaN), so ``df.median()`` works on every numeric column.
+            Figures with several values per tube (every crossover) are left
+            out; they stay on the object.
         """
         import pandas as pd
 
         cols = self._columns()
-        n = max((np.size(v) for v in cols.values() if v is not None), default=1)
+        batched = np.ndim(self.stable) == 1
+        n = np.size(self.stable)
         data = {}
         for name, v in cols.items():
+            if v is not None and np.ndim(v) > int(batched):
+                continue  # per-crossover lists (one row of several values per tube) stay on the object
             arr = np.broadcast_to(np.asarray(np.nan if v is None else v), (n,))
             kind = bool if name == "stable" else int if name == "sign" or name.startswith("n_") else float
             data[name] = arr.astype(kind)
