@@ -31,6 +31,8 @@ from .margins import AllMargins, Margins, loop_margins, margins, peak_gains
 from .params import Tube
 from .plant import g_dq_peak, tube_tf
 from .poly import Rational, padd, pmul, polyval_rows, pscale, roots_rows, stack, to_tf
+from .plant import as_tube  # noqa: I001 -- python-control at the edge (i10)
+from .poly import as_rational  # noqa: I001
 
 __all__ = ["ClosedLoop", "LoopMetrics", "STABILITY_TOL", "OUTPUTS"]
 
@@ -96,9 +98,58 @@ class LoopMetrics:
     margins: Margins
 
     def to_dict(self) -> dict:
+        """JSON-safe dict of every figure and margin (inf as ``"inf"``, NaN as None: for the JSON writers)."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "margins"}
         out.update({f.name: getattr(self.margins, f.name) for f in fields(self.margins)})
         return json_safe(out)
+
+    # i10: pandas and notebooks take the results as they are
+    def _columns(self) -> dict:
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "margins"}
+        out.update({f.name: getattr(self.margins, f.name) for f in fields(self.margins)})
+        return out
+
+    def to_frame(self):
+        """The figures as a ``pandas.DataFrame``, one row per tube of the batch.
+
+        Returns
+        -------
+        pandas.DataFrame
+            ``stable`` is bool, ``sign`` and the crossover counts int, every
+            other column float (inf and NaN stay numbers; a figure not
+            computed is NaN), so ``df.median()`` works on every numeric column.
+            Figures with several values per tube (every crossover) are left
+            out; they stay on the object.
+        """
+        import pandas as pd
+
+        cols = self._columns()
+        batched = np.ndim(self.stable) == 1
+        n = np.size(self.stable)
+        data = {}
+        for name, v in cols.items():
+            if v is not None and np.ndim(v) > int(batched):
+                continue  # per-crossover lists (one row of several values per tube) stay on the object
+            arr = np.broadcast_to(np.asarray(np.nan if v is None else v), (n,))
+            kind = bool if name == "stable" else int if name == "sign" or name.startswith("n_") else float
+            data[name] = arr.astype(kind)
+        return pd.DataFrame(data)
+
+    def __repr__(self) -> str:
+        df = self.to_frame()
+        head = f"LoopMetrics(sign={self.sign:+d}, "
+        if len(df) == 1:
+            row = df.iloc[0]
+            lines = [head + f"stable={bool(row['stable'])})"]
+            keys = [c for c in df.columns if c not in ("sign", "stable")]
+            fmt = [f"{k}={float(row[k]):.6g}" for k in keys]
+        else:
+            lines = [head + f"{len(df)} tubes, {int(df['stable'].sum())} stable)"]
+            med = df.drop(columns=["sign", "stable"]).median()
+            fmt = [f"{k}={float(v):.6g}" for k, v in med.items()]
+            lines[0] += " medians:"
+        lines += ["  " + ", ".join(fmt[i:i + 4]) for i in range(0, len(fmt), 4)]
+        return "\n".join(lines)
 
 
 @dataclass(frozen=True)
@@ -123,6 +174,9 @@ class ClosedLoop:
     _p: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
+        # python-control systems at the edge (pmbc.model.as_tube / as_rational)
+        object.__setattr__(self, "tube", as_tube(self.tube))
+        object.__setattr__(self, "controller", as_rational(self.controller))
         if not isinstance(self.tube, Tube):
             raise ValueError(f"tube must be a Tube, got {type(self.tube).__name__}")
         if not isinstance(self.controller, Rational):
@@ -160,7 +214,10 @@ class ClosedLoop:
         return self._p["n"] if self._p["batched"] else None
 
     def _out(self, v):
-        return v if self._p["batched"] else (v[0] if np.ndim(v) else v)
+        if self._p["batched"]:
+            return v
+        x = v[0] if np.ndim(v) else v
+        return x.item() if isinstance(x, np.generic) else x  # i10: plain bool/float for one loop
 
     # ------------------------------------------------------------ polynomials
     def _rows(self, output: str) -> tuple[np.ndarray, np.ndarray]:

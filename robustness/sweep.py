@@ -42,6 +42,7 @@ from .config import SweepConfig, config_hash
 from .evaluate import Evaluator, evaluate
 from .store import RunStore, arrow_to_columns, now_iso, run_lock, to_arrow
 from .uncertainty import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty, chunk_bounds
+from .summary import summarise_run  # i10: SweepRun.summary()  # noqa: I001
 
 __all__ = ["BACKENDS", "MAX_JOBS", "ChunkResult", "SweepRun", "compute_chunk", "run_sweep", "source_dict",
            "resolve_jobs", "usable_cores"]
@@ -178,6 +179,18 @@ class SweepRun:
         """Some columns as numpy arrays (``method``/``status`` as strings)."""
         return arrow_to_columns(self.arrow(columns))
 
+    # i10: pandas-native results without repeating the run's inputs
+    def to_frame(self, columns: Iterable[str] | None = None):
+        """The sample table as a pandas DataFrame (:meth:`table`: floats with inf/NaN, categorical method/status)."""
+        return self.table(columns)
+
+    def summary(self, *, worst_case: bool | None = None, n_bins: int = 10) -> dict:
+        """:func:`robustness.summarise_run` of this run with its own config and source (JSON-safe dict).
+
+        Tables of it: :func:`robustness.summary_frame`, :func:`robustness.stability_frame`.
+        """
+        return summarise_run(self, self.config, self.source, worst_case=worst_case, n_bins=n_bins)
+
 
 def _chunk_len(config: SweepConfig, chunk: int) -> int:
     start, stop = chunk_bounds(chunk, config.samples, config.chunk_size)
@@ -197,8 +210,16 @@ def _dask_client(scheduler: str | None, n_jobs: int):
         except (OSError, TimeoutError) as exc:
             raise ValueError(f"cannot reach the Dask scheduler at {scheduler!r}: {exc}") from None
     else:
-        cluster = LocalCluster(n_workers=max(n_jobs, 1), threads_per_worker=1, processes=True,
-                               dashboard_address=None, host="127.0.0.1")
+        import dask
+
+        # i10: spawned nannies re-import the user's script, so one without an
+        # ``if __name__ == "__main__":`` guard failed ("Nanny failed to start");
+        # forked ones do not. Fork only on Linux (unsafe on macOS, absent on Windows).
+        method = "fork" if sys.platform.startswith("linux") else \
+            dask.config.get("distributed.worker.multiprocessing-method")
+        with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+            cluster = LocalCluster(n_workers=max(n_jobs, 1), threads_per_worker=1, processes=True,
+                                   dashboard_address=None, host="127.0.0.1")
         client = Client(cluster)
     try:
         yield client
@@ -224,11 +245,18 @@ def _results(config, source, todo: list[int], n_jobs: int, backend: str, schedul
         yield from Parallel(return_as="generator_unordered")(tasks)
 
 
+def _in_notebook() -> bool:
+    """Running in a Jupyter kernel (stderr is not a TTY there, yet tqdm.auto draws a widget)."""
+    ipython = sys.modules.get("IPython")
+    shell = ipython.get_ipython() if ipython is not None and hasattr(ipython, "get_ipython") else None
+    return shell is not None and "IPKernelApp" in getattr(shell, "config", {})
+
+
 def _progress(total: int, initial: int, enabled: bool | None):
     from tqdm.auto import tqdm
 
     if enabled is None:
-        enabled = sys.stderr.isatty()
+        enabled = sys.stderr.isatty() or _in_notebook()
     return tqdm(total=total, initial=initial, unit="sample", unit_scale=True, desc="sweep",
                 file=sys.stderr, disable=not enabled, smoothing=0.1, dynamic_ncols=True)
 
@@ -255,6 +283,10 @@ def run_sweep(config: SweepConfig, source: Uncertainty | Perturbations = DEFAULT
         cores (:func:`resolve_jobs`: capped at the usable cores with a
         warning, never more than the chunks to compute).
     backend : {"loky", "dask"}
+        ``"dask"`` without ``scheduler`` starts a local cluster of
+        ``n_jobs`` worker processes; on Linux they are forked, so a script
+        needs no ``if __name__ == "__main__":`` guard (elsewhere they are
+        spawned and re-import the script: guard it, or pass ``scheduler``).
     scheduler : str, optional
         Address of a running ``dask.distributed`` scheduler (implies dask).
     resume : bool
@@ -268,7 +300,8 @@ def run_sweep(config: SweepConfig, source: Uncertainty | Perturbations = DEFAULT
     The run holds the directory's lock (:func:`~robustness.store.run_lock`)
     throughout; a second run on it raises ``DirectoryLocked``.
     progress : bool or None
-        tqdm bar on stderr (samples/s and ETA); None: only on a terminal.
+        tqdm bar on stderr (samples/s and ETA); None: only on a terminal or
+        in a Jupyter notebook (a widget), never in a non-interactive log.
     chunks : iterable of int, optional
         Compute only these chunks, in this order (default: all, ascending).
     on_chunk : callable, optional
