@@ -381,14 +381,20 @@ class _Loop:
         unstable = (sa > UNSTABLE_TOL) & ~np.atleast_1d(loop.stable)
         return sa, ~unstable
 
-    def char_at_z(self, Z: np.ndarray) -> np.ndarray:
-        """Characteristic coefficients (highest power first) in ``nu = w / w_ref`` at points ``Z (n, 5)``."""
+    def char_at_z(self, Z: np.ndarray, which: str = "char") -> np.ndarray:
+        """Coefficients (highest power first) in ``nu = w / w_ref`` at points ``Z (n, 5)``.
+
+        ``which``: ``"char"`` the characteristic polynomial ``D DK - sign Nv NK``,
+        ``"DDK"`` the numerator ``D DK`` of ``S = 1/(1 + L)``, ``"NdDK"`` the
+        numerator of ``T_d`` (r -> tip displacement); all from :class:`model.ClosedLoop`.
+        """
         lam = np.sqrt(Z[:, 1])
         cols = {"resonance_factor": lam, "damping_factor": Z[:, 0] / lam, "gain_factor": Z[:, 3],
                 "feedthrough_factor": Z[:, 4],
                 "piston_pole": Z[:, 2] if self.box.piston_present else None}
-        S = self.loops(cols).transfer("S")
-        C = stack(S.den, Z.shape[0])
+        loop = self.loops(cols)
+        H = loop.transfer("d" if which == "NdDK" else "S")
+        C = stack(H.den if which == "char" else H.num, Z.shape[0])
         n = C.shape[1] - 1
         return C * self.w_ref ** (n - np.arange(n + 1))
 
@@ -413,7 +419,7 @@ class _Loop:
 class _Multilinear:
     """``char`` coefficients as the multilinear interpolant of their values at a reference box's vertices."""
 
-    def __init__(self, loop: _Loop, z_lo: np.ndarray, z_hi: np.ndarray, seed: int = 0):
+    def __init__(self, loop: _Loop, z_lo: np.ndarray, z_hi: np.ndarray, seed: int = 0, which: str = "char"):
         self.active = np.flatnonzero(z_hi > z_lo * (1 + 1e-9))
         z_lo, z_hi = z_lo.copy(), z_hi.copy()
         z_lo[self.active] *= 1 - 1e-6
@@ -423,28 +429,32 @@ class _Multilinear:
         corners = np.array(np.meshgrid(*([[0, 1]] * m), indexing="ij")).reshape(m, -1).T if m else np.zeros((1, 0))
         Z = np.tile(0.5 * (z_lo + z_hi), (corners.shape[0], 1))
         Z[:, self.active] = np.where(corners == 1, z_hi[self.active], z_lo[self.active])
-        C = loop.char_at_z(Z)
+        C = loop.char_at_z(Z, which)
         self.n = C.shape[1] - 1
         self.m = m
         self.C = C.reshape((2,) * m + (self.n + 1,))
-        self.scale = np.max(np.abs(C), axis=0)
+        scale = np.max(np.abs(C), axis=0)
+        self.scale = np.maximum(scale, 1e-300 + 1e-12 * np.max(scale))
         # the structure check: interior points must agree with the model
         rng = np.random.default_rng(seed)
         t = rng.random((64, m))
         Zc = np.tile(0.5 * (z_lo + z_hi), (64, 1))
         Zc[:, self.active] = z_lo[self.active] + t * (z_hi[self.active] - z_lo[self.active])
-        err = np.max(np.abs(self.vertices(t[:, None, :].repeat(2, 1))[:, 0] - loop.char_at_z(Zc)) / self.scale)
+        err = np.max(np.abs(self.vertices(t[:, None, :].repeat(2, 1))[:, 0] - loop.char_at_z(Zc, which)) / self.scale)
         if not err <= 1e-9:
             raise CertificationError(
                 f"the closed loop is not multilinear in (damping x resonance, resonance^2, piston pole, gain, "
                 f"feedthrough) (interpolation error {err:.2e}); the certificate's bounds would not hold")
         self.eps = max(_EPS_FLOOR, 100 * err)
         lead = C[:, 0]
-        if not (np.all(lead > 0) or np.all(lead < 0)):
+        if which == "char" and not (np.all(lead > 0) or np.all(lead < 0)):
             raise CertificationError("the leading coefficient of the characteristic polynomial changes sign "
                                      "over the box (the degree may drop); no certificate")
         amax = np.max(np.abs(C), axis=0)
         n = self.n
+        if which != "char":
+            self.nu_max = math.nan
+            return
         ratios = [(amax[k] / (np.min(np.abs(lead)) * (2.0 if k == n else 1.0))) ** (1.0 / k) for k in range(1, n + 1)]
         self.nu_max = 2.0 * max(ratios) if ratios else 1.0
 
@@ -513,8 +523,13 @@ class _Cells:
                       np.concatenate([p.nu_lo for p in parts]), np.concatenate([p.nu_hi for p in parts]))
 
 
-def _evaluate_cells(ml: _Multilinear, loop: _Loop, cells: _Cells):
-    """Exclusion value (> 0: no crossing in the cell) and the direction to split (-1: frequency)."""
+def _hull(ml: _Multilinear, loop: _Loop, cells: _Cells):
+    """Vertex values of one polynomial over cells: centre values, Taylor steps and allowances.
+
+    Returns ``V, dV, slack`` (each ``(N, 2^m)``): the vertex values at the
+    cell's centre frequency, the first-order change across the half width,
+    and what the remainder and rounding may add (module notes, steps 1-2).
+    """
     zl, zh = loop.z_box(cells.U_lo, cells.U_hi)
     T = np.stack([ml.t_of(zl), ml.t_of(zh)], axis=1)
     A = ml.vertices(T)                                     # (N, M, n+1)
@@ -527,31 +542,41 @@ def _evaluate_cells(ml: _Multilinear, loop: _Loop, cells: _Cells):
     dP = np.where(pw > 0, 1j * pw * jn ** np.maximum(pw - 1, 0), 0.0)
     V = np.einsum("nmk,nk->nm", A, P)
     dV = np.einsum("nmk,nk->nm", A, dP) * h[:, None]
-    amax = np.max(np.abs(A), axis=1)                       # (N, n+1)
+    absA = np.abs(A)
+    amax = np.max(absA, axis=1)                            # (N, n+1)
     top = cells.nu_hi[:, None]
-    c2 = pw * (pw - 1) * top ** np.maximum(pw - 2, 0)
-    M2 = np.sum(amax * c2, axis=1)
-    size = np.sum(np.abs(A) * (top[:, None, :] ** pw), axis=2)            # (N, M)
-    dsize = np.sum(np.abs(A) * (pw * top[:, None, :] ** np.maximum(pw - 1, 0)), axis=2) * h[:, None]
+    M2 = np.sum(amax * (pw * (pw - 1) * top ** np.maximum(pw - 2, 0)), axis=1)
+    size = np.einsum("nmk,nk->nm", absA, top ** pw)
+    dsize = np.einsum("nmk,nk->nm", absA, pw * top ** np.maximum(pw - 1, 0)) * h[:, None]
     slack = 0.5 * h[:, None] ** 2 * M2[:, None] + ml.eps * (size + dsize)
-    value = _exclusion(V, dV, slack)
-    # which direction to split: the frequency allowance or the parameter spread along one z
-    freq = np.max(np.abs(dV), axis=1) + 0.5 * h ** 2 * M2
-    M = A.shape[1]
-    Vr = V.reshape((-1,) + (2,) * ml.m)
-    spread_z = np.zeros((V.shape[0], 5))
+    return V, dV, slack
+
+
+def _split_direction(ml: _Multilinear, loop: _Loop, V: np.ndarray, dV: np.ndarray, slack: np.ndarray) -> np.ndarray:
+    """Box coordinate whose vertex spread is largest, or -1 where the frequency allowance dominates."""
+    N = V.shape[0]
+    freq = np.max(np.abs(dV) + slack, axis=1)
+    Vr = V.reshape((N,) + (2,) * ml.m)
+    spread_z = np.zeros((N, 5))
     for j, zj in enumerate(ml.active):
-        diff = np.abs(np.take(Vr, 1, axis=1 + j) - np.take(Vr, 0, axis=1 + j)).reshape(V.shape[0], -1)
+        diff = np.abs(np.take(Vr, 1, axis=1 + j) - np.take(Vr, 0, axis=1 + j)).reshape(N, -1)
         spread_z[:, zj] = np.max(diff, axis=1)
-    del M
-    spread_u = np.zeros((V.shape[0], len(loop.box.parameters)))
+    spread_u = np.zeros((N, len(loop.box.parameters)))
     for i, p in enumerate(loop.box.parameters):
-        zs = {"resonance_factor": (0, 1), "damping_factor": (0,), "piston_pole": (2,), "gain_factor": (3,),
-              "feedthrough_factor": (4,)}[p.name]
-        spread_u[:, i] = spread_z[:, list(zs)].sum(axis=1)
+        spread_u[:, i] = spread_z[:, list(_Z_OF[p.name])].sum(axis=1)
     split = np.argmax(spread_u, axis=1)
-    split = np.where(freq > np.max(spread_u, axis=1), -1, split)
-    return value, split
+    return np.where(freq > np.max(spread_u, axis=1), -1, split)
+
+
+#: which z variables each box parameter moves
+_Z_OF = {"resonance_factor": (0, 1), "damping_factor": (0,), "piston_pole": (2,), "gain_factor": (3,),
+         "feedthrough_factor": (4,)}
+
+
+def _evaluate_cells(ml: _Multilinear, loop: _Loop, cells: _Cells):
+    """Exclusion value (> 0: no crossing in the cell) and the direction to split (-1: frequency)."""
+    V, dV, slack = _hull(ml, loop, cells)
+    return _exclusion(V, dV, slack), _split_direction(ml, loop, V, dV, slack)
 
 
 def _split(cells: _Cells, split: np.ndarray) -> _Cells:
@@ -834,3 +859,221 @@ def stability_margin(design, uncertainty: Uncertainty | CertificationBox = None,
         raise CertificationError(f"internal inconsistency: a verified unstable tube at scaling {up.rho:.6g} "
                                  f"lies inside the certified box {lower:.6g}")
     return result(lower, up, status, boxes, passes)
+
+
+# --------------------------------------------------------------------------
+# worst-case margins over the unscaled box
+# --------------------------------------------------------------------------
+
+#: figures of :func:`worst_case_margins`: (numerator of the bounded ratio, model metric)
+WORST_CASE_FIGURES = ("modulus_margin", "damping_db")
+
+
+@dataclass(frozen=True)
+class WorstCaseBound:
+    """Bounds on the worst value of one closed-loop figure over the unscaled box (like ``wcgain``).
+
+    Attributes
+    ----------
+    figure : ``"modulus_margin"`` (``min_w |1 + L(jw)|``) or ``"damping_db"``
+        (the model's :attr:`model.LoopMetrics.damping_db`, resonant-peak
+        reduction of the tip displacement).
+    lower : float
+        Certified: every tube in the box has ``figure >= lower``.
+    attained : float
+        The figure of the tube ``at`` (by :meth:`model.ClosedLoop.metrics`),
+        so the worst value lies in ``[lower, attained]``.
+    at : dict
+        That tube (every parameter).
+    status : ``"converged"`` (gap within ``tol``), ``"budget"``, or
+        ``"unstable_in_box"`` (the box holds a destabilising tube: the
+        infimum over its stable tubes is 0, resp. ``-inf`` dB, and ``at`` is
+        the destabilising tube).
+    boxes : int
+        Cells evaluated.
+    """
+
+    figure: str
+    lower: float
+    attained: float
+    at: dict | None
+    status: str
+    boxes: int
+
+    def to_dict(self) -> dict:
+        return json_safe({"lower": self.lower, "attained": self.attained, "at": self.at})
+
+
+def _tail_ratio(num: _Multilinear, den: _Multilinear, nu: float) -> float:
+    """Upper bound of ``|num(j nu')/den(j nu')|`` over the box for every ``nu' >= nu >= 1``."""
+    a = np.max(np.abs(den.C.reshape(-1, den.n + 1)), axis=0)
+    lead = np.min(np.abs(den.C.reshape(-1, den.n + 1)[:, 0]))
+    b = np.max(np.abs(num.C.reshape(-1, num.n + 1)), axis=0)
+    if num.n > den.n:
+        return math.inf
+    low = lead - np.sum(a[1:] * nu ** -np.arange(1.0, den.n + 1))
+    if low <= 0:
+        return math.inf
+    high = np.sum(b * nu ** (num.n - np.arange(num.n + 1) - den.n))
+    return float(high * (1 + 1e-9) / low)
+
+
+def _open_peak_min(loop: _Loop, cells: _Cells) -> np.ndarray:
+    """Least open-loop displacement peak over each cell: at its lowest gain and highest damping.
+
+    ``g_dq_peak = c_d / (2 zeta sqrt(1 - zeta^2))`` (c_d beyond zeta = 1/sqrt 2)
+    grows with the gain factor and never grows with ``zeta = damping factor
+    x zeta_0``; the resonance factor and the piston pole do not enter.
+    """
+    N = len(cells)
+    lo = {}
+    hi = {}
+    for i, p in enumerate(loop.box.parameters):
+        lo[p.name], hi[p.name] = p.value(cells.U_lo[:, i]), p.value(cells.U_hi[:, i])
+    fixed = dict(loop.box.fixed)
+    gam = lo.get("gain_factor", np.full(N, float(fixed.get("gain_factor", 1.0))))
+    dam = hi.get("damping_factor", np.full(N, float(fixed.get("damping_factor", 1.0))))
+    tubes = loop.tube.perturbed(gain_factor=gam * (1 - _WIDEN), damping_factor=dam * (1 + _WIDEN))
+    return np.asarray(model.plant.g_dq_peak(tubes)[0], float) * (1 - 1e-9)
+
+
+def _figure_at(loop: _Loop, U: np.ndarray, figure: str) -> np.ndarray:
+    met = loop.at_u(U).metrics(extended=False)
+    v = np.atleast_1d(met.damping_db if figure == "damping_db" else met.margins.modulus_margin)
+    return np.where(np.atleast_1d(met.stable) & np.isfinite(v), v, np.inf)
+
+
+def _worst_case_one(loop: _Loop, figure: str, tol: float, max_boxes: int, max_seconds: float, seed: int):
+    box = loop.box
+    d = len(box.parameters)
+    t0 = time.perf_counter()
+    one = np.ones((1, d))
+    zl, zh = loop.z_box(-one, one)
+    ml_c = _Multilinear(loop, zl[0], zh[0], seed, "char")
+    ml_n = _Multilinear(loop, zl[0], zh[0], seed, "DDK" if figure == "modulus_margin" else "NdDK")
+    # attained: box vertices, a Sobol set, then a local search from the best
+    signs = np.array(np.meshgrid(*([[-1.0, 1.0]] * d), indexing="ij")).reshape(d, -1).T
+    sob = qmc.Sobol(d, scramble=True, seed=np.random.default_rng(seed)).random(512) * 2 - 1
+    U = np.concatenate([signs, sob, np.zeros((1, d))])
+    f = _figure_at(loop, U, figure)
+    best = int(np.argmin(f))
+    att_u, att = U[best].copy(), float(f[best])
+    try:
+        res = minimize(lambda x: float(_figure_at(loop, x[None], figure)[0]), att_u, method="L-BFGS-B",
+                       bounds=[(-1.0, 1.0)] * d, options={"maxiter": 40})
+        if res.fun < att:
+            att_u, att = np.clip(res.x, -1, 1), float(_figure_at(loop, np.clip(res.x, -1, 1)[None], figure)[0])
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+        pass
+    # cells: the 2^d orthants of the unit cube times a frequency partition of [0, top]
+    top = max(1e3, 100 * ml_c.nu_max)
+    tail = _tail_ratio(ml_n, ml_c, top)
+    edges = np.concatenate([[0.0], np.geomspace(1e-5 * ml_c.nu_max, top, 64)])
+    ne = edges.size - 1
+    cells = _Cells(np.repeat(np.where(signs > 0, 0.0, -1.0), ne, axis=0),
+                   np.repeat(np.where(signs > 0, 1.0, 0.0), ne, axis=0),
+                   np.tile(edges[:-1], signs.shape[0]), np.tile(edges[1:], signs.shape[0]))
+
+    def bound(c: _Cells):
+        Vc, dVc, sc = _hull(ml_c, loop, c)
+        Lc = np.maximum(_exclusion(Vc, dVc, sc), 0.0)
+        Vn, dVn, sn = _hull(ml_n, loop, c)
+        Un = np.max(np.abs(Vn) + np.abs(dVn) + sn, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if figure == "modulus_margin":
+                b = np.where(Un > 0, Lc / Un, np.inf)
+            else:
+                b = 20 * np.log10(_open_peak_min(loop, c)) - 20 * np.log10(Un / Lc)
+        b = np.where(np.isnan(b), -np.inf, b)
+        return b, _split_direction(ml_c, loop, Vc, dVc, sc)
+
+    if figure == "modulus_margin":
+        tail_bound = 1.0 / tail if tail > 0 else math.inf
+    else:
+        tail_bound = float(20 * np.log10(np.min(_open_peak_min(loop, cells))) - 20 * np.log10(tail))
+    done = tail_bound
+    b, split = bound(cells)
+    boxes, passes = len(cells), 0
+    status = "budget"
+    while True:
+        thr = att - tol * abs(att)
+        ok = b >= thr
+        if np.any(ok):
+            done = min(done, float(np.min(b[ok])))
+            cells, b, split = cells.take(~ok), b[~ok], split[~ok]
+        lower = min(done, float(np.min(b)) if len(cells) else math.inf)
+        if len(cells) == 0:
+            status = "converged"
+            break
+        if boxes >= max_boxes or time.perf_counter() - t0 > max_seconds:
+            break
+        order = np.argsort(b, kind="stable")
+        take, rest = order[:4096], order[4096:]
+        sel = cells.take(take)
+        centres = 0.5 * (sel.U_lo + sel.U_hi)[:32]
+        fc = _figure_at(loop, centres, figure)
+        i = int(np.argmin(fc))
+        if fc[i] < att:
+            att_u, att = centres[i].copy(), float(fc[i])
+        children = _split(sel, split[take])
+        bc, sc = bound(children)
+        boxes += len(children)
+        passes += 1
+        cells = _Cells.concat([cells.take(rest), children])
+        b, split = np.concatenate([b[rest], bc]), np.concatenate([split[rest], sc])
+    at = {k: (None if v is None else float(np.asarray(v)[0])) for k, v in box.point(att_u[None]).items()}
+    if lower > att:
+        raise CertificationError(f"internal inconsistency: {figure} = {att:.6g} at a tube of the box is below "
+                                 f"the certified lower bound {lower:.6g}")
+    return WorstCaseBound(figure, float(lower), att, at, status, boxes)
+
+
+def worst_case_margins(design, uncertainty: Uncertainty | CertificationBox = None, *,
+                       tube: model.Tube = model.PAPER_TUBE, sign: int = 1, tol: float = 0.01,
+                       stability: StabilityMargin | None = None, max_boxes: int = 2_000_000,
+                       max_seconds: float = 120.0, seed: int = 0) -> dict[str, WorstCaseBound]:
+    """Certified lower bounds and attained values of the worst modulus margin and damping over the box.
+
+    Parameters
+    ----------
+    design, uncertainty, tube, sign : as for :func:`stability_margin`.
+    tol : float
+        Requested gap: ``attained - lower <= tol |attained|``.
+    stability : StabilityMargin, optional
+        The box's stability margin (computed when not given). A box that
+        holds a destabilising tube (``upper <= 1``) has no worst stable
+        margin: the bounds are then ``0`` and ``-inf`` dB, both attained in
+        the limit at the stability boundary.
+
+    Returns
+    -------
+    dict
+        ``{"modulus_margin": WorstCaseBound, "damping_db": WorstCaseBound}``.
+
+    Notes
+    -----
+    Same cells and hulls as the stability margin (module notes). Over a cell,
+    ``|char|`` is at least the separation of its value set from 0 and the
+    numerator (``D DK`` of ``S``, resp. ``Nd DK`` of ``T_d``) at most the
+    largest vertex modulus plus the Taylor allowance, so ``min |1 + L| >=
+    lower(|char|) / upper(|D DK|)``; above the top frequency a root-bound
+    style tail bound of the ratio closes the axis. For damping the open-loop
+    peak is taken at the cell's least-favourable corner (lowest gain, highest
+    damping). Attained values come from the model's metrics at a concrete
+    tube: the box vertices, a Sobol set, a local search (L-BFGS-B) and the
+    centres of the worst cells.
+    """
+    tol, max_boxes, max_seconds = _validated(tol, max_boxes, max_seconds)
+    box = _box_of(Uncertainty() if uncertainty is None else uncertainty, tube)
+    loop = _Loop(tube, _controller(design, tube), sign, box)
+    if stability is None:
+        stability = stability_margin(design, box, tube=tube, sign=sign, tol=tol, seed=seed)
+    if stability.upper is not None and stability.upper <= 1.0:
+        at = stability.destabilising
+        return {"modulus_margin": WorstCaseBound("modulus_margin", 0.0, 0.0, at, "unstable_in_box", 0),
+                "damping_db": WorstCaseBound("damping_db", -math.inf, -math.inf, at, "unstable_in_box", 0)}
+    if stability.lower < 1.0:
+        raise CertificationError(
+            f"the box is neither certified stable nor shown unstable (stability margin in "
+            f"[{stability.lower:.4g}, {stability.upper}]); tighten tol of the stability margin")
+    return {f: _worst_case_one(loop, f, tol, max_boxes, max_seconds, seed) for f in WORST_CASE_FIGURES}
