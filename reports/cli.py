@@ -25,6 +25,7 @@ COMMANDS = {
     "identify": "pmbc.reports.cmd_identify",
     "tune": "pmbc.reports.cmd_tune",
     "sweep": "pmbc.reports.cmd_sweep",
+    "certify": "pmbc.reports.cmd_certify",
     "study": "pmbc.reports.cmd_study",
     "report": "pmbc.reports.cmd_report",
     "config": "pmbc.reports.cmd_config",

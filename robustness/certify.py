@@ -552,7 +552,8 @@ def _hull(ml: _Multilinear, loop: _Loop, cells: _Cells):
     return V, dV, slack
 
 
-def _split_direction(ml: _Multilinear, loop: _Loop, V: np.ndarray, dV: np.ndarray, slack: np.ndarray) -> np.ndarray:
+def _split_direction(ml: _Multilinear, loop: _Loop, cells: _Cells, V: np.ndarray, dV: np.ndarray,
+                     slack: np.ndarray) -> np.ndarray:
     """Box coordinate whose vertex spread is largest, or -1 where the frequency allowance dominates."""
     N = V.shape[0]
     freq = np.max(np.abs(dV) + slack, axis=1)
@@ -561,9 +562,21 @@ def _split_direction(ml: _Multilinear, loop: _Loop, V: np.ndarray, dV: np.ndarra
     for j, zj in enumerate(ml.active):
         diff = np.abs(np.take(Vr, 1, axis=1 + j) - np.take(Vr, 0, axis=1 + j)).reshape(N, -1)
         spread_z[:, zj] = np.max(diff, axis=1)
+    # z0 = damping x resonance is shared: give each factor its share of z0's log width
+    logw = {}
+    for i, p in enumerate(loop.box.parameters):
+        logw[p.name] = np.log(p.value(cells.U_hi[:, i]) / p.value(cells.U_lo[:, i]))
+    wl, wd = logw.get("resonance_factor", np.zeros(N)), logw.get("damping_factor", np.zeros(N))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.nan_to_num(wl / (wl + wd), nan=0.5) * np.ones(N)
     spread_u = np.zeros((N, len(loop.box.parameters)))
     for i, p in enumerate(loop.box.parameters):
-        spread_u[:, i] = spread_z[:, list(_Z_OF[p.name])].sum(axis=1)
+        if p.name == "resonance_factor":
+            spread_u[:, i] = share * spread_z[:, 0] + spread_z[:, 1]
+        elif p.name == "damping_factor":
+            spread_u[:, i] = (1 - share) * spread_z[:, 0]
+        else:
+            spread_u[:, i] = spread_z[:, _Z_OF[p.name][0]]
     split = np.argmax(spread_u, axis=1)
     return np.where(freq > np.max(spread_u, axis=1), -1, split)
 
@@ -576,7 +589,7 @@ _Z_OF = {"resonance_factor": (0, 1), "damping_factor": (0,), "piston_pole": (2,)
 def _evaluate_cells(ml: _Multilinear, loop: _Loop, cells: _Cells):
     """Exclusion value (> 0: no crossing in the cell) and the direction to split (-1: frequency)."""
     V, dV, slack = _hull(ml, loop, cells)
-    return _exclusion(V, dV, slack), _split_direction(ml, loop, V, dV, slack)
+    return _exclusion(V, dV, slack), _split_direction(ml, loop, cells, V, dV, slack)
 
 
 def _split(cells: _Cells, split: np.ndarray) -> _Cells:
@@ -833,6 +846,13 @@ def stability_margin(design, uncertainty: Uncertainty | CertificationBox = None,
         if np.any(park):
             parked = min(parked, float(np.min(rmin[park])))
             cells, split, rmin = cells.take(~park), split[~park], rmin[~park]
+        # clip the rest to the cube of half width `threshold`: the parts cut off need no proof,
+        # and the far corners of what remains can improve the upper bound
+        out = (cells.U_lo < -threshold) | (cells.U_hi > threshold)
+        if np.any(out):
+            parked = min(parked, threshold)
+            np.clip(cells.U_lo, -threshold, threshold, out=cells.U_lo)
+            np.clip(cells.U_hi, -threshold, threshold, out=cells.U_hi)
         lower = min(parked, float(np.min(rmin)) if len(cells) else math.inf, k_dom)
         if len(cells) == 0:
             status = "converged" if up.u is not None else "certified_to_extent"
@@ -985,7 +1005,7 @@ def _worst_case_one(loop: _Loop, figure: str, tol: float, max_boxes: int, max_se
             else:
                 b = 20 * np.log10(_open_peak_min(loop, c)) - 20 * np.log10(Un / Lc)
         b = np.where(np.isnan(b), -np.inf, b)
-        return b, _split_direction(ml_c, loop, Vc, dVc, sc)
+        return b, _split_direction(ml_c, loop, c, Vc, dVc, sc)
 
     if figure == "modulus_margin":
         tail_bound = 1.0 / tail if tail > 0 else math.inf

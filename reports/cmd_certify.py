@@ -1,0 +1,156 @@
+"""``pmbc certify``: guaranteed robustness of one design over the uncertainty box.
+
+Reads a study TOML file (the same as ``pmbc study``; every table optional):
+``[plant]`` the nominal tube, ``[designs]`` the feedback sign, ``[tuning]`` the
+spec of the nominal and robust optima, ``[uncertainty]`` the box (the
+supports of its distributions). Computes
+:func:`robustness.certify.certify` and writes ``DIR/certificate.json``::
+
+    {design, box: {param: [low, high]}, nominal: {param: value},
+     stability_margin: {lower, upper, status, destabilising | null, poles_at_destabilising},
+     worst_case: {modulus_margin: {lower, attained, at}, damping_db: {lower, attained, at}},
+     method, seconds}
+
+``--design`` is ``paper`` (section 5), ``nominal`` or ``robust`` (tuned here
+with :func:`tuning.tune` / :func:`tuning.tune_robust`, as the study does) or a
+TOML/JSON design file with ``g``, ``r_c_over_r``, ``alpha`` and optionally
+``c_t`` (at the top level or in a ``[design]`` table).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from pmbc import model, tuning
+from pmbc.model import ConfigError, check_keys
+from pmbc.model._checks import config_call
+from pmbc.robustness.certify import certify
+
+from .config import load_config
+from .store import write_json
+from .study import build_plant, scenarios_for
+from .tomlfile import located, read_toml
+
+HELP = "certify a design over the uncertainty box: guaranteed stability margin k* and worst-case margins"
+
+BUILTIN = ("paper", "nominal", "robust")
+_DESIGN_KEYS = ("g", "r_c_over_r", "alpha", "c_t")
+
+EPILOG = """\
+examples:
+  pmbc certify                                   # the paper's design over the default drift box
+  pmbc certify --design robust --tol 0.005       # tune the robust optimum, then certify it
+  pmbc certify --config study.toml --design mydesign.toml --out out/cert
+
+mydesign.toml:
+  g = 1.6
+  r_c_over_r = 40.0
+  alpha = 10.0
+
+The stability margin k* is the largest scaling of the box about its nominal point
+([x0 - k (x0 - lo), x0 + k (hi - x0)], on log x for log-uniform parameters) for which
+every tube is stable: 'lower' is guaranteed, 'upper' is a tube verified unstable by its poles.
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = EPILOG
+    parser.add_argument("--config", metavar="FILE", help="study TOML file ([plant], [designs], [tuning], [uncertainty])")
+    parser.add_argument("--design", default="paper", metavar="NAME|FILE",
+                        help="paper, nominal, robust or a design file (default paper)")
+    parser.add_argument("--tol", type=float, default=0.01, help="relative gap of the bounds (default 0.01)")
+    parser.add_argument("--out", default="out/certify", metavar="DIR", help="output directory (default out/certify)")
+    parser.add_argument("--quiet", action="store_true", help="print only the path of certificate.json")
+
+
+def read_design(path: Path, c_t: float) -> model.Design:
+    """A design file: TOML or JSON with g, r_c_over_r, alpha (and c_t), top level or in ``design``."""
+    if path.suffix.lower() == ".json":
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        lines = None
+    else:
+        doc, lines = read_toml(path)
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: a design file holds a table with g, r_c_over_r and alpha")
+    table = doc.get("design", doc)
+    try:
+        if not isinstance(table, dict):
+            raise ConfigError("design must be a table with g, r_c_over_r and alpha", key="design")
+        check_keys("design", table, _DESIGN_KEYS)
+        missing = [k for k in ("g", "r_c_over_r", "alpha") if k not in table]
+        if missing:
+            raise ConfigError(f"the design needs g, r_c_over_r and alpha; missing {', '.join(missing)}", key="design")
+        kw = {"c_t": c_t, **table}
+        return config_call("design", model.Design, **kw)
+    except ConfigError as exc:
+        raise (located(exc, path, lines) if lines is not None else ConfigError(f"{path}: {exc}")) from None
+
+
+def _design(choice: str, config, tube: model.Tube) -> tuple[str, model.Design]:
+    spec = config.tuning
+    if choice == "paper":
+        p = model.PAPER_DESIGN
+        return "paper", model.Design(p.g, p.r_c_over_r, p.alpha, spec.c_t)
+    if choice == "nominal":
+        return "nominal", tuning.tune(tube, spec).design
+    if choice == "robust":
+        return "robust", tuning.tune_robust(scenarios_for(config, tube), spec, nominal=tube).design
+    path = Path(choice)
+    if not path.is_file():
+        raise ConfigError(f"--design {choice!r} is neither paper, nominal, robust nor an existing design file")
+    return path.stem or "design", read_design(path, spec.c_t)
+
+
+def _fmt(v, spec: str = ".4g") -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float) and math.isinf(v):
+        return "-inf" if v < 0 else "inf"
+    return format(v, spec)
+
+
+def format_certificate(doc: dict) -> str:
+    """The bounds as a few readable lines."""
+    s = doc["stability_margin"]
+    lines = [f"design {doc['design']['name']}: robust stability margin k* in [{_fmt(s['lower'])}, "
+             f"{_fmt(s['upper'])}] ({s['status']})"]
+    if s["lower"] > 1:
+        lines.append("  every tube of the box is stable (certified, k* > 1)")
+    if s["destabilising"]:
+        pt = ", ".join(f"{k}={_fmt(v)}" for k, v in s["destabilising"].items() if v is not None)
+        worst = max(s["poles_at_destabilising"], key=lambda p: p[0])
+        lines.append(f"  destabilising tube: {pt}; pole at {worst[0]:.3g} {worst[1]:+.5g}j rad/s")
+    for key, label in (("modulus_margin", "worst modulus margin"), ("damping_db", "worst damping (dB)")):
+        w = doc["worst_case"][key]
+        lo = w["lower"] if not isinstance(w["lower"], str) else float(w["lower"])
+        at = w["attained"] if not isinstance(w["attained"], str) else float(w["attained"])
+        lines.append(f"  {label:<21} in [{_fmt(lo)}, {_fmt(at)}] over the unscaled box")
+    lines.append(f"  {doc['seconds']:.2f} s")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not (isinstance(args.tol, float) and 0 < args.tol <= 0.5):
+        raise ConfigError(f"--tol = {args.tol!r} is not allowed; give a relative gap in (0, 0.5], e.g. 0.01")
+    config = load_config(args.config)
+    tube = build_plant(config.plant)[0]
+    try:
+        name, design = _design(args.design, config, tube)
+    except tuning.TuningError as exc:
+        print(f"pmbc certify: error: {exc}", file=sys.stderr)
+        return 2
+    cert = certify(design, config.uncertainty, name=name, tube=tube, sign=config.designs.feedback_sign,
+                   tol=args.tol)
+    doc = cert.to_dict()
+    path = write_json(Path(args.out) / "certificate.json", doc)
+    if not args.quiet:
+        print(format_certificate(doc))
+    print(f"wrote {path}")
+    return 0
