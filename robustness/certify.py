@@ -841,7 +841,7 @@ def stability_margin(design, uncertainty: Uncertainty | CertificationBox = None,
     status = "budget"
     while True:
         rmin = cells.rho_min
-        threshold = (1 - tol) * up.rho if up.u is not None else k_dom
+        threshold = (1 - 0.999 * tol) * up.rho if up.u is not None else k_dom  # strictly within tol
         park = rmin >= threshold
         if np.any(park):
             parked = min(parked, float(np.min(rmin[park])))
@@ -1016,7 +1016,7 @@ def _worst_case_one(loop: _Loop, figure: str, tol: float, max_boxes: int, max_se
     boxes, passes = len(cells), 0
     status = "budget"
     while True:
-        thr = att - tol * abs(att)
+        thr = att - 0.999 * tol * abs(att)
         ok = b >= thr
         if np.any(ok):
             done = min(done, float(np.min(b[ok])))

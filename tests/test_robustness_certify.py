@@ -1,0 +1,299 @@
+"""robustness.certify: the certified robust stability margin k* and worst-case margins over the box.
+
+References are independent of the code under test:
+
+- closed form: with only the gain factor uncertain and the plant of eq. (4),
+  the paper's loop goes unstable through s = 0 exactly when gamma |L(0)| = 1
+  (L = -K G_v, sign +1), so k* = (1/|L(0)| - 1)/0.2 with |L(0)| from
+  python-control (1/|L(0)| = 1.146, issue 14);
+- closed-loop poles of python-control's ``feedback`` on eq. (3) written here
+  from Table 1 (the corrected third term, k0 alpha/(s + alpha));
+- brute force: 10^5 Monte-Carlo tubes inside the certified box are stable by
+  the model's poles, and differential evolution finds no unstable one;
+- ``control.stability_margins`` for the modulus margin of the attained tube.
+"""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from pmbc import model
+from pmbc import robustness as rb
+from pmbc.robustness import certify as C
+
+PAPER = model.PAPER_DESIGN
+GAIN_ONLY = rb.Uncertainty(resonance_factor=rb.Fixed(1.0), damping_factor=rb.Fixed(1.0), piston_pole=None)
+STABLE_BOX = rb.Uncertainty(resonance_factor=rb.Uniform(0.98, 1.02), gain_factor=rb.Uniform(0.9, 1.05),
+                            damping_factor=rb.LogUniform(0.7, 1.4), piston_pole=None)
+#: a design with a larger margin than the paper's (r_c = 10 r): certified over the whole default box
+WIDE = model.Design(g=1.6, r_c_over_r=10.0, alpha=10.0)
+
+
+def _g_v(tube_values: dict) -> control.TransferFunction:
+    """Eq. (3) (corrected) or eq. (4) of the drifted Table 1 tube, written here from the factors' meaning."""
+    e = model.PAPER_EMPIRICAL
+    lam, gam, dam = tube_values["resonance_factor"], tube_values["gain_factor"], tube_values["damping_factor"]
+    fdt, alpha = tube_values["feedthrough_factor"], tube_values["piston_pole"]
+    K, a1, a2, d = gam * lam**2 * e.K, dam * lam * e.a1, lam**2 * e.a2, gam * fdt * e.d
+    G = control.tf([K], [1, a1, a2]) - d
+    if alpha is not None:
+        k0 = K / a2 - d
+        G = G - control.tf([k0 * alpha], [1, alpha])
+    return G
+
+
+def _controller_tf(design=PAPER):
+    Kc = model.controller(design, model.PAPER_PHYSICAL)
+    return control.tf([float(c) for c in Kc.num], [float(c) for c in Kc.den])
+
+
+def _closed_loop_poles(tube_values: dict, design=PAPER) -> np.ndarray:
+    """Poles of q = r + K v2 (sign +1) by python-control."""
+    return control.feedback(_g_v(tube_values), _controller_tf(design), sign=+1).poles()
+
+
+@pytest.fixture(scope="module")
+def paper_default():
+    return C.stability_margin(PAPER, rb.Uncertainty(), tol=0.01)
+
+
+# ---------------------------------------------------------------- the box
+
+
+def test_scaled_box_linear_and_log():
+    g = C.BoxParameter("gain_factor", 0.8, 1.2, 1.0)
+    assert g.scaled(0.5) == pytest.approx((0.9, 1.1), rel=1e-15)
+    assert g.scaled(2.0) == pytest.approx((0.6, 1.4), rel=1e-15)
+    p = C.BoxParameter("piston_pole", 1.0, 100.0, 10.0, log=True)
+    assert p.scaled(0.5) == pytest.approx((10 / math.sqrt(10), 10 * math.sqrt(10)), rel=1e-14)
+    assert p.scaled(1.0) == pytest.approx((1.0, 100.0), rel=1e-14)
+    asym = C.BoxParameter("resonance_factor", 0.9, 1.3, 1.0)
+    assert asym.scaled(0.5) == pytest.approx((0.95, 1.15), rel=1e-14)
+    assert asym.coordinate(asym.value(np.array([-0.7, 0.3]))) == pytest.approx([-0.7, 0.3])
+
+
+def test_box_from_default_uncertainty():
+    box = C.CertificationBox.from_uncertainty(rb.Uncertainty())
+    assert box.names == ("resonance_factor", "gain_factor", "damping_factor", "piston_pole")
+    nom = box.nominal()
+    assert nom["gain_factor"] == 1.0 and nom["piston_pole"] == pytest.approx(10.0)  # log centre of 1-100
+    assert box.scaled(1.0)["damping_factor"] == pytest.approx([0.5, 2.0])
+    assert box.max_scaling == pytest.approx(5.0)  # the gain factor 1 - 0.2 k reaches zero at k = 5
+
+
+@pytest.mark.parametrize("kw, word", [
+    (dict(name="colour", low=0.8, high=1.2, nominal=1.0), "colour"),
+    (dict(name="gain_factor", low=1.2, high=0.8, nominal=1.0), "low"),
+    (dict(name="gain_factor", low=0.8, high=1.2, nominal=1.5), "nominal"),
+    (dict(name="gain_factor", low=0.8, high=1.2, nominal=0.8), "strictly inside"),
+    (dict(name="gain_factor", low=-1.0, high=1.2, nominal=1.0), "low"),
+    (dict(name="gain_factor", low=0.8, high=float("nan"), nominal=1.0), "high"),
+])
+def test_bad_box_parameter(kw, word):
+    with pytest.raises(ValueError, match=word):
+        C.BoxParameter(**kw)
+
+
+@pytest.mark.parametrize("kw, word", [(dict(tol=0.0), "tol"), (dict(tol=0.9), "tol"),
+                                      (dict(max_boxes=10), "max_boxes"), (dict(extent=-1.0), "extent")])
+def test_bad_arguments(kw, word):
+    with pytest.raises(ValueError, match=word):
+        C.stability_margin(PAPER, GAIN_ONLY, **kw)
+
+
+def test_bad_design_type():
+    with pytest.raises(ValueError, match="design must be"):
+        C.stability_margin("paper", GAIN_ONLY)
+
+
+# ------------------------------------------------------- the stability margin
+
+
+@pytest.mark.parametrize("tol", [0.01, 0.001])
+def test_gain_only_brackets_the_closed_form(tol):
+    L0 = control.dcgain(-_controller_tf() * _g_v({"resonance_factor": 1.0, "gain_factor": 1.0,
+                                                   "damping_factor": 1.0, "feedthrough_factor": 1.0,
+                                                   "piston_pole": None}))
+    assert 1 / abs(L0) == pytest.approx(1.146, abs=1e-3)  # issue 14
+    k_exact = (1 / abs(L0) - 1) / 0.2
+    m = C.stability_margin(PAPER, GAIN_ONLY, tol=tol)
+    assert m.status == "converged"
+    assert m.lower <= k_exact <= m.upper
+    assert m.upper - m.lower <= tol * m.upper
+    assert m.destabilising["gain_factor"] > 1 / abs(L0)
+    assert np.max(_closed_loop_poles(m.destabilising).real) > 0
+
+
+def test_paper_default_box(paper_default):
+    m = paper_default
+    assert m.status == "converged"
+    assert 0 < m.lower <= m.upper and m.gap <= 0.01
+    assert m.lower < 1  # the paper's design is not robust over the default box (Monte-Carlo: 1.6 % unstable)
+    poles = _closed_loop_poles(m.destabilising)
+    assert np.max(poles.real) > 0
+    # the reported poles are the python-control poles of that tube
+    np.testing.assert_allclose(np.sort_complex(np.asarray(m.poles_at_destabilising)), np.sort_complex(poles),
+                               rtol=1e-6, atol=1e-6)
+    box = C.CertificationBox.from_uncertainty(rb.Uncertainty())
+    assert box.scaling(m.destabilising) == pytest.approx(m.upper, rel=1e-9)
+    # where the issue's Monte-Carlo found the unstable tubes: high gain, slow piston pole
+    assert m.destabilising["gain_factor"] > 1.15 and m.destabilising["piston_pole"] < 3.0
+
+
+def test_no_monte_carlo_tube_inside_the_certified_box_is_unstable(paper_default):
+    box = C.CertificationBox.from_uncertainty(rb.Uncertainty())
+    rng = np.random.default_rng(1)
+    d = len(box.parameters)
+    k = paper_default.lower
+    # half the samples uniform in the cube, half on its faces (where the crossing is nearest)
+    U = rng.uniform(-k, k, (100_000, d))
+    face = rng.integers(0, d, 50_000)
+    U[:50_000][np.arange(50_000), face] = k * np.sign(rng.uniform(-1, 1, 50_000))
+    cols = box.point(U)
+    tubes = model.PAPER_TUBE.perturbed(resonance_factor=cols["resonance_factor"], gain_factor=cols["gain_factor"],
+                                       damping_factor=cols["damping_factor"], piston_pole=cols["piston_pole"])
+    loop = model.ClosedLoop(tubes, model.controller(PAPER, model.PAPER_PHYSICAL), 1)
+    assert np.all(loop.stable)
+    # and just beyond the upper bound, along the destabilising tube's ray, the loop is unstable
+    u = np.array([box.parameters[i].coordinate(paper_default.destabilising[p.name])
+                  for i, p in enumerate(box.parameters)])
+    _, stable = C._Loop(model.PAPER_TUBE, model.controller(PAPER, model.PAPER_PHYSICAL), 1, box).max_real_pole(
+        u[None] * 1.001)
+    assert not stable[0]
+
+
+@pytest.mark.slow
+def test_differential_evolution_finds_nothing_inside_the_certified_box(paper_default):
+    box = C.CertificationBox.from_uncertainty(rb.Uncertainty())
+    s = box.scaled(paper_default.lower * (1 - 1e-9))
+    unc = rb.Uncertainty(resonance_factor=rb.Uniform(*s["resonance_factor"]),
+                         gain_factor=rb.Uniform(*s["gain_factor"]),
+                         damping_factor=rb.LogUniform(*s["damping_factor"]),
+                         piston_pole=rb.LogUniform(*s["piston_pole"]))
+    cfg = rb.SweepConfig(samples=16, chunk_size=16, worst_case_budget=1200, methods=("feedback_shaping",))
+    for w in rb.worst_case_search(cfg, unc):
+        assert w.status != "unstable"
+
+
+def test_tightening_the_tolerance_never_lowers_the_lower_bound():
+    runs = [C.stability_margin(PAPER, rb.Uncertainty(), tol=t) for t in (0.05, 0.02, 0.01, 0.003)]
+    lowers = [r.lower for r in runs]
+    uppers = [r.upper for r in runs]
+    assert lowers == sorted(lowers)
+    assert uppers == sorted(uppers, reverse=True)
+    assert max(lowers) <= min(uppers)
+    assert runs[-1].gap <= 0.003
+
+
+def test_wide_design_is_certified_over_the_whole_default_box():
+    m = C.stability_margin(WIDE, rb.Uncertainty())
+    assert m.status == "converged" and m.lower > 1
+    assert np.max(_closed_loop_poles(m.destabilising, WIDE).real) > 0
+    # brute force over the unscaled box
+    p = rb.Uncertainty().sample(20_000, seed=3)
+    tubes = model.PAPER_TUBE.perturbed(resonance_factor=p.resonance_factor, gain_factor=p.gain_factor,
+                                       damping_factor=p.damping_factor, piston_pole=p.piston_pole)
+    assert np.all(model.ClosedLoop(tubes, model.controller(WIDE, model.PAPER_PHYSICAL), 1).stable)
+
+
+def test_nominal_unstable_is_reported():
+    m = C.stability_margin(PAPER, GAIN_ONLY, sign=-1)  # eq. (11) as printed does not stabilise the design
+    assert m.status == "nominal_unstable" and m.lower == 0.0 and m.upper == 0.0
+
+
+def test_budget_status_keeps_valid_bounds():
+    m = C.stability_margin(PAPER, rb.Uncertainty(), tol=1e-6, max_boxes=1000)
+    assert m.status == "budget"
+    assert m.lower <= 0.8412 and m.upper >= 0.8328  # brackets the converged run's bounds
+
+
+def test_structure_check_rejects_a_loop_that_is_not_multilinear(monkeypatch):
+    orig = C._Loop.char_at_z
+
+    def bent(self, Z, which="char"):
+        Cz = orig(self, Z, which)
+        return Cz * (Z[:, 3:4] ** 2)  # gain factor squared: not multilinear
+    monkeypatch.setattr(C._Loop, "char_at_z", bent)
+    with pytest.raises(C.CertificationError, match="not multilinear"):
+        C.stability_margin(PAPER, GAIN_ONLY)
+
+
+@pytest.mark.slow
+def test_tuned_robust_design_is_certified_or_names_the_tube():
+    from pmbc import tuning  # tests may use tuning; robustness never does
+
+    scen = tuning.scenario_box(model.PAPER_TUBE, resonance_factor=(0.95, 1.05), gain_factor=(0.8, 1.2),
+                               piston_pole=(1.0, 100.0), points_per_axis=2)
+    design = tuning.tune_robust(scen, tuning.TuningSpec(n_starts=2, seed=0), nominal=model.PAPER_TUBE).design
+    m = C.stability_margin(design, rb.Uncertainty())
+    if m.lower > 1:
+        assert m.status in ("converged", "certified_to_extent")
+    else:
+        assert m.upper is not None and m.upper <= 1
+        assert np.max(_closed_loop_poles(m.destabilising, design).real) > 0
+
+
+# ---------------------------------------------------------- worst-case margins
+
+
+@pytest.fixture(scope="module")
+def stable_worst():
+    return C.worst_case_margins(PAPER, STABLE_BOX, tol=0.01)
+
+
+def test_worst_case_bounds_bracket_the_sampled_worst(stable_worst):
+    mm, dmp = stable_worst["modulus_margin"], stable_worst["damping_db"]
+    for w in (mm, dmp):
+        assert w.status == "converged"
+        assert w.lower <= w.attained <= w.lower + 0.01 * abs(w.attained) + 1e-12
+    p = STABLE_BOX.sample(4000, seed=5)
+    tubes = model.PAPER_TUBE.perturbed(resonance_factor=p.resonance_factor, gain_factor=p.gain_factor,
+                                       damping_factor=p.damping_factor)
+    met = model.ClosedLoop(tubes, model.controller(PAPER, model.PAPER_PHYSICAL), 1).metrics(extended=False)
+    assert np.all(met.stable)
+    assert np.min(met.margins.modulus_margin) >= mm.lower
+    assert np.min(met.damping_db) >= dmp.lower
+    assert np.min(met.margins.modulus_margin) >= mm.attained - 1e-9 or mm.attained < np.min(met.margins.modulus_margin)
+
+
+def test_attained_modulus_margin_by_python_control(stable_worst):
+    w = stable_worst["modulus_margin"]
+    L = -_controller_tf() * _g_v(w.at)
+    # min |1 + L| on a dense grid and at DC (control.stability_margins' sm looks at w > 0 only,
+    # and this loop is closest to -1 at DC: 1 - gamma |L(0)|)
+    grid = np.geomspace(1e-2, 1e6, 400_001)
+    sm = min(abs(1 + control.dcgain(L)), float(np.min(np.abs(1 + L(1j * grid)))))
+    assert w.attained == pytest.approx(sm, rel=1e-6)
+    assert w.lower <= sm
+
+
+def test_worst_case_of_a_box_with_unstable_tubes(paper_default):
+    wc = C.worst_case_margins(PAPER, rb.Uncertainty(), stability=paper_default)
+    assert wc["modulus_margin"].status == "unstable_in_box"
+    assert wc["modulus_margin"].lower == 0.0 and wc["damping_db"].lower == -math.inf
+    assert wc["damping_db"].at == paper_default.destabilising
+
+
+# ------------------------------------------------------------- the certificate
+
+
+def test_certificate_contract(paper_default):
+    cert = C.certify(WIDE, rb.Uncertainty(), name="wide")
+    d = cert.to_dict()
+    assert set(d) == {"design", "box", "nominal", "stability_margin", "worst_case", "method", "seconds"}
+    assert d["design"]["name"] == "wide" and d["design"]["r_c_over_r"] == 10.0
+    assert d["box"] == {"resonance_factor": [0.95, 1.05], "gain_factor": [0.8, 1.2],
+                        "damping_factor": [0.5, 2.0], "piston_pole": pytest.approx([1.0, 100.0])}
+    s = d["stability_margin"]
+    assert set(s) == {"lower", "upper", "status", "destabilising", "poles_at_destabilising"}
+    assert all(len(p) == 2 for p in s["poles_at_destabilising"])
+    assert max(p[0] for p in s["poles_at_destabilising"]) > 0
+    assert set(d["worst_case"]) == {"modulus_margin", "damping_db"}
+    for w in d["worst_case"].values():
+        assert set(w) == {"lower", "attained", "at"} and w["lower"] <= w["attained"]
+    summary = C.margin_summary(WIDE, rb.Uncertainty())
+    assert summary["lower"] == pytest.approx(s["lower"]) and summary["lower"] > 1
