@@ -166,7 +166,6 @@ def test_no_monte_carlo_tube_inside_the_certified_box_is_unstable(paper_default)
     assert not stable[0]
 
 
-@pytest.mark.slow
 def test_differential_evolution_finds_nothing_inside_the_certified_box(paper_default):
     box = C.CertificationBox.from_uncertainty(rb.Uncertainty())
     s = box.scaled(paper_default.lower * (1 - 1e-9))
