@@ -67,11 +67,15 @@ excluded by the Fujiwara root bound ``|s| <= 2 max_k |a_{n-k}/a_n|^{1/k}``
 root, hence no crossing, lies above it, so ``[0, w_max]`` is the whole axis.
 
 Branch and bound, vectorised over cells: cells are split (along the
-parameter or frequency direction that contributes most to the allowance) in
-batches of the unresolved cells with the smallest ``rho_min`` (the least
-scaling of any point of the cell), thousands per numpy pass; excluded cells
-are dropped. **lower** is the smallest ``rho_min`` of any unresolved cell
-(or the searched extent). Why it is a guarantee: suppose a tube ``p`` with
+parameter or frequency direction that contributes most to the vertex spread
+or the frequency allowance) in batches of the 4096 unresolved cells with the
+smallest ``rho_min`` (the least scaling of any point of the cell), one numpy
+pass per batch; excluded cells are dropped. Cells (or the parts of them)
+beyond ``(1 - tol) upper`` need no proof and are set aside with their
+``rho_min``. **lower** is the smallest ``rho_min`` of any cell not excluded
+(or the searched extent). Every step only splits or removes cells, so
+``lower`` never decreases from one pass to the next, and a tighter ``tol``
+runs the same passes further: it never lowers the lower bound. Why it is a guarantee: suppose a tube ``p`` with
 ``rho(p) < lower`` were unstable. On the segment ``t u(p)``, ``t in [0, 1]``,
 which stays inside the cube of half width ``rho(p)``, the roots move
 continuously from the nominal loop (checked stable by its poles) to ``p``,
@@ -92,7 +96,10 @@ arithmetic with directed rounding.
 Method (upper bound)
 --------------------
 A concrete tube, verified unstable by the closed-loop poles of
-:class:`model.ClosedLoop` (``stable`` False). Candidates: the vertices of a
+:class:`model.ClosedLoop`: its verdict ``stable`` False *and* a pole at
+``Re s > UNSTABLE_TOL w_ref`` (1e-6; the model's verdict alone also rejects
+poles within 1e-10 w_ref left of the axis, which would put ``upper`` a hair
+below the true ``k*``). Candidates: the vertices of a
 ladder of scaled boxes and a scrambled Sobol set; then, during the branch and
 bound, the far corner of each unresolved cell with the least ``rho_min``
 (those cells close in on the crossing); each unstable candidate is pulled to
@@ -795,6 +802,11 @@ def stability_margin(design, uncertainty: Uncertainty | CertificationBox = None,
     loop = _Loop(tube, _controller(design, tube), sign, box)
     d = len(box.parameters)
     cap = min(_MAX_EXTENT, 0.999 * box.max_scaling)
+    e = tube.empirical
+    if "feedthrough_factor" in box.names and e.d > 0:
+        # k0 = k - f d must stay positive: f < K / (a2 d)
+        p = box.parameters[box.names.index("feedthrough_factor")]
+        cap = min(cap, 0.999 * float(p.coordinate(e.K / (e.a2 * e.d))))
     if extent is not None:
         cap = min(cap, check_real("extent", extent, lo=0.0))
 
@@ -1182,14 +1194,16 @@ def certify(design, uncertainty: Uncertainty | CertificationBox = None, *, name:
 
 
 def margin_summary(design, uncertainty: Uncertainty, *, tube: model.Tube = model.PAPER_TUBE, sign: int = 1,
-                   tol: float = 0.01) -> dict:
+                   tol: float = 0.01, extent: float = 2.0) -> dict:
     """The certified stability margin as a small JSON-safe dict, for tables beside P(unstable).
 
     Returns ``{"lower", "upper", "status", "gap", "destabilising"}``: every
     tube in the box scaled by less than ``lower`` is stable; ``upper`` is the
     scaling of a verified destabilising tube (None if none up to the extent);
-    the unscaled box is certified when ``lower > 1``.
+    the unscaled box is certified when ``lower > 1``. The search stops at
+    ``extent`` (default 2: "stable over twice the box" is all a table needs,
+    and proving it is fast), where the status is ``certified_to_extent``.
     """
-    m = stability_margin(design, uncertainty, tube=tube, sign=sign, tol=tol)
+    m = stability_margin(design, uncertainty, tube=tube, sign=sign, tol=tol, extent=extent)
     return json_safe({"lower": m.lower, "upper": m.upper, "status": m.status, "gap": m.gap,
                       "destabilising": m.destabilising})
