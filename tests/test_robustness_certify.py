@@ -294,5 +294,7 @@ def test_certificate_contract(paper_default):
     assert set(d["worst_case"]) == {"modulus_margin", "damping_db"}
     for w in d["worst_case"].values():
         assert set(w) == {"lower", "attained", "at"} and w["lower"] <= w["attained"]
-    summary = C.margin_summary(WIDE, rb.Uncertainty())
-    assert summary["lower"] == pytest.approx(s["lower"]) and summary["lower"] > 1
+    summary = C.margin_summary(WIDE, rb.Uncertainty())  # stops at twice the box
+    assert summary == {"lower": 2.0, "upper": None, "status": "certified_to_extent", "gap": "inf",
+                       "destabilising": None}
+    assert C.margin_summary(WIDE, rb.Uncertainty(), extent=5.0)["lower"] == pytest.approx(s["lower"])
