@@ -298,3 +298,52 @@ def test_certificate_contract(paper_default):
     assert summary == {"lower": 2.0, "upper": None, "status": "certified_to_extent", "gap": "inf",
                        "destabilising": None}
     assert C.margin_summary(WIDE, rb.Uncertainty(), extent=5.0)["lower"] == pytest.approx(s["lower"])
+
+
+# ------------------------------------------- the exclusion primitive, directly
+# At convergence the lower bound is the set-aside threshold, so a too-optimistic
+# exclusion near the crossing would not move it; these tests hold the cell bound
+# itself against the model at random points inside random cells.
+
+
+@pytest.fixture(scope="module")
+def engine():
+    box = C.CertificationBox.from_uncertainty(rb.Uncertainty())
+    loop = C._Loop(model.PAPER_TUBE, model.controller(PAPER, model.PAPER_PHYSICAL), 1, box)
+    d = len(box.parameters)
+    zl, zh = loop.z_box(-np.ones((1, d)), np.ones((1, d)))
+    return box, loop, C._Multilinear(loop, zl[0], zh[0], 0)
+
+
+def test_cell_bound_is_below_every_sampled_value(engine):
+    box, loop, ml = engine
+    rng = np.random.default_rng(7)
+    N, d, per = 3000, len(box.parameters), 6
+    centre = rng.uniform(-1, 1, (N, d))
+    half = np.exp(rng.uniform(np.log(1e-3), np.log(0.3), (N, 1)))
+    U_lo, U_hi = np.clip(centre - half, -1, 1), np.clip(centre + half, -1, 1)
+    nu_c = np.exp(rng.uniform(np.log(1e-4), np.log(3.0), N))
+    h = nu_c * np.exp(rng.uniform(np.log(1e-3), np.log(0.9), N))
+    cells = C._Cells(U_lo, U_hi, np.maximum(nu_c - h, 0.0), nu_c + h)
+    value, _ = C._evaluate_cells(ml, loop, cells)
+    excluded = value > 0
+    assert 0.2 < np.mean(excluded) < 0.95  # the test has teeth both ways
+    # random points of every cell, the true |char(j nu)| from the model's own loop
+    t = rng.random((N, per, d))
+    U = (U_lo[:, None] + t * (U_hi - U_lo)[:, None]).reshape(-1, d)
+    r = rng.random((N, per))
+    r[:, :2] = [0.0, 1.0]  # the frequency ends of the cell too
+    nu = (cells.nu_lo[:, None] + r * (cells.nu_hi - cells.nu_lo)[:, None]).reshape(-1)
+    Cs = C.stack(loop.at_u(U).transfer("S").den, U.shape[0])
+    n = Cs.shape[1] - 1
+    Cn = Cs * loop.w_ref ** (n - np.arange(n + 1))
+    val = np.abs(np.sum(Cn * (1j * nu[:, None]) ** (n - np.arange(n + 1)), axis=1)).reshape(N, per)
+    assert np.all(val[excluded] >= value[excluded, None])
+
+
+def test_root_bound_covers_every_closed_loop_pole(engine):
+    box, loop, ml = engine
+    U = np.random.default_rng(2).uniform(-1, 1, (20_000, len(box.parameters)))
+    U[:16] = np.array(np.meshgrid(*([[-1.0, 1.0]] * 4), indexing="ij")).reshape(4, -1).T
+    poles = np.atleast_2d(loop.at_u(U).poles)
+    assert np.max(np.abs(poles)) / loop.w_ref < ml.nu_max
