@@ -59,7 +59,8 @@ every tube is stable: 'lower' is guaranteed, 'upper' is a tube verified unstable
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = EPILOG
-    parser.add_argument("--config", metavar="FILE", help="study TOML file ([plant], [designs], [tuning], [uncertainty])")
+    parser.add_argument("--config", metavar="FILE",
+                        help="study TOML file ([plant], [designs], [tuning], [uncertainty])")
     parser.add_argument("--design", default="paper", metavar="NAME|FILE",
                         help="paper, nominal, robust or a design file (default paper)")
     parser.add_argument("--tol", type=float, default=0.01, help="relative gap of the bounds (default 0.01)")

@@ -16,6 +16,7 @@ Modules: :mod:`~robustness.uncertainty` (distributions, samplers),
 :mod:`~robustness.summary` and :mod:`~robustness.worst_case`.
 """
 
+from .certify import Certificate, StabilityMargin, WorstCaseBound, margin_summary, stability_margin, worst_case_margins
 from .config import FEEDBACK_METHODS, METHODS, SweepConfig, config_hash
 from .evaluate import COLUMNS, STATUS_OK, STATUS_UNSTABLE, Evaluator, evaluate
 from .store import RunStore
@@ -47,4 +48,5 @@ __all__ = [
     "Uncertainty", "DEFAULT_UNCERTAINTY", "Perturbations", "PARAMETERS", "SAMPLERS", "chunk_seed",
     "Distribution", "Fixed", "Uniform", "LogUniform", "Normal", "TruncatedNormal", "LogNormal",
     "WorstCase", "worst_case_search",
+    "stability_margin", "worst_case_margins", "margin_summary", "Certificate", "StabilityMargin", "WorstCaseBound",
 ]

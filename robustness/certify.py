@@ -301,10 +301,12 @@ class CertificationBox:
 
     @property
     def names(self) -> tuple[str, ...]:
+        """Names of the uncertain parameters, in box-coordinate order."""
         return tuple(p.name for p in self.parameters)
 
     @property
     def piston_present(self) -> bool:
+        """Whether the plant has the piston term (eq. 3) rather than eq. (4)."""
         return "piston_pole" in self.names or dict(self.fixed).get("piston_pole", 1.0) is not None
 
     def nominal(self) -> dict[str, Any]:
@@ -338,6 +340,7 @@ class CertificationBox:
         return min(p.max_scaling for p in self.parameters)
 
     def to_dict(self) -> dict:
+        """JSON-safe box, nominal point and log-scale flags."""
         return json_safe({"box": self.scaled(1.0), "nominal": self.nominal(),
                           "log_scale": {p.name: p.log for p in self.parameters}})
 
@@ -345,9 +348,6 @@ class CertificationBox:
 # --------------------------------------------------------------------------
 # the loop as a function of the box coordinates
 # --------------------------------------------------------------------------
-
-_Z = ("damping_x_resonance", "resonance_squared", "piston_pole", "gain_factor", "feedthrough_factor")
-
 
 def _z_of_params(lam_lo, lam_hi, dam_lo, dam_hi, pis_lo, pis_hi, gam_lo, gam_hi, fdt_lo, fdt_hi):
     """Exact per-variable ranges of ``z`` for parameter intervals (all positive, maps monotone)."""
@@ -676,6 +676,7 @@ class StabilityMargin:
         return (self.upper - self.lower) / self.upper if self.upper > 0 else 0.0
 
     def to_dict(self) -> dict:
+        """The ``stability_margin`` entry of ``certificate.json``."""
         poles = None
         if self.poles_at_destabilising is not None:
             poles = [[float(z.real), float(z.imag)] for z in np.asarray(self.poles_at_destabilising).ravel()]
@@ -933,6 +934,7 @@ class WorstCaseBound:
     boxes: int
 
     def to_dict(self) -> dict:
+        """The ``worst_case`` entry of ``certificate.json``: lower, attained, at."""
         return json_safe({"lower": self.lower, "attained": self.attained, "at": self.at})
 
 
