@@ -560,8 +560,12 @@ def _hull(ml: _Multilinear, loop: _Loop, cells: _Cells):
 
 
 def _split_direction(ml: _Multilinear, loop: _Loop, cells: _Cells, V: np.ndarray, dV: np.ndarray,
-                     slack: np.ndarray) -> np.ndarray:
-    """Box coordinate whose vertex spread is largest, or -1 where the frequency allowance dominates."""
+                     slack: np.ndarray, scores: bool = False):
+    """Box coordinate whose vertex spread is largest, or -1 where the frequency allowance dominates.
+
+    With ``scores``, the spreads per box coordinate ``(N, d)`` and the
+    frequency allowance ``(N,)`` instead.
+    """
     N = V.shape[0]
     freq = np.max(np.abs(dV) + slack, axis=1)
     Vr = V.reshape((N,) + (2,) * ml.m)
@@ -584,6 +588,8 @@ def _split_direction(ml: _Multilinear, loop: _Loop, cells: _Cells, V: np.ndarray
             spread_u[:, i] = (1 - share) * spread_z[:, 0]
         else:
             spread_u[:, i] = spread_z[:, _Z_OF[p.name][0]]
+    if scores:
+        return spread_u, freq
     split = np.argmax(spread_u, axis=1)
     return np.where(freq > np.max(spread_u, axis=1), -1, split)
 
@@ -1019,7 +1025,16 @@ def _worst_case_one(loop: _Loop, figure: str, tol: float, max_boxes: int, max_se
             else:
                 b = 20 * np.log10(_open_peak_min(loop, c)) - 20 * np.log10(Un / Lc)
         b = np.where(np.isnan(b), -np.inf, b)
-        return b, _split_direction(ml_c, loop, c, Vc, dVc, sc)
+        # a ratio: split where either polynomial spreads most, relative to its size
+        su_c, fq_c = _split_direction(ml_c, loop, c, Vc, dVc, sc, scores=True)
+        su_n, fq_n = _split_direction(ml_n, loop, c, Vn, dVn, sn, scores=True)
+        size_c = np.max(np.abs(Vc), axis=1)[:, None]
+        size_n = np.max(np.abs(Vn), axis=1)[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            su = np.nan_to_num(su_c / size_c + su_n / size_n)
+            fq = np.nan_to_num(fq_c / size_c[:, 0] + fq_n / size_n[:, 0])
+        split = np.where(fq > np.max(su, axis=1), -1, np.argmax(su, axis=1))
+        return b, split
 
     if figure == "modulus_margin":
         tail_bound = 1.0 / tail if tail > 0 else math.inf
