@@ -924,10 +924,12 @@ class WorstCaseBound:
         so the worst value lies in ``[lower, attained]``.
     at : dict
         That tube (every parameter).
-    status : ``"converged"`` (gap within ``tol``), ``"budget"``, or
+    status : ``"converged"`` (gap within ``tol``), ``"budget"``,
         ``"unstable_in_box"`` (the box holds a destabilising tube: the
         infimum over its stable tubes is 0, resp. ``-inf`` dB, and ``at`` is
-        the destabilising tube).
+        the destabilising tube), or ``"undecided"`` (from :func:`certify`
+        when the stability margin's budget ended with ``lower < 1 < upper``:
+        only the trivial lower bound, ``attained`` NaN, ``at`` None).
     boxes : int
         Cells evaluated.
     """
@@ -1203,6 +1205,10 @@ def certify(design, uncertainty: Uncertainty | CertificationBox = None, *, name:
         at = stab.destabilising
         wc = {"modulus_margin": WorstCaseBound("modulus_margin", 0.0, 0.0, at, "unstable_in_box", 0),
               "damping_db": WorstCaseBound("damping_db", -math.inf, -math.inf, at, "unstable_in_box", 0)}
+    elif stab.lower < 1.0 and (stab.upper is None or stab.upper > 1.0):
+        # the budget ran out before the box was decided: only the trivial bounds hold
+        wc = {"modulus_margin": WorstCaseBound("modulus_margin", 0.0, math.nan, None, "undecided", 0),
+              "damping_db": WorstCaseBound("damping_db", -math.inf, math.nan, None, "undecided", 0)}
     else:
         wc = worst_case_margins(design, box, tube=tube, sign=sign, tol=tol, stability=stab,
                                 max_seconds=max_seconds, seed=seed)
