@@ -985,6 +985,35 @@ def _figure_at(loop: _Loop, U: np.ndarray, figure: str) -> np.ndarray:
     return np.where(np.atleast_1d(met.stable) & np.isfinite(v), v, np.inf)
 
 
+def _cell_bound(ml_c: _Multilinear, ml_n: _Multilinear, loop: _Loop, c: _Cells, figure: str):
+    """Lower bound of the figure over each cell (every tube and frequency in it), and the split direction.
+
+    ``modulus_margin``: ``lower(|char|) / upper(|D DK|)`` bounds ``|1 + L|``;
+    ``damping_db``: ``20 log10(least open peak) - 20 log10(upper(|Nd DK|) / lower(|char|))``
+    bounds the peak reduction wherever the closed-loop peak lies.
+    """
+    Vc, dVc, sc = _hull(ml_c, loop, c)
+    Lc = np.maximum(_exclusion(Vc, dVc, sc), 0.0)
+    Vn, dVn, sn = _hull(ml_n, loop, c)
+    Un = np.max(np.abs(Vn) + np.abs(dVn) + sn, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if figure == "modulus_margin":
+            b = np.where(Un > 0, Lc / Un, np.inf)
+        else:
+            b = 20 * np.log10(_open_peak_min(loop, c)) - 20 * np.log10(Un / Lc)
+    b = np.where(np.isnan(b), -np.inf, b)
+    # a ratio: split where either polynomial spreads most, relative to its size
+    su_c, fq_c = _split_direction(ml_c, loop, c, Vc, dVc, sc, scores=True)
+    su_n, fq_n = _split_direction(ml_n, loop, c, Vn, dVn, sn, scores=True)
+    size_c = np.max(np.abs(Vc), axis=1)[:, None]
+    size_n = np.max(np.abs(Vn), axis=1)[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        su = np.nan_to_num(su_c / size_c + su_n / size_n)
+        fq = np.nan_to_num(fq_c / size_c[:, 0] + fq_n / size_n[:, 0])
+    split = np.where(fq > np.max(su, axis=1), -1, np.argmax(su, axis=1))
+    return b, split
+
+
 def _worst_case_one(loop: _Loop, figure: str, tol: float, max_boxes: int, max_seconds: float, seed: int):
     box = loop.box
     d = len(box.parameters)
@@ -1017,26 +1046,7 @@ def _worst_case_one(loop: _Loop, figure: str, tol: float, max_boxes: int, max_se
                    np.tile(edges[:-1], signs.shape[0]), np.tile(edges[1:], signs.shape[0]))
 
     def bound(c: _Cells):
-        Vc, dVc, sc = _hull(ml_c, loop, c)
-        Lc = np.maximum(_exclusion(Vc, dVc, sc), 0.0)
-        Vn, dVn, sn = _hull(ml_n, loop, c)
-        Un = np.max(np.abs(Vn) + np.abs(dVn) + sn, axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            if figure == "modulus_margin":
-                b = np.where(Un > 0, Lc / Un, np.inf)
-            else:
-                b = 20 * np.log10(_open_peak_min(loop, c)) - 20 * np.log10(Un / Lc)
-        b = np.where(np.isnan(b), -np.inf, b)
-        # a ratio: split where either polynomial spreads most, relative to its size
-        su_c, fq_c = _split_direction(ml_c, loop, c, Vc, dVc, sc, scores=True)
-        su_n, fq_n = _split_direction(ml_n, loop, c, Vn, dVn, sn, scores=True)
-        size_c = np.max(np.abs(Vc), axis=1)[:, None]
-        size_n = np.max(np.abs(Vn), axis=1)[:, None]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            su = np.nan_to_num(su_c / size_c + su_n / size_n)
-            fq = np.nan_to_num(fq_c / size_c[:, 0] + fq_n / size_n[:, 0])
-        split = np.where(fq > np.max(su, axis=1), -1, np.argmax(su, axis=1))
-        return b, split
+        return _cell_bound(ml_c, ml_n, loop, c, figure)
 
     if figure == "modulus_margin":
         tail_bound = 1.0 / tail if tail > 0 else math.inf

@@ -347,3 +347,47 @@ def test_root_bound_covers_every_closed_loop_pole(engine):
     U[:16] = np.array(np.meshgrid(*([[-1.0, 1.0]] * 4), indexing="ij")).reshape(4, -1).T
     poles = np.atleast_2d(loop.at_u(U).poles)
     assert np.max(np.abs(poles)) / loop.w_ref < ml.nu_max
+
+
+@pytest.mark.parametrize("figure", ["modulus_margin", "damping_db"])
+def test_worst_case_cell_bound_is_below_every_sampled_value(figure):
+    box = C.CertificationBox.from_uncertainty(STABLE_BOX)
+    loop = C._Loop(model.PAPER_TUBE, model.controller(PAPER, model.PAPER_PHYSICAL), 1, box)
+    d = len(box.parameters)
+    zl, zh = loop.z_box(-np.ones((1, d)), np.ones((1, d)))
+    ml_c = C._Multilinear(loop, zl[0], zh[0], 0, "char")
+    ml_n = C._Multilinear(loop, zl[0], zh[0], 0, "DDK" if figure == "modulus_margin" else "NdDK")
+    rng = np.random.default_rng(11)
+    N, per = 2000, 6
+    centre = rng.uniform(-1, 1, (N, d))
+    half = np.exp(rng.uniform(np.log(1e-3), np.log(0.2), (N, 1)))
+    U_lo, U_hi = np.clip(centre - half, -1, 1), np.clip(centre + half, -1, 1)
+    nu_c = np.exp(rng.uniform(np.log(0.3), np.log(2.0), N))  # around the resonance, where both figures are set
+    h = nu_c * np.exp(rng.uniform(np.log(1e-4), np.log(0.05), N))
+    cells = C._Cells(U_lo, U_hi, nu_c - h, nu_c + h)
+    bound, _ = C._cell_bound(ml_c, ml_n, loop, cells, figure)
+    t = rng.random((N, per, d))
+    U = (U_lo[:, None] + t * (U_hi - U_lo)[:, None]).reshape(-1, d)
+    r = rng.random((N, per))
+    r[:, :2] = [0.0, 1.0]
+    w = ((cells.nu_lo[:, None] + r * (cells.nu_hi - cells.nu_lo)[:, None]) * loop.w_ref).reshape(-1)
+    lp = loop.at_u(U)
+    # each point at its own frequency: python-control-free, straight from the loop's transfer functions
+    H = lp.transfer("S" if figure == "modulus_margin" else "d")
+    num = np.stack([np.broadcast_to(np.asarray(c, float), (U.shape[0],)) for c in H.num], axis=1)
+    den = np.stack([np.broadcast_to(np.asarray(c, float), (U.shape[0],)) for c in H.den], axis=1)
+    jw = 1j * w[:, None]
+    ratio = np.abs(np.sum(num * jw ** np.arange(num.shape[1] - 1, -1, -1), axis=1)
+                   / np.sum(den * jw ** np.arange(den.shape[1] - 1, -1, -1), axis=1))
+    if figure == "modulus_margin":
+        true = 1.0 / ratio  # |1 + L| = 1 / |S|
+    else:
+        e = model.PAPER_EMPIRICAL
+        cols = box.point(U)
+        zeta = cols["damping_factor"] * e.a1 / (2 * np.sqrt(e.a2))
+        open_peak = cols["gain_factor"] / (2 * zeta * np.sqrt(1 - zeta**2))  # g_dq_peak written here
+        true = 20 * np.log10(open_peak / ratio)
+    true = true.reshape(N, per)
+    finite = np.isfinite(bound)
+    assert np.mean(finite & (bound > (0.0 if figure == "modulus_margin" else -100.0))) > 0.3  # teeth
+    assert np.all(true[finite] >= bound[finite, None])
