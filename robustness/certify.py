@@ -794,7 +794,8 @@ def stability_margin(design, uncertainty: Uncertainty | CertificationBox = None,
         Requested relative gap ``(upper - lower) / upper``.
     extent : float, optional
         Largest scaling searched (default: 10, less if a linear-scale
-        parameter would reach zero).
+        parameter would reach zero or the feedthrough factor would make
+        ``k0 = k - f d`` vanish).
     max_boxes, max_seconds : budget of the branch and bound.
     seed : int
         Seed of the candidate sampling.
