@@ -128,6 +128,11 @@ def format_summary(summary: dict) -> str:
             f"{_fmt(damp.get('p05'), '.1f'):>7}/{_fmt(damp.get('median'), '.1f'):<10} "
             f"{_fmt(mod.get('p05'), '.3f'):<16} {_fmt(rms.get('median'), '.3g'):>7}/{_fmt(rms.get('p95'), '.3g'):<10} "
             f"{e['n_failed']}")
+    sm = summary.get("stability_margin")
+    if sm:
+        up = "none found" if sm.get("upper") is None else _fmt(sm["upper"], ".4g")
+        lines.append(f"certified robust stability margin k*: lower {_fmt(sm['lower'], '.4g')}, upper {up} "
+                     f"({sm['status']}; k* > 1: stable for every tube of the box)")
     vs = summary.get("feedback_vs_shaping")
     if vs:
         fb = vs["feedback_better"]
@@ -169,6 +174,9 @@ def run(args: argparse.Namespace) -> int:
                               progress=False if args.quiet else None)
         summary = rb.summarise_run(result, config, uncertainty)
         summary["run"] = result.run_info("dask" if args.scheduler else args.backend, n_jobs)
+        # the guarantee beside the sample estimate: every tube of the box scaled by < lower is stable
+        summary["stability_margin"] = rb.margin_summary(config.design, uncertainty, tube=config.tube,
+                                                        sign=config.feedback_sign)
         path = result.store.write_json("summary.json", summary)
     if not args.quiet:
         print(format_summary(summary))
