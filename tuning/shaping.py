@@ -1,0 +1,546 @@
+"""Robust input shaping: one feedforward signal designed for a whole family of tubes (cvxpy).
+
+Eq. (5) inverts one nominal model harmonic by harmonic, ``c_k = a_k / H_nom(j w_k)``;
+it is exact on that model and only as good as the model on a drifted tube.
+Here the coefficients ``c_k`` of the input (:class:`model.Feedforward`, the
+sine-series convention of :mod:`model.scan`) are chosen to minimise, over a
+set of training tubes ``H_i`` (open loop ``G_dq``, or a given closed loop's
+reference-to-tip ``T_d``), one statistic of the per-tube rms error
+
+    worst:  max_i e_i        mean:  (1/n) sum_i e_i
+    cvar:   CVaR_beta = min_tau  tau + sum_i max(e_i - tau, 0) / ((1 - beta) n)
+
+(Rockafellar-Uryasev: the mean of the worst ``(1 - beta)`` share), where the
+output of tube ``i`` has harmonics ``y_ik = c_k H_i(j w_k)`` and, by Parseval,
+
+    absolute:  e_i = ||y_i - a|| / (sqrt 2 A)
+    shape:     e_i = ||y_i - g_i a|| / (sqrt 2 A),  g_i = <y_i, a> / <a, a>   (linear in c).
+
+Shape error, convex form. The defined metric (:func:`model.feedforward.shape_figures`)
+is ``s_i = ||y_i / g_i - a|| / (sqrt 2 A) = e_i / g_i``: the residual after
+projecting out the target direction (``g_i`` is the exact least-squares gain,
+an extra variable tied to ``c`` by a linear equality), divided by the gain.
+That ratio is not convex, but it is invariant to the scale of ``c``, so the
+scale is fixed by the linear constraints ``g_i >= 1`` on every training tube:
+then ``e_i >= s_i`` for every tube, the optimum has ``min_i g_i = 1``, and the
+convex objective is an upper bound of the metric's statistic, tight on the
+tube of least gain and loose at most by the ratio ``max g / min g`` of the
+training gains (a few per cent under resonance drift, which hardly moves the
+static gain). After the solve the coefficients are rescaled so that
+``min_i g_i = 1`` exactly (the shape errors do not change, and the rescaled
+input meets every amplitude constraint the solved one met, since the
+rescaling only shrinks it); the reported objective is then recomputed
+exactly from the rescaled coefficients, as the metric itself.
+
+Constraints, all linear or second-order-cone in ``c``, on the tube charge of
+the *nominal* model (``c`` itself in open loop, ``c S_nom`` in closed loop),
+at the scan's metric samples (the first half period suffices: odd harmonics
+make ``q(t + T/2) = -q(t)``):
+
+- ``peak_charge``: ``|q(t_m)| <= max_charge`` (or ``max_voltage * c_t``);
+- ``peak_slew``: ``|dq/dt(t_m)| <= max_slew``;
+- ``hf_rms``: the rms of the harmonics above ``hf_cutoff_hz`` is at most ``max_hf_rms``.
+
+The problem is built from stacked matrices (no Python loop over tubes) and
+solved by CLARABEL by default. A solve that does not end ``optimal`` raises
+:class:`ShapingError` carrying the status; an infeasible problem names the
+bounds. :func:`verify_shaping` re-evaluates the design and eq. (5) on fresh
+tubes with the model's exact steady-state evaluation.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from pmbc import model
+from pmbc.model import ConfigError, check_keys, json_safe
+from pmbc.model._checks import check_choice, check_real
+from pmbc.model.feedforward import Feedforward, shape_figures
+
+__all__ = ["OBJECTIVES", "ERRORS", "ShapingSpec", "ShapingError", "ConstraintReport", "ShapingResult",
+           "Distribution", "ShapingVerification", "design_shaping", "verify_shaping", "loop_responses"]
+
+#: Statistics of the per-tube error that can be minimised.
+OBJECTIVES = ("worst", "mean", "cvar")
+#: Which error: absolute ``y - f_d`` or shape ``y/g* - f_d``.
+ERRORS = ("absolute", "shape")
+
+#: A constraint counts as active when its value is within this fraction of its bound.
+ACTIVE_TOL = 1e-4
+
+_ZERO_K = model.Rational.of([0.0], [1.0])
+
+
+def _opt_pos(name: str, value: Any) -> float | None:
+    return None if value is None else check_real(name, value, lo=0.0)
+
+
+@dataclass(frozen=True)
+class ShapingSpec:
+    """What the robust shaping minimises and under which bounds.
+
+    Parameters
+    ----------
+    objective : {"worst", "mean", "cvar"}
+        Statistic over the training tubes of the per-tube rms error.
+    error : {"absolute", "shape"}
+        ``y - f_d``, or ``y/g* - f_d`` after the static gain recalibration.
+    beta : float
+        CVaR level in (0, 1): the mean of the worst ``1 - beta`` share (0.9).
+    max_charge : float or None
+        Bound on the peak tube charge of the nominal model, C (> 0).
+    max_voltage : float or None
+        Bound on the peak drive voltage ``q / c_t``, V (> 0); combined with
+        ``max_charge`` the tighter one binds.
+    c_t : float
+        Tube capacitance in F for ``max_voltage`` (10 nF, section 5).
+    max_slew : float or None
+        Bound on the peak charge rate ``|dq/dt|``, C/s (> 0).
+    hf_cutoff_hz, max_hf_rms : float or None
+        Bound (C rms) on the input content at harmonics above the cut-off
+        frequency (Hz); both or neither.
+    solver : str
+        A cvxpy conic solver name (``"CLARABEL"``, ``"SCS"``, ``"ECOS"`` ...),
+        one of ``cvxpy.installed_solvers()``.
+    """
+
+    objective: str = "worst"
+    error: str = "shape"
+    beta: float = 0.9
+    max_charge: float | None = None
+    max_voltage: float | None = None
+    c_t: float = 10e-9
+    max_slew: float | None = None
+    hf_cutoff_hz: float | None = None
+    max_hf_rms: float | None = None
+    solver: str = "CLARABEL"
+
+    def __post_init__(self):
+        check_choice("objective", self.objective, OBJECTIVES)
+        check_choice("error", self.error, ERRORS)
+        object.__setattr__(self, "beta", check_real("beta", self.beta, lo=0.0, hi=1.0, hi_open=True))
+        for name in ("max_charge", "max_voltage", "max_slew", "hf_cutoff_hz", "max_hf_rms"):
+            object.__setattr__(self, name, _opt_pos(name, getattr(self, name)))
+        object.__setattr__(self, "c_t", check_real("c_t", self.c_t, lo=0.0))
+        if (self.hf_cutoff_hz is None) != (self.max_hf_rms is None):
+            raise ValueError("hf_cutoff_hz and max_hf_rms go together: give both (a cut-off in Hz and an "
+                             "rms bound in C) or neither")
+        if not isinstance(self.solver, str) or not self.solver:
+            raise ValueError(f"solver must be a cvxpy solver name such as 'CLARABEL', got {self.solver!r}")
+        object.__setattr__(self, "solver", self.solver.upper())
+
+    @property
+    def charge_bound(self) -> float | None:
+        """The peak-charge bound in C implied by ``max_charge`` and ``max_voltage``."""
+        b = [v for v in (self.max_charge, None if self.max_voltage is None else self.max_voltage * self.c_t)
+             if v is not None]
+        return min(b) if b else None
+
+    def replace(self, **changes) -> ShapingSpec:
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
+
+    @classmethod
+    def from_dict(cls, table: Mapping[str, Any], section: str = "shaping") -> ShapingSpec:
+        """From a TOML table (unknown keys are errors naming the section)."""
+        check_keys(section, table, [f.name for f in fields(cls)])
+        try:
+            return cls(**dict(table))
+        except (ValueError, TypeError) as exc:
+            raise ConfigError(f"[{section}] {exc}", key=section) from None
+
+
+class ShapingError(RuntimeError):
+    """The convex program did not end with a trustworthy optimum.
+
+    Attributes
+    ----------
+    status : str
+        cvxpy's status (``"infeasible"``, ``"optimal_inaccurate"``, ``"solver_error"``, ...).
+    solver : str
+        The solver that was asked.
+    """
+
+    def __init__(self, message: str, status: str, solver: str):
+        super().__init__(message)
+        self.status = status
+        self.solver = solver
+
+
+@dataclass(frozen=True)
+class ConstraintReport:
+    """One waveform constraint at the design: bound, attained value, whether it binds."""
+
+    name: str
+    bound: float
+    value: float
+    active: bool
+
+    def to_dict(self) -> dict:
+        return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
+
+
+def loop_responses(tubes: model.Tube, scan: model.Scan, controller: model.Rational | None = None,
+                   sign: int = 1) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Reference -> tip (and -> charge) responses of a tube batch at the scan harmonics.
+
+    Returns ``(H_d, H_S, stable)``: ``(n, n_h)`` complex arrays (``H_S`` None
+    in open loop) and the stability verdict of each loop from its poles (the
+    tube's own poles in open loop).
+    """
+    if not isinstance(tubes, model.Tube):
+        raise ValueError(f"tubes must be a model.Tube (batched or single), got {type(tubes).__name__}")
+    w = scan.harmonic_rad_s
+    if controller is None:
+        loop = model.ClosedLoop(tubes, _ZERO_K, 1)
+        H = loop.freqresps(("open_d",), w)
+        return np.atleast_2d(H["open_d"]), None, np.atleast_1d(loop.stable)
+    loop = model.ClosedLoop(tubes, controller, sign)
+    H = loop.freqresps(("d", "S"), w)
+    return np.atleast_2d(H["d"]), np.atleast_2d(H["S"]), np.atleast_1d(loop.stable)
+
+
+def _stack_tubes(tubes, scan, controller, sign):
+    batches = [tubes] if isinstance(tubes, model.Tube) else list(tubes)
+    if not batches:
+        raise ValueError("no training tubes given")
+    parts = [loop_responses(t, scan, controller, sign) for t in batches]
+    Hd = np.concatenate([p[0] for p in parts])
+    stable = np.concatenate([p[2] for p in parts])
+    return Hd, stable
+
+
+@dataclass(frozen=True)
+class ShapingResult:
+    """A robust feedforward design and how it was found.
+
+    Attributes
+    ----------
+    signal : model.Feedforward
+        The designed input (label ``"robust"``).
+    eq5 : model.Feedforward
+        Eq. (5) on the nominal model, the baseline.
+    nominal_response : ndarray (n_h,) complex
+        The nominal model's reference -> tip response at each harmonic
+        (``eq5 = target / nominal_response``).
+    spec : ShapingSpec
+    closed_loop : bool
+        Whether the design is for the given closed loop (else the open loop ``G_dq``).
+    n_train : int
+        Training tubes used (stable loops only).
+    n_dropped_unstable : int
+        Training tubes dropped because their closed loop is unstable (no steady state).
+    solver, status : str
+    seconds : float
+        Wall time of building and solving the program.
+    objective_value : float
+        The chosen statistic of the chosen error over the training tubes,
+        recomputed exactly from :attr:`signal` (the metric, relative to the amplitude).
+    objective_eq5 : float
+        The same statistic for eq. (5) on the same tubes.
+    constraints : tuple of ConstraintReport
+    """
+
+    signal: Feedforward
+    eq5: Feedforward
+    nominal_response: np.ndarray
+    spec: ShapingSpec
+    closed_loop: bool
+    n_train: int
+    n_dropped_unstable: int
+    solver: str
+    status: str
+    seconds: float
+    objective_value: float
+    objective_eq5: float
+    constraints: tuple
+
+    @property
+    def active_constraints(self) -> tuple[str, ...]:
+        """Names of the constraints that bind at the design."""
+        return tuple(c.name for c in self.constraints if c.active)
+
+    def to_dict(self) -> dict:
+        return json_safe({
+            "objective": self.spec.objective, "error": self.spec.error, "spec": self.spec.to_dict(),
+            "closed_loop": self.closed_loop, "n_train": self.n_train,
+            "n_dropped_unstable": self.n_dropped_unstable,
+            "solver": {"name": self.solver, "status": self.status, "seconds": self.seconds},
+            "objective_value": self.objective_value, "objective_eq5": self.objective_eq5,
+            "constraints": [c.to_dict() for c in self.constraints],
+            "active_constraints": list(self.active_constraints),
+        })
+
+
+def _statistic(e: np.ndarray, objective: str, beta: float) -> float:
+    """Worst, mean or CVaR_beta of per-tube errors (the same formula the program minimises)."""
+    if objective == "worst":
+        return float(np.max(e))
+    if objective == "mean":
+        return float(np.mean(e))
+    # Rockafellar-Uryasev at its minimiser tau = an order statistic: exact for the discrete set
+    tau = np.sort(e)
+    vals = tau + np.maximum(e[None, :] - tau[:, None], 0.0).sum(axis=1) / ((1.0 - beta) * e.size)
+    return float(vals.min())
+
+
+def _errors(y: np.ndarray, scan: model.Scan, error: str) -> np.ndarray:
+    f = shape_figures(y, scan)
+    return np.atleast_1d(f.rms_shape_error if error == "shape" else f.rms_error)
+
+
+def _wave_rows(scan: model.Scan, derivative: bool) -> np.ndarray:
+    """Rows mapping ``[Re c; Im c]`` to ``q(t_m)`` (or ``dq/dt``) on the first half period."""
+    t = scan.time_s[: scan.samples_per_period // 2]
+    w = scan.harmonic_rad_s
+    ph = np.outer(t, w)
+    if derivative:  # d/dt Im(c e^{jwt}) = w (Re c cos - Im c sin)
+        return np.hstack([np.cos(ph) * w, -np.sin(ph) * w])
+    return np.hstack([np.sin(ph), np.cos(ph)])
+
+
+def _complex_map(h: np.ndarray) -> np.ndarray:
+    """Real (2n_h, 2n_h) matrix of ``c -> h c`` on ``[Re c; Im c]``."""
+    hr, hi = np.diag(h.real), np.diag(h.imag)
+    return np.block([[hr, -hi], [hi, hr]])
+
+
+def design_shaping(tubes: model.Tube | Sequence[model.Tube], nominal: model.Tube, scan: model.Scan,
+                   spec: ShapingSpec | None = None, *, controller: model.Rational | None = None,
+                   sign: int = 1) -> ShapingResult:
+    """Design the input that minimises a statistic of the tracking error over training tubes.
+
+    Parameters
+    ----------
+    tubes : model.Tube or sequence of model.Tube
+        Training tubes: a batched tube (scenario-box grid, Monte-Carlo draws)
+        or several batches (e.g. with and without a piston term), concatenated.
+    nominal : model.Tube
+        The designer's model (single tube): eq. (5), the charge constraints
+        and the nominal response are taken on it.
+    scan : model.Scan
+    spec : ShapingSpec, optional
+    controller : model.Rational, optional
+        ``K(s)`` of the loop the input drives (None: the open-loop tube).
+    sign : {+1, -1}
+        Feedback sign of that loop (see :class:`model.ClosedLoop`).
+
+    Raises
+    ------
+    ShapingError
+        The solve was not optimal (status carried); infeasible bounds are named.
+    ValueError
+        Bad input, or no training tube has a stable loop.
+    """
+    import cvxpy as cp
+
+    spec = ShapingSpec() if spec is None else spec
+    if not isinstance(spec, ShapingSpec):
+        raise ValueError(f"spec must be a ShapingSpec, got {type(spec).__name__}")
+    if not isinstance(nominal, model.Tube) or nominal.batch_size is not None:
+        raise ValueError("nominal must be a single model.Tube (not a batch)")
+    if spec.solver not in cp.installed_solvers():
+        raise ValueError(f"solver {spec.solver!r} is not installed; installed: {', '.join(cp.installed_solvers())}")
+    t0 = time.perf_counter()
+    H_all, stable = _stack_tubes(tubes, scan, controller, sign)
+    H = H_all[stable]
+    if H.shape[0] == 0:
+        raise ValueError(f"none of the {stable.size} training tubes has a stable loop; the steady-state "
+                         "design needs stable loops (shrink the drift or check the feedback sign)")
+    Hn_d, Hn_S, nom_stable = loop_responses(nominal, scan, controller, sign)
+    if not nom_stable[0]:
+        raise ValueError("the nominal loop is unstable: eq. (5) and the design need its steady state "
+                         "(check the feedback sign)")
+    Hn_d = Hn_d[0]
+    Hq_nom = np.ones_like(Hn_d) if Hn_S is None else Hn_S[0]
+    a = model.triangle_harmonics(scan)
+    A = scan.amplitude
+    n, n_h = H.shape
+    # variable x = [Re c; Im c] / s, with s the modulus of eq. (5)'s fundamental: x is O(1)
+    s = abs(a[0] / Hn_d[0])
+    P = H * (s / A)                      # output harmonics per unit x, in units of the amplitude
+    an = a / A
+    # stacked residual rows [Re y_i - a, Im y_i] (n, 2 n_h) = M x - b, M sparse (two entries per row)
+    i_idx = np.arange(n)[:, None]
+    k_idx = np.arange(n_h)[None, :]
+    rows_re = (i_idx * 2 * n_h + k_idx).ravel()
+    rows_im = (i_idx * 2 * n_h + n_h + k_idx).ravel()
+    cols_r = np.broadcast_to(k_idx, (n, n_h)).ravel()
+    cols_i = cols_r + n_h
+    data = np.concatenate([P.real.ravel(), -P.imag.ravel(), P.imag.ravel(), P.real.ravel()])
+    M = sp.csr_matrix((data, (np.concatenate([rows_re, rows_re, rows_im, rows_im]),
+                              np.concatenate([cols_r, cols_i, cols_r, cols_i]))), shape=(n * 2 * n_h, 2 * n_h))
+    a_row = np.concatenate([an, np.zeros(n_h)])
+    x = cp.Variable(2 * n_h)
+    Y = cp.reshape(M @ x, (n, 2 * n_h), order="C")
+    cons = []
+    if spec.error == "absolute":
+        R = Y - np.ones((n, 1)) @ a_row[None, :]
+    else:
+        # exact least-squares gain of each tube, g = G x (linear), then the residual after projection
+        G = np.hstack([P.real * an, -P.imag * an]) / (an @ an)
+        g = cp.Variable(n)
+        cons += [g == G @ x, g >= 1.0]
+        R = Y - cp.reshape(g, (n, 1), order="C") @ a_row[None, :]
+    e = cp.norm(R, 2, axis=1) / np.sqrt(2.0)
+    if spec.objective == "worst":
+        t = cp.Variable()
+        cons.append(e <= t)
+        objective = t
+    elif spec.objective == "mean":
+        objective = cp.sum(e) / n
+    else:
+        tau = cp.Variable()
+        objective = tau + cp.sum(cp.pos(e - tau)) / ((1.0 - spec.beta) * n)
+    # waveform constraints on the nominal tube charge q = c H_q,nom
+    Q = _complex_map(Hq_nom) * s
+    bounds = []
+    if spec.charge_bound is not None:
+        W = _wave_rows(scan, False) @ Q
+        cons.append(cp.abs(W @ x) <= spec.charge_bound)
+        bounds.append(("peak_charge", spec.charge_bound))
+    if spec.max_slew is not None:
+        W = _wave_rows(scan, True) @ Q
+        cons.append(cp.abs(W @ x) <= spec.max_slew)
+        bounds.append(("peak_slew", spec.max_slew))
+    hf = None
+    if spec.max_hf_rms is not None:
+        hf = np.flatnonzero(scan.frequency_hz * scan.orders > spec.hf_cutoff_hz)
+        if hf.size:
+            sel = np.concatenate([hf, hf + n_h])
+            cons.append(cp.norm(Q[sel] @ x, 2) / np.sqrt(2.0) <= spec.max_hf_rms)
+        bounds.append(("hf_rms", spec.max_hf_rms))
+    prob = cp.Problem(cp.Minimize(objective), cons)
+    try:
+        prob.solve(solver=spec.solver)
+    except cp.error.SolverError as exc:
+        raise ShapingError(f"solver {spec.solver} failed: {exc}", "solver_error", spec.solver) from None
+    seconds = time.perf_counter() - t0
+    status = str(prob.status)
+    if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        named = ", ".join(f"{k} <= {v:.4g}" for k, v in bounds) or "(no bound given)"
+        raise ShapingError(f"the shaping problem is infeasible ({status}) with the bounds {named}: no input "
+                           "meets them (with error = 'shape' it must also reach the full amplitude, g* >= 1, "
+                           "on every training tube); relax the bounds", status, spec.solver)
+    if status != cp.OPTIMAL or x.value is None:
+        raise ShapingError(f"the shaping solve by {spec.solver} ended with status {status!r}, not 'optimal'; "
+                           "the answer is not trusted (try another solver)", status, spec.solver)
+    c = s * (x.value[:n_h] + 1j * x.value[n_h:])
+    if spec.error == "shape":
+        # the metric is scale-free: fix the scale at min_i g_i = 1 (shrinks c, so every bound still holds)
+        gmin = float(np.min(shape_figures(c * H, scan).static_gain))
+        if gmin > 1.0:
+            c = c / gmin
+    signal = Feedforward(scan, c, "robust")
+    eq5 = Feedforward(scan, a / Hn_d, "eq5")
+    e_rob = _errors(c * H, scan, spec.error)
+    e_eq5 = _errors(eq5.coefficients * H, scan, spec.error)
+    charge = Feedforward(scan, c * Hq_nom)
+    reports = []
+    for name, bound in bounds:
+        if name == "peak_charge":
+            value = float(np.max(np.abs(charge.waveform())))
+        elif name == "peak_slew":
+            value = float(np.max(np.abs(charge.derivative().waveform())))
+        else:
+            value = float(np.sqrt(0.5 * np.sum(np.abs(charge.coefficients[hf]) ** 2))) if hf.size else 0.0
+        reports.append(ConstraintReport(name, bound, value, bool(value >= bound * (1.0 - ACTIVE_TOL))))
+    return ShapingResult(
+        signal=signal, eq5=eq5, nominal_response=Hn_d, spec=spec, closed_loop=controller is not None,
+        n_train=n, n_dropped_unstable=int(np.count_nonzero(~stable)), solver=spec.solver, status=status,
+        seconds=seconds, objective_value=_statistic(e_rob, spec.objective, spec.beta),
+        objective_eq5=_statistic(e_eq5, spec.objective, spec.beta), constraints=tuple(reports))
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """Median, 95th percentile and maximum of one error over the evaluated samples."""
+
+    median: float
+    p95: float
+    max: float
+
+    @classmethod
+    def of(cls, v: np.ndarray) -> Distribution:
+        if v.size == 0:
+            return cls(float("nan"), float("nan"), float("nan"))
+        return cls(float(np.median(v)), float(np.percentile(v, 95)), float(np.max(v)))
+
+    def to_dict(self) -> dict:
+        return json_safe({"median": self.median, "p95": self.p95, "max": self.max})
+
+
+@dataclass(frozen=True)
+class ShapingVerification:
+    """The designed input against eq. (5) on the same fresh tubes (exact steady state).
+
+    Statistics are over the stable loops (``n_stable`` of ``n``; the loop is
+    the same for both inputs, so the samples are paired); unstable loops have
+    no steady state and are counted, not scored.
+
+    Attributes
+    ----------
+    n, n_stable : int
+    error : str
+        The error the design minimised; ``eq5``/``robust`` are its distributions.
+    eq5, robust : Distribution
+    figures : dict
+        Per input (``"eq5"``, ``"robust"``), the distributions of
+        ``rms_error``, ``rms_shape_error``, ``peak_error`` and ``peak_charge``.
+    seconds : float
+        Wall time of the evaluation.
+    """
+
+    n: int
+    n_stable: int
+    error: str
+    eq5: Distribution
+    robust: Distribution
+    figures: dict = field(repr=False)
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict:
+        return json_safe({
+            "n": self.n, "n_stable": self.n_stable, "error": self.error,
+            "eq5": self.eq5.to_dict(), "robust": self.robust.to_dict(), "seconds": self.seconds,
+            "figures": {m: {k: d.to_dict() for k, d in v.items()} for m, v in self.figures.items()},
+        })
+
+
+def verify_shaping(result: ShapingResult, tubes: model.Tube | Sequence[model.Tube], *,
+                   controller: model.Rational | None = None, sign: int = 1) -> ShapingVerification:
+    """Evaluate the design and eq. (5) on fresh tubes with :func:`model.tracking_metrics`.
+
+    ``controller``/``sign`` must be the loop the design was made for (None
+    for open loop); ``tubes`` should not be the training set.
+    """
+    if (controller is not None) != result.closed_loop:
+        raise ValueError("the loop must be the one the design was made for: "
+                         f"{'a controller' if result.closed_loop else 'open loop (controller=None)'}")
+    t0 = time.perf_counter()
+    scan = result.signal.scan
+    batches = [tubes] if isinstance(tubes, model.Tube) else list(tubes)
+    parts = [loop_responses(t, scan, controller, sign) for t in batches]
+    Hd = np.concatenate([p[0] for p in parts])
+    HS = None if controller is None else np.concatenate([p[1] for p in parts])
+    stable = np.concatenate([p[2] for p in parts])
+    figures = {}
+    for ff in (result.eq5, result.signal):
+        tr = ff.tracking(Hd, HS, valid=stable)
+        sh = shape_figures(ff.response(Hd[stable]), scan)
+        vals = {"rms_error": np.atleast_1d(sh.rms_error), "rms_shape_error": np.atleast_1d(sh.rms_shape_error),
+                "peak_error": np.asarray(tr.peak_error)[stable], "peak_charge": np.asarray(tr.peak_charge)[stable]}
+        figures[ff.label] = {k: Distribution.of(v) for k, v in vals.items()}
+    key = "rms_shape_error" if result.spec.error == "shape" else "rms_error"
+    return ShapingVerification(n=int(stable.size), n_stable=int(np.count_nonzero(stable)), error=result.spec.error,
+                               eq5=figures["eq5"][key], robust=figures["robust"][key], figures=figures,
+                               seconds=time.perf_counter() - t0)
