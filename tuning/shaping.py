@@ -76,6 +76,13 @@ ACTIVE_TOL = 1e-4
 
 _ZERO_K = model.Rational.of([0.0], [1.0])
 
+#: Each solver's names for the stopping tolerances of :attr:`ShapingSpec.accuracy`.
+_TOLERANCE_OPTIONS = {
+    "CLARABEL": ("tol_gap_abs", "tol_gap_rel", "tol_feas"),
+    "ECOS": ("abstol", "reltol", "feastol"),
+    "SCS": ("eps_abs", "eps_rel"),
+}
+
 
 def _opt_pos(name: str, value: Any) -> float | None:
     return None if value is None else check_real(name, value, lo=0.0)
@@ -108,6 +115,9 @@ class ShapingSpec:
     solver : str
         A cvxpy conic solver name (``"CLARABEL"``, ``"SCS"``, ``"ECOS"`` ...),
         one of ``cvxpy.installed_solvers()``.
+    accuracy : float
+        Stopping tolerance handed to CLARABEL, ECOS or SCS (gap and
+        feasibility), in (0, 0.1]; other solvers keep their defaults.
     """
 
     objective: str = "worst"
@@ -120,6 +130,7 @@ class ShapingSpec:
     hf_cutoff_hz: float | None = None
     max_hf_rms: float | None = None
     solver: str = "CLARABEL"
+    accuracy: float = 1e-8
 
     def __post_init__(self):
         check_choice("objective", self.objective, OBJECTIVES)
@@ -128,6 +139,7 @@ class ShapingSpec:
         for name in ("max_charge", "max_voltage", "max_slew", "hf_cutoff_hz", "max_hf_rms"):
             object.__setattr__(self, name, _opt_pos(name, getattr(self, name)))
         object.__setattr__(self, "c_t", check_real("c_t", self.c_t, lo=0.0))
+        object.__setattr__(self, "accuracy", check_real("accuracy", self.accuracy, lo=0.0, hi=0.1))
         if (self.hf_cutoff_hz is None) != (self.max_hf_rms is None):
             raise ValueError("hf_cutoff_hz and max_hf_rms go together: give both (a cut-off in Hz and an "
                              "rms bound in C) or neither")
@@ -406,22 +418,23 @@ def design_shaping(tubes: model.Tube | Sequence[model.Tube], nominal: model.Tube
     bounds = []
     if spec.charge_bound is not None:
         W = _wave_rows(scan, False) @ Q
-        cons.append(cp.abs(W @ x) <= spec.charge_bound)
+        cons.append(cp.abs((W / spec.charge_bound) @ x) <= 1.0)  # bound 1: well scaled for the solver
         bounds.append(("peak_charge", spec.charge_bound))
     if spec.max_slew is not None:
         W = _wave_rows(scan, True) @ Q
-        cons.append(cp.abs(W @ x) <= spec.max_slew)
+        cons.append(cp.abs((W / spec.max_slew) @ x) <= 1.0)
         bounds.append(("peak_slew", spec.max_slew))
     hf = None
     if spec.max_hf_rms is not None:
         hf = np.flatnonzero(scan.frequency_hz * scan.orders > spec.hf_cutoff_hz)
         if hf.size:
             sel = np.concatenate([hf, hf + n_h])
-            cons.append(cp.norm(Q[sel] @ x, 2) / np.sqrt(2.0) <= spec.max_hf_rms)
+            cons.append(cp.norm((Q[sel] / (np.sqrt(2.0) * spec.max_hf_rms)) @ x, 2) <= 1.0)
         bounds.append(("hf_rms", spec.max_hf_rms))
     prob = cp.Problem(cp.Minimize(objective), cons)
     try:
-        prob.solve(solver=spec.solver)
+        opts = {k: spec.accuracy for k in _TOLERANCE_OPTIONS.get(spec.solver, ())}
+        prob.solve(solver=spec.solver, **opts)
     except cp.error.SolverError as exc:
         raise ShapingError(f"solver {spec.solver} failed: {exc}", "solver_error", spec.solver) from None
     seconds = time.perf_counter() - t0
