@@ -24,6 +24,7 @@ COMMANDS = {
     "reproduce": "pmbc.reports.cmd_reproduce",
     "identify": "pmbc.reports.cmd_identify",
     "tune": "pmbc.reports.cmd_tune",
+    "shape": "pmbc.reports.cmd_shape",
     "sweep": "pmbc.reports.cmd_sweep",
     "study": "pmbc.reports.cmd_study",
     "report": "pmbc.reports.cmd_report",
