@@ -13,6 +13,7 @@ Start with :data:`PAPER_TUBE` (Table 1, eq. 4), :data:`PAPER_DESIGN`
 from ._checks import ConfigError, check_keys, json_safe
 from .controller import PAPER_DESIGN, Design, augment, controller, controller_chain, shunt, shunt_as_printed
 from .loop import OUTPUTS, STABILITY_TOL, ClosedLoop, LoopMetrics
+from .feedforward import Feedforward, ShapeFigures, evaluate_feedforward, shape_figures
 from .margins import Margins, peak_gain, peak_gains
 from .params import PAPER_EMPIRICAL, PAPER_PHYSICAL, PAPER_TUBE, EmpiricalFit, PhysicalParams, Tube
 from .plant import TubeTF, bending_impedance, g_dq, g_vi, g_vq_empirical, g_vq_full, tube_tf
@@ -34,6 +35,7 @@ __all__ = [
     "ConfigError", "check_keys", "json_safe",
     "Design", "PAPER_DESIGN", "augment", "controller", "controller_chain", "shunt", "shunt_as_printed",
     "ClosedLoop", "LoopMetrics", "OUTPUTS", "STABILITY_TOL",
+    "Feedforward", "ShapeFigures", "evaluate_feedforward", "shape_figures",
     "Margins", "peak_gain", "peak_gains",
     "EmpiricalFit", "PhysicalParams", "Tube", "PAPER_EMPIRICAL", "PAPER_PHYSICAL", "PAPER_TUBE",
     "TubeTF", "bending_impedance", "g_dq", "g_vi", "g_vq_empirical", "g_vq_full", "tube_tf",

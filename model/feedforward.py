@@ -153,6 +153,7 @@ class Feedforward:
         return evaluate_feedforward(self, H_out, H_charge, valid)
 
     def to_dict(self) -> dict:
+        """Label, scan, orders and coefficients as ``[re, im]`` pairs (JSON-safe)."""
         c = self.coefficients
         return {"label": self.label, "scan": self.scan.to_dict(),
                 "orders": json_safe(self.orders), "coefficients": json_safe(np.stack([c.real, c.imag], axis=1))}
@@ -210,6 +211,7 @@ class ShapeFigures:
     rms_error: Any
 
     def to_dict(self) -> dict:
+        """The figures as JSON-safe values."""
         return {f.name: json_safe(getattr(self, f.name)) for f in fields(self)}
 
 

@@ -2,6 +2,7 @@
 
 from .compare import DesignRow, compare_designs
 from .optimise import OptimaSpread, SolverStats, StartOutcome, TuningError, TuningResult, tune, tune_robust
+from .shaping import ShapingError, ShapingResult, ShapingSpec, ShapingVerification, design_shaping, verify_shaping
 from .scenarios import DEFAULT_BOX, ScenarioBox, ScenarioSet, scenario_box
 from .spec import OBJECTIVES, TuningSpec
 from .verify import ConstraintCheck, Verification
@@ -12,4 +13,5 @@ __all__ = [
     "ConstraintCheck", "Verification",
     "ScenarioBox", "ScenarioSet", "scenario_box", "DEFAULT_BOX",
     "compare_designs", "DesignRow",
+    "ShapingSpec", "ShapingResult", "ShapingError", "ShapingVerification", "design_shaping", "verify_shaping",
 ]

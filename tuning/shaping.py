@@ -159,6 +159,7 @@ class ShapingSpec:
         return replace(self, **changes)
 
     def to_dict(self) -> dict:
+        """The spec as JSON-safe values."""
         return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
 
     @classmethod
@@ -198,6 +199,7 @@ class ConstraintReport:
     active: bool
 
     def to_dict(self) -> dict:
+        """The report as JSON-safe values."""
         return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
 
 
@@ -282,6 +284,7 @@ class ShapingResult:
         return tuple(c.name for c in self.constraints if c.active)
 
     def to_dict(self) -> dict:
+        """Summary of the design (the coefficients are in :attr:`signal`) as JSON-safe values."""
         return json_safe({
             "objective": self.spec.objective, "error": self.spec.error, "spec": self.spec.to_dict(),
             "closed_loop": self.closed_loop, "n_train": self.n_train,
@@ -353,7 +356,7 @@ def design_shaping(tubes: model.Tube | Sequence[model.Tube], nominal: model.Tube
     ValueError
         Bad input, or no training tube has a stable loop.
     """
-    import cvxpy as cp
+    import cvxpy as cp  # here, not at the top: importing pmbc.tuning must not pay cvxpy's import time
 
     spec = ShapingSpec() if spec is None else spec
     if not isinstance(spec, ShapingSpec):
@@ -484,11 +487,13 @@ class Distribution:
 
     @classmethod
     def of(cls, v: np.ndarray) -> Distribution:
+        """The distribution of the values ``v`` (NaN figures when ``v`` is empty)."""
         if v.size == 0:
             return cls(float("nan"), float("nan"), float("nan"))
         return cls(float(np.median(v)), float(np.percentile(v, 95)), float(np.max(v)))
 
     def to_dict(self) -> dict:
+        """The three figures as JSON-safe values."""
         return json_safe({"median": self.median, "p95": self.p95, "max": self.max})
 
 
@@ -522,6 +527,7 @@ class ShapingVerification:
     seconds: float = 0.0
 
     def to_dict(self) -> dict:
+        """The comparison as JSON-safe values."""
         return json_safe({
             "n": self.n, "n_stable": self.n_stable, "error": self.error,
             "eq5": self.eq5.to_dict(), "robust": self.robust.to_dict(), "seconds": self.seconds,
