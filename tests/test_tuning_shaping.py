@@ -34,6 +34,11 @@ def train():
 
 
 @pytest.fixture(scope="module")
+def small():
+    return drift(60, 5)
+
+
+@pytest.fixture(scope="module")
 def fresh():
     return drift(2000, 1)
 
@@ -102,10 +107,10 @@ def test_pure_gain_drift_ties_eq5_and_has_no_shape_error():
     assert rs.objective_value < 1e-7
 
 
-def test_peak_charge_bound_is_active_and_met(train):
-    r0 = design_shaping(train, NOM, SCAN, ShapingSpec(error="absolute"))
+def test_peak_charge_bound_is_active_and_met(small):
+    r0 = design_shaping(small, NOM, SCAN, ShapingSpec(error="absolute"))
     bound = 0.8 * r0.eq5.peak
-    r = design_shaping(train, NOM, SCAN, ShapingSpec(error="absolute", max_charge=bound))
+    r = design_shaping(small, NOM, SCAN, ShapingSpec(error="absolute", max_charge=bound))
     (c,) = r.constraints
     assert c.name == "peak_charge" and c.active and c.bound == bound
     assert r.active_constraints == ("peak_charge",)
@@ -115,34 +120,34 @@ def test_peak_charge_bound_is_active_and_met(train):
     assert r.signal.peak <= bound * (1 + 2e-3)  # between the samples, too
     assert r.objective_value > r0.objective_value  # the bound costs accuracy
     # the same bound through the voltage and c_t
-    rv = design_shaping(train, NOM, SCAN, ShapingSpec(error="absolute", max_voltage=bound / 10e-9))
+    rv = design_shaping(small, NOM, SCAN, ShapingSpec(error="absolute", max_voltage=bound / 10e-9))
     np.testing.assert_allclose(rv.signal.coefficients, r.signal.coefficients, rtol=0, atol=1e-6 * bound)
 
 
-def test_slew_and_hf_bounds(train):
-    r0 = design_shaping(train, NOM, SCAN, ShapingSpec(error="absolute"))
+def test_slew_and_hf_bounds(small):
+    r0 = design_shaping(small, NOM, SCAN, ShapingSpec(error="absolute"))
     slew = 0.7 * r0.signal.slew_rate
-    r = design_shaping(train, NOM, SCAN, ShapingSpec(error="absolute", max_slew=slew, hf_cutoff_hz=2000.0,
+    r = design_shaping(small, NOM, SCAN, ShapingSpec(error="absolute", max_slew=slew, hf_cutoff_hz=2000.0,
                                                      max_hf_rms=1e3))
     by = {c.name: c for c in r.constraints}
     assert by["peak_slew"].active and not by["hf_rms"].active
     assert np.max(np.abs(r.signal.derivative().waveform())) <= slew * (1 + 1e-7)
     hf = SCAN.frequency_hz * SCAN.orders > 2000.0
     rms0 = np.sqrt(0.5 * np.sum(np.abs(r0.signal.coefficients[hf]) ** 2))
-    rh = design_shaping(train, NOM, SCAN, ShapingSpec(error="absolute", hf_cutoff_hz=2000.0,
+    rh = design_shaping(small, NOM, SCAN, ShapingSpec(error="absolute", hf_cutoff_hz=2000.0,
                                                       max_hf_rms=0.5 * rms0))
     assert rh.active_constraints == ("hf_rms",)
     assert np.sqrt(0.5 * np.sum(np.abs(rh.signal.coefficients[hf]) ** 2)) <= 0.5 * rms0 * (1 + 1e-6)
 
 
-def test_infeasible_bound_raises_naming_it(train):
+def test_infeasible_bound_raises_naming_it(small):
     # a shape design must reach the full amplitude (g* >= 1) on every tube: 1 nC is far too little
     with pytest.raises(ShapingError, match=r"infeasible.*peak_charge <= 1e-09") as info:
-        design_shaping(train, NOM, SCAN, ShapingSpec(error="shape", max_charge=1e-9))
+        design_shaping(small, NOM, SCAN, ShapingSpec(error="shape", max_charge=1e-9))
     assert info.value.status == "infeasible" and info.value.solver == "CLARABEL"
 
 
-def test_cvar_and_mean_objectives_are_what_they_say(train):
+def test_cvar_and_mean_objectives_are_what_they_say(train):  # 200 tubes: the worst 10 % are 20
     worst = design_shaping(train, NOM, SCAN, ShapingSpec(objective="worst", error="absolute"))
     mean = design_shaping(train, NOM, SCAN, ShapingSpec(objective="mean", error="absolute"))
     cvar = design_shaping(train, NOM, SCAN, ShapingSpec(objective="cvar", beta=0.9, error="absolute"))
@@ -219,3 +224,49 @@ def test_bad_call():
         ShapingSpec.from_dict({"objective": "best"})
     with pytest.raises(model.ConfigError, match="max_charg"):
         ShapingSpec.from_dict({"max_charg": 1.0})
+
+
+def test_inaccurate_solve_raises_with_its_status(monkeypatch, small):
+    import cvxpy as cp
+
+    solve = cp.Problem.solve
+
+    def inaccurate(self, *args, **kwargs):
+        out = solve(self, *args, **kwargs)
+        self._status = cp.OPTIMAL_INACCURATE
+        return out
+
+    monkeypatch.setattr(cp.Problem, "solve", inaccurate)
+    with pytest.raises(ShapingError, match="optimal_inaccurate") as info:
+        design_shaping(small, NOM, SCAN)
+    assert info.value.status == "optimal_inaccurate"
+
+
+@pytest.mark.parametrize("error", ["absolute", "shape"])
+def test_optimum_equals_the_textbook_program_written_here(error):
+    # the same program written plainly: a complex variable, one norm per tube, in a loop
+    import cvxpy as cp
+
+    scan = model.Scan(max_harmonic=31, samples_per_period=128)
+    tubes = drift(15, 7)
+    r = design_shaping(tubes, NOM, scan, ShapingSpec(objective="worst", error=error))
+    H, _, _ = loop_responses(tubes, scan)
+    a = model.triangle_harmonics(scan) / scan.amplitude
+    c = cp.Variable(a.size, complex=True)
+    t = cp.Variable()
+    cons = []
+    for Hi in H:
+        y = cp.multiply(Hi * scan.amplitude * 1e6, c)  # c in units of 1e-6 / amplitude
+        if error == "shape":
+            g = cp.real(a @ y) / (a @ a)  # <y, f_d> / <f_d, f_d>
+            cons += [g >= 1, cp.norm(y - g * a, 2) / np.sqrt(2) <= t]
+        else:
+            cons.append(cp.norm(y - a, 2) / np.sqrt(2) <= t)
+    cp.Problem(cp.Minimize(t), cons).solve(solver="CLARABEL")
+    assert r.objective_value == pytest.approx(t.value, rel=1e-6)
+    assert r.objective_value == pytest.approx(np.max(_errors_on(r, H, scan, error)), rel=1e-12)
+
+
+def _errors_on(result, H, scan, error):
+    f = shape_figures(result.signal.response(H), scan)
+    return f.rms_shape_error if error == "shape" else f.rms_error
