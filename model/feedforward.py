@@ -53,7 +53,7 @@ def _responses(H: Any, scan: Scan) -> np.ndarray:
     return Hk
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Feedforward:
     """A periodic input given by its complex amplitudes on the scan's odd harmonics.
 
@@ -87,6 +87,16 @@ class Feedforward:
             raise ValueError(f"label must be a string, got {type(self.label).__name__}")
         c.setflags(write=False)
         object.__setattr__(self, "coefficients", c)
+
+    def __eq__(self, other):
+        # value equality (the dataclass default would compare the arrays elementwise and fail)
+        if not isinstance(other, Feedforward):
+            return NotImplemented
+        return (self.scan == other.scan and self.label == other.label
+                and np.array_equal(self.coefficients, other.coefficients))
+
+    def __hash__(self):
+        return hash((self.scan, self.label, self.coefficients.tobytes()))
 
     # ------------------------------------------------------------ makers
     @classmethod
@@ -157,6 +167,25 @@ class Feedforward:
         c = self.coefficients
         return {"label": self.label, "scan": self.scan.to_dict(),
                 "orders": json_safe(self.orders), "coefficients": json_safe(np.stack([c.real, c.imag], axis=1))}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Feedforward:
+        """The inverse of :meth:`to_dict` (e.g. a signal passed to a sweep as data).
+
+        Raises
+        ------
+        ValueError
+            Missing keys, orders that are not the scan's, or bad coefficients.
+        """
+        if not isinstance(data, dict) or not {"scan", "coefficients"} <= set(data):
+            raise ValueError("a feedforward signal needs 'scan' and 'coefficients' (as written by to_dict)")
+        scan = Scan(**data["scan"])
+        pairs = np.asarray(data["coefficients"], dtype=float)
+        if pairs.ndim != 2 or pairs.shape[1] != 2:
+            raise ValueError(f"coefficients must be [re, im] pairs, got an array of shape {pairs.shape}")
+        if "orders" in data and list(data["orders"]) != scan.orders.tolist():
+            raise ValueError("orders do not match the scan's odd harmonics 1, 3, ..., max_harmonic")
+        return cls(scan, pairs[:, 0] + 1j * pairs[:, 1], str(data.get("label", "")))
 
 
 def evaluate_feedforward(ff: Feedforward | Any, H_out: Any, H_charge: Any = None, valid: Any = True,

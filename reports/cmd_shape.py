@@ -136,6 +136,72 @@ def _pair(z: complex) -> list[float]:
     return [float(np.real(z)), float(np.imag(z))]
 
 
+def shaping_document(tube: model.Tube, scan: model.Scan, spec: ShapingSpec, *, design: model.Design | None = None,
+                     sign: int = 1, uncertainty: Uncertainty = DEFAULT_UNCERTAINTY, box: ScenarioBox = DEFAULT_BOX,
+                     source: str = "draws", n_train: int = 200, n_fresh: int = 2000,
+                     seed: int = 0) -> tuple[Any, dict[str, Any]]:
+    """Design, verify on fresh tubes and document one robust shaped input (the ``shaping.json`` contract).
+
+    Also what a study calls for its ``[shaping]`` table: the returned
+    result's ``signal`` (a :class:`model.Feedforward`) is what the sweep's
+    ``robust_shaping`` / ``feedback_robust_shaping`` methods take as data.
+
+    Parameters
+    ----------
+    tube : model.Tube
+        The nominal tube.
+    design : model.Design or None
+        The controller of the loop the input drives (None: open loop).
+    sign : {+1, -1}
+        Feedback sign of that loop.
+    source : {"draws", "box", "both"}
+        Training tubes: chunk 0 of ``seed`` from ``uncertainty``, the ``box``
+        grid, or both. The fresh tubes are chunk 1 of the same seed.
+
+    Returns
+    -------
+    (tuning.ShapingResult, dict)
+        The design and the JSON-safe document.
+
+    Raises
+    ------
+    tuning.ShapingError
+        The solve failed or the bounds are infeasible (status carried).
+    """
+    check_choice("source", source, SOURCES)
+    K = None if design is None else model.controller(design, tube.params)
+    size = max(n_train, n_fresh)
+    train_tubes: list[model.Tube] = []
+    if source in ("draws", "both"):
+        train_tubes += _tubes(tube, uncertainty.sample_chunk(0, 2 * size, size, seed).take(slice(0, n_train)))
+    if source in ("box", "both"):
+        train_tubes.append(box.build(tube).tubes)
+    fresh = _tubes(tube, uncertainty.sample_chunk(1, 2 * size, size, seed).take(slice(0, n_fresh)))
+    result = design_shaping(train_tubes, tube, scan, spec, controller=K, sign=sign)
+    ver = verify_shaping(result, fresh, controller=K, sign=sign)
+    a = model.triangle_harmonics(scan)
+    harmonics = [{"order": int(k), "freq_hz": float(f), "target": _pair(t), "nominal_inverse": _pair(c5),
+                  "robust": _pair(cr), "nominal_response": _pair(h)}
+                 for k, f, t, c5, cr, h in zip(scan.orders, result.signal.freq_hz, a, result.eq5.coefficients,
+                                               result.signal.coefficients, result.nominal_response)]
+    data = {
+        "scan": {"frequency_hz": scan.frequency_hz, "amplitude": scan.amplitude, "max_harmonic": scan.max_harmonic},
+        "loop": "open" if design is None else {**design.to_dict(), "feedback_sign": sign},
+        "objective": spec.objective, "error": spec.error, "beta": spec.beta,
+        "train": {"n": result.n_train + result.n_dropped_unstable, "n_used": result.n_train,
+                  "n_dropped_unstable": result.n_dropped_unstable, "source": source, "seed": seed},
+        "solver": {"name": result.solver, "status": result.status, "seconds": result.seconds},
+        "objective_value": result.objective_value, "objective_eq5": result.objective_eq5,
+        "harmonics": harmonics,
+        "constraints": [c.to_dict() for c in result.constraints],
+        "fresh": {"n": ver.n, "n_stable": ver.n_stable, "eq5": ver.eq5.to_dict(), "robust": ver.robust.to_dict(),
+                  "seconds": ver.seconds,
+                  "figures": {m: {k: d.to_dict() for k, d in v.items()} for m, v in ver.figures.items()}},
+        "plant": json_safe(tube.to_dict()),
+    }
+    return result, data
+
+
 def run(args: argparse.Namespace) -> int:
     cfg, locate = _load(args.config)
     table = dict(cfg.get("shaping", {}))
@@ -161,6 +227,11 @@ def run(args: argparse.Namespace) -> int:
         config_call("fresh", check_int, "fresh", n_fresh, lo=1, hi=10**7)
         config_call("seed", check_int, "seed", seed, lo=0)
         loop = args.loop if args.loop is not None else run_cfg.get("loop", "open")
+        if not isinstance(loop, str):
+            raise ConfigError(f"shaping.loop must be \"open\", \"paper\" or a design file, got {loop!r}",
+                              key="shaping.loop")
+        if args.loop is None and loop not in ("open", "paper"):
+            loop = str(base / loop)  # a file named in the config is relative to the config
     except ConfigError as exc:
         raise locate(exc) from None
     if loop == "open":
@@ -169,41 +240,12 @@ def run(args: argparse.Namespace) -> int:
         design = model.PAPER_DESIGN
     else:
         design = _design_from_file(Path(loop))
-    K = None if design is None else model.controller(design, tube.params)
-    size = max(n_train, n_fresh)
-    train_tubes: list[model.Tube] = []
-    if source in ("draws", "both"):
-        train_tubes += _tubes(tube, unc.sample_chunk(0, 2 * size, size, seed).take(slice(0, n_train)))
-    if source in ("box", "both"):
-        train_tubes.append(box.build(tube).tubes)
-    fresh = _tubes(tube, unc.sample_chunk(1, 2 * size, size, seed).take(slice(0, n_fresh)))
     try:
-        result = design_shaping(train_tubes, tube, scan, spec, controller=K, sign=sign)
+        _, data = shaping_document(tube, scan, spec, design=design, sign=sign, uncertainty=unc, box=box,
+                                   source=source, n_train=n_train, n_fresh=n_fresh, seed=seed)
     except ShapingError as exc:
         print(f"pmbc shape: error: {exc} (status {exc.status})", file=sys.stderr)
         return EXIT_NO_DESIGN
-    ver = verify_shaping(result, fresh, controller=K, sign=sign)
-    a = model.triangle_harmonics(scan)
-    harmonics = [{"order": int(k), "freq_hz": float(f), "target": _pair(t), "nominal_inverse": _pair(c5),
-                  "robust": _pair(cr), "nominal_response": _pair(h)}
-                 for k, f, t, c5, cr, h in zip(scan.orders, result.signal.freq_hz, a, result.eq5.coefficients,
-                                               result.signal.coefficients, result.nominal_response)]
-    n_train_total = result.n_train + result.n_dropped_unstable
-    data = {
-        "scan": {"frequency_hz": scan.frequency_hz, "amplitude": scan.amplitude, "max_harmonic": scan.max_harmonic},
-        "loop": "open" if design is None else {**design.to_dict(), "feedback_sign": sign},
-        "objective": spec.objective, "error": spec.error, "beta": spec.beta,
-        "train": {"n": n_train_total, "n_used": result.n_train, "n_dropped_unstable": result.n_dropped_unstable,
-                  "source": source, "seed": seed},
-        "solver": {"name": result.solver, "status": result.status, "seconds": result.seconds},
-        "objective_value": result.objective_value, "objective_eq5": result.objective_eq5,
-        "harmonics": harmonics,
-        "constraints": [c.to_dict() for c in result.constraints],
-        "fresh": {"n": ver.n, "n_stable": ver.n_stable, "eq5": ver.eq5.to_dict(), "robust": ver.robust.to_dict(),
-                  "seconds": ver.seconds,
-                  "figures": {m: {k: d.to_dict() for k, d in v.items()} for m, v in ver.figures.items()}},
-        "plant": json_safe(tube.to_dict()),
-    }
     path = write_json(Path(args.out) / "shaping.json", data)
     if not args.quiet:
         for line in _lines(data):

@@ -75,3 +75,14 @@ def test_errors_are_one_line_exit_2(tmp_path, capsys, toml, args, match):
     import re
     assert re.search(match, err)
     assert not (tmp_path / "shaping.json").exists()
+
+
+def test_box_and_draws_with_a_design_file_named_in_the_config(tmp_path):
+    (tmp_path / "d.json").write_text(json.dumps({"g": 1.6, "r_c_over_r": 40.0, "alpha": 10.0}))
+    cfg = _write(tmp_path, "[shaping]\nsource = \"both\"\nloop = \"d.json\"\n"
+                           "[scenarios]\npoints_per_axis = 2\ngain_factor = [0.9, 1.1]\n")
+    assert main(["shape", "--config", str(cfg), "--out", str(tmp_path), "--train", "10", "--fresh", "50",
+                 "--quiet"]) == 0
+    d = json.loads((tmp_path / "shaping.json").read_text())
+    assert d["train"]["n"] == 10 + 8 and d["train"]["source"] == "both"
+    assert d["loop"]["alpha"] == 10.0

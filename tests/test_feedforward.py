@@ -123,6 +123,15 @@ def test_frozen_and_json():
     d = ff.to_dict()
     assert d["coefficients"][0] == [pytest.approx(8 * SCAN.amplitude / np.pi**2), 0.0]
     assert d["orders"][:3] == [1, 3, 5]
+    import json
+
+    back = Feedforward.from_dict(json.loads(json.dumps(d)))
+    assert back == ff and hash(back) == hash(ff) and back != Feedforward(SCAN, 2 * ff.coefficients, 'triangle')
+    assert back.scan == SCAN and back.label == "triangle"
+    with pytest.raises(ValueError, match="orders"):
+        Feedforward.from_dict({**d, "orders": [1, 2]})
+    with pytest.raises(ValueError, match="scan"):
+        Feedforward.from_dict({"coefficients": d["coefficients"]})
 
 
 def test_bare_coefficients_need_a_scan_and_matching_responses():
