@@ -1,13 +1,20 @@
-"""Speed of robust input shaping: the vectorised SOCP against a per-tube-loop build of the same program.
+"""Speed of robust input shaping: working set and full vectorised SOCP against a per-tube-loop build.
 
 Problem: 64 input harmonics (40 Hz triangle up to order 127), training tubes
 drawn with resonance +-5 %, damping x0.5-2 and the piston pole 1-100 rad/s
 (gain fixed), worst-case shape error, open loop, CLARABEL.
 
-Baseline (same run, same tubes, same solver): the textbook cvxpy build, one
-complex-affine expression and one norm per tube in a Python loop, minimising
-``max_i ||c * H_i - g_i a||`` with the same least-squares gains ``g_i >= 1``.
-Both optima are compared (they must agree).
+Three ways to the same optimum (same run, same tubes, same solver):
+
+- ``design_shaping`` as shipped: the worst-case program solved on a growing
+  working set of the worst tubes (``ShapingSpec.working_set``);
+- the full program over all tubes at once, built from stacked matrices
+  (``working_set=False``), the named baseline of the ratio;
+- at 200 tubes, the textbook cvxpy build: one complex-affine expression and
+  one norm per tube in a Python loop, minimising ``max_i ||c H_i - g_i a||``
+  with the same least-squares gains ``g_i >= 1``.
+
+The optima are compared (they must agree).
 
 Targets (issue 12): 200 tubes <= 2 s (build + solve); 1000 tubes reported;
 verification on 2000 fresh tubes (model core: exact steady state) reported.
@@ -79,18 +86,21 @@ def main() -> None:
     for n in (200, 1000):
         train = drift(n, 0)
         sec, res = median_time(lambda: design_shaping(train, NOM, SCAN, spec), args.repeats)
+        fsec, full = median_time(lambda: design_shaping(train, NOM, SCAN, spec.replace(working_set=False)),
+                                 args.repeats if n <= 200 else 1)
         vsec, ver = median_time(lambda: verify_shaping(res, fresh), args.repeats)
         target = f" (target <= 2 s: {'met' if sec <= 2 else 'MISSED'})" if n == 200 else ""
-        line = (f"  {n:5d} tubes: design {sec:6.2f} s{target}, worst {100 * res.objective_value:.3f} % vs eq. (5) {100 * res.objective_eq5:.3f} %; "
-                f"verification on {ver.n} fresh tubes {vsec:.2f} s (max {100 * ver.robust.max:.3f} % vs "
-                f"{100 * ver.eq5.max:.3f} %)")
-        print(line)
+        print(f"  {n:5d} tubes: working set {sec:6.2f} s{target} ({res.n_solves} solves, {res.n_working} tubes); "
+              f"full program {fsec:6.2f} s; ratio full / working set = {fsec / sec:.1f}x; optima agree to "
+              f"{abs(res.objective_value / full.objective_value - 1):.1e}")
+        print(f"         worst shape error {100 * res.objective_value:.3f} % vs eq. (5) {100 * res.objective_eq5:.3f} %;"
+              f" verification on {ver.n} fresh tubes {vsec:.2f} s (max {100 * ver.robust.max:.3f} % vs "
+              f"{100 * ver.eq5.max:.3f} %)")
         if n == 200:
             bsec, bworst = loop_build(train)
-            print(f"  baseline per-tube loop build, {n} tubes: {bsec:6.2f} s (worst {100 * bworst:.3f} %, "
-                  f"agrees to {abs(bworst / res.objective_value - 1):.1e}); ratio baseline / vectorised = "
-                  f"{bsec / sec:.1f}x")
-
+            print(f"         per-tube loop build: {bsec:6.2f} s (worst {100 * bworst:.3f} %, agrees to "
+                  f"{abs(bworst / full.objective_value - 1):.1e}); ratio loop build / full program = "
+                  f"{bsec / fsec:.1f}x")
 
 if __name__ == "__main__":
     main()

@@ -162,18 +162,24 @@ def test_cvar_and_mean_objectives_are_what_they_say(train):  # 200 tubes: the wo
     assert top.mean() <= np.sort(e_m)[-20:].mean()
 
 
-def test_deterministic_and_second_solver_agrees(train):
-    import cvxpy as cp
-
+def test_deterministic(train):
     spec = ShapingSpec(objective="worst", error="shape")
     a = design_shaping(train, NOM, SCAN, spec)
     b = design_shaping(train, NOM, SCAN, spec)
     np.testing.assert_array_equal(a.signal.coefficients, b.signal.coefficients)
+
+
+@pytest.mark.slow
+def test_second_solver_agrees():
+    import cvxpy as cp
+
+    spec = ShapingSpec(objective="worst", error="shape")
     others = [s for s in ("ECOS", "SCS") if s in cp.installed_solvers()]
     if not others:
         pytest.skip("no second conic solver installed")
-    # first-order SCS is slow to high accuracy: 40 tubes, tolerance 1e-5
+    # first-order SCS is slow to high accuracy: 40 tubes, tolerance 1e-5, the same (full) program
     small = drift(40, 0)
+    spec = spec.replace(working_set=False)
     ref = design_shaping(small, NOM, SCAN, spec)
     c = design_shaping(small, NOM, SCAN, spec.replace(solver=others[0], accuracy=1e-5))
     # stated tolerance: the worst-case shape error within 1e-3 relative, the coefficients within 1e-4 of
@@ -270,3 +276,15 @@ def test_optimum_equals_the_textbook_program_written_here(error):
 def _errors_on(result, H, scan, error):
     f = shape_figures(result.signal.response(H), scan)
     return f.rms_shape_error if error == "shape" else f.rms_error
+
+
+@pytest.mark.parametrize("error", ["absolute", "shape"])
+def test_working_set_gives_the_full_programs_optimum(train, error):
+    spec = ShapingSpec(objective="worst", error=error)
+    ws = design_shaping(train, NOM, SCAN, spec)
+    full = design_shaping(train, NOM, SCAN, spec.replace(working_set=False))
+    assert full.n_solves == 1 and full.n_working == 200
+    assert ws.n_working < 200
+    assert ws.objective_value == pytest.approx(full.objective_value, rel=1e-5)
+    scale = np.max(np.abs(full.eq5.coefficients))
+    np.testing.assert_allclose(ws.signal.coefficients, full.signal.coefficients, rtol=0, atol=1e-4 * scale)

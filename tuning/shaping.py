@@ -60,7 +60,7 @@ import scipy.sparse as sp
 
 from pmbc import model
 from pmbc.model import ConfigError, check_keys, json_safe
-from pmbc.model._checks import check_choice, check_real
+from pmbc.model._checks import check_bool, check_choice, check_real
 from pmbc.model.feedforward import Feedforward, shape_figures
 
 __all__ = ["OBJECTIVES", "ERRORS", "ShapingSpec", "ShapingError", "ConstraintReport", "ShapingResult",
@@ -118,6 +118,12 @@ class ShapingSpec:
     accuracy : float
         Stopping tolerance handed to CLARABEL, ECOS or SCS (gap and
         feasibility), in (0, 0.1]; other solvers keep their defaults.
+    working_set : bool
+        Worst-case objective only: solve on a growing working set of the
+        worst tubes until every training tube meets the subset's bound
+        (the same optimum, to a relative max(1e-6, 100 accuracy), in a
+        fraction of the time);
+        False solves the program over all tubes at once.
     """
 
     objective: str = "worst"
@@ -131,6 +137,7 @@ class ShapingSpec:
     max_hf_rms: float | None = None
     solver: str = "CLARABEL"
     accuracy: float = 1e-8
+    working_set: bool = True
 
     def __post_init__(self):
         check_choice("objective", self.objective, OBJECTIVES)
@@ -140,6 +147,7 @@ class ShapingSpec:
             object.__setattr__(self, name, _opt_pos(name, getattr(self, name)))
         object.__setattr__(self, "c_t", check_real("c_t", self.c_t, lo=0.0))
         object.__setattr__(self, "accuracy", check_real("accuracy", self.accuracy, lo=0.0, hi=0.1))
+        object.__setattr__(self, "working_set", check_bool("working_set", self.working_set))
         if (self.hf_cutoff_hz is None) != (self.max_hf_rms is None):
             raise ValueError("hf_cutoff_hz and max_hf_rms go together: give both (a cut-off in Hz and an "
                              "rms bound in C) or neither")
@@ -255,7 +263,11 @@ class ShapingResult:
         Training tubes dropped because their closed loop is unstable (no steady state).
     solver, status : str
     seconds : float
-        Wall time of building and solving the program.
+        Wall time of building and solving the program(s).
+    n_solves : int
+        Conic solves (more than one with the working set of the worst-case objective).
+    n_working : int
+        Tubes in the last program (all of them without a working set).
     objective_value : float
         The chosen statistic of the chosen error over the training tubes,
         recomputed exactly from :attr:`signal` (the metric, relative to the amplitude).
@@ -274,6 +286,8 @@ class ShapingResult:
     solver: str
     status: str
     seconds: float
+    n_solves: int
+    n_working: int
     objective_value: float
     objective_eq5: float
     constraints: tuple
@@ -289,7 +303,8 @@ class ShapingResult:
             "objective": self.spec.objective, "error": self.spec.error, "spec": self.spec.to_dict(),
             "closed_loop": self.closed_loop, "n_train": self.n_train,
             "n_dropped_unstable": self.n_dropped_unstable,
-            "solver": {"name": self.solver, "status": self.status, "seconds": self.seconds},
+            "solver": {"name": self.solver, "status": self.status, "seconds": self.seconds,
+                       "n_solves": self.n_solves, "n_working": self.n_working},
             "objective_value": self.objective_value, "objective_eq5": self.objective_eq5,
             "constraints": [c.to_dict() for c in self.constraints],
             "active_constraints": list(self.active_constraints),
@@ -327,6 +342,88 @@ def _complex_map(h: np.ndarray) -> np.ndarray:
     """Real (2n_h, 2n_h) matrix of ``c -> h c`` on ``[Re c; Im c]``."""
     hr, hi = np.diag(h.real), np.diag(h.imag)
     return np.block([[hr, -hi], [hi, hr]])
+
+
+#: Working set (worst-case objective): tubes added per round, and the least relative violation that
+#: adds a tube (raised to 100 x the solver accuracy, so that a solver's own tolerance never adds one).
+_WORK_CHUNK = 32
+_WORK_TOL = 1e-6
+
+
+def _convex_residuals(P: np.ndarray, an: np.ndarray, xv: np.ndarray, error: str):
+    """The program's per-tube errors at ``x`` (numpy), and the least-squares gains (None for absolute)."""
+    n_h = an.size
+    Y = P * (xv[:n_h] + 1j * xv[n_h:])
+    if error == "absolute":
+        return np.sqrt(0.5 * np.sum(np.abs(Y - an) ** 2, axis=1)), None
+    g = (Y.real @ an) / (an @ an)
+    return np.sqrt(0.5 * np.sum(np.abs(Y - g[:, None] * an) ** 2, axis=1)), g
+
+
+def _solve(cp, P: np.ndarray, an: np.ndarray, Q: np.ndarray, scan: model.Scan, spec: ShapingSpec,
+           bounds: list, hf: np.ndarray):
+    """Build the conic program over the tubes of ``P`` from stacked matrices and solve it.
+
+    Returns ``(x, objective, status)``; raises :class:`ShapingError` unless optimal.
+    """
+    n, n_h = P.shape
+    # stacked residual rows [Re y_i - a, Im y_i] (n, 2 n_h) = M x - b, M sparse (two entries per row)
+    i_idx = np.arange(n)[:, None]
+    k_idx = np.arange(n_h)[None, :]
+    rows_re = (i_idx * 2 * n_h + k_idx).ravel()
+    rows_im = (i_idx * 2 * n_h + n_h + k_idx).ravel()
+    cols_r = np.broadcast_to(k_idx, (n, n_h)).ravel()
+    cols_i = cols_r + n_h
+    data = np.concatenate([P.real.ravel(), -P.imag.ravel(), P.imag.ravel(), P.real.ravel()])
+    M = sp.csr_matrix((data, (np.concatenate([rows_re, rows_re, rows_im, rows_im]),
+                              np.concatenate([cols_r, cols_i, cols_r, cols_i]))), shape=(n * 2 * n_h, 2 * n_h))
+    a_row = np.concatenate([an, np.zeros(n_h)])
+    x = cp.Variable(2 * n_h)
+    Y = cp.reshape(M @ x, (n, 2 * n_h), order="C")
+    cons = []
+    if spec.error == "absolute":
+        R = Y - np.ones((n, 1)) @ a_row[None, :]
+    else:
+        # exact least-squares gain of each tube, g = G x (linear), then the residual after projection
+        G = np.hstack([P.real * an, -P.imag * an]) / (an @ an)
+        g = cp.Variable(n)
+        cons += [g == G @ x, g >= 1.0]
+        R = Y - cp.reshape(g, (n, 1), order="C") @ a_row[None, :]
+    e = cp.norm(R, 2, axis=1) / np.sqrt(2.0)
+    if spec.objective == "worst":
+        t = cp.Variable()
+        cons.append(e <= t)
+        objective = t
+    elif spec.objective == "mean":
+        objective = cp.sum(e) / n
+    else:
+        tau = cp.Variable()
+        objective = tau + cp.sum(cp.pos(e - tau)) / ((1.0 - spec.beta) * n)
+    # waveform constraints on the nominal tube charge, each scaled to a bound of 1 for the solver
+    for name, bound in bounds:
+        if name == "hf_rms":
+            if hf.size:
+                sel = np.concatenate([hf, hf + n_h])
+                cons.append(cp.norm((Q[sel] / (np.sqrt(2.0) * bound)) @ x, 2) <= 1.0)
+        else:
+            W = _wave_rows(scan, name == "peak_slew") @ Q
+            cons.append(cp.abs((W / bound) @ x) <= 1.0)
+    prob = cp.Problem(cp.Minimize(objective), cons)
+    try:
+        opts = {k: spec.accuracy for k in _TOLERANCE_OPTIONS.get(spec.solver, ())}
+        prob.solve(solver=spec.solver, **opts)
+    except cp.error.SolverError as exc:
+        raise ShapingError(f"solver {spec.solver} failed: {exc}", "solver_error", spec.solver) from None
+    status = str(prob.status)
+    if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        named = ", ".join(f"{k} <= {v:.4g}" for k, v in bounds) or "(no bound given)"
+        raise ShapingError(f"the shaping problem is infeasible ({status}) with the bounds {named}: no input "
+                           "meets them (with error = 'shape' it must also reach the full amplitude, g* >= 1, "
+                           "on every training tube); relax the bounds", status, spec.solver)
+    if status != cp.OPTIMAL or x.value is None:
+        raise ShapingError(f"the shaping solve by {spec.solver} ended with status {status!r}, not 'optimal'; "
+                           "the answer is not trusted (try another solver)", status, spec.solver)
+    return np.asarray(x.value, float), float(prob.value), status
 
 
 def design_shaping(tubes: model.Tube | Sequence[model.Tube], nominal: model.Tube, scan: model.Scan,
@@ -384,73 +481,38 @@ def design_shaping(tubes: model.Tube | Sequence[model.Tube], nominal: model.Tube
     s = abs(a[0] / Hn_d[0])
     P = H * (s / A)                      # output harmonics per unit x, in units of the amplitude
     an = a / A
-    # stacked residual rows [Re y_i - a, Im y_i] (n, 2 n_h) = M x - b, M sparse (two entries per row)
-    i_idx = np.arange(n)[:, None]
-    k_idx = np.arange(n_h)[None, :]
-    rows_re = (i_idx * 2 * n_h + k_idx).ravel()
-    rows_im = (i_idx * 2 * n_h + n_h + k_idx).ravel()
-    cols_r = np.broadcast_to(k_idx, (n, n_h)).ravel()
-    cols_i = cols_r + n_h
-    data = np.concatenate([P.real.ravel(), -P.imag.ravel(), P.imag.ravel(), P.real.ravel()])
-    M = sp.csr_matrix((data, (np.concatenate([rows_re, rows_re, rows_im, rows_im]),
-                              np.concatenate([cols_r, cols_i, cols_r, cols_i]))), shape=(n * 2 * n_h, 2 * n_h))
-    a_row = np.concatenate([an, np.zeros(n_h)])
-    x = cp.Variable(2 * n_h)
-    Y = cp.reshape(M @ x, (n, 2 * n_h), order="C")
-    cons = []
-    if spec.error == "absolute":
-        R = Y - np.ones((n, 1)) @ a_row[None, :]
+    Q = _complex_map(Hq_nom) * s         # x -> nominal tube charge coefficients [Re; Im]
+    bounds = [(name, b) for name, b in (("peak_charge", spec.charge_bound), ("peak_slew", spec.max_slew),
+                                        ("hf_rms", spec.max_hf_rms)) if b is not None]
+    hf = np.array([], int) if spec.hf_cutoff_hz is None else \
+        np.flatnonzero(scan.frequency_hz * scan.orders > spec.hf_cutoff_hz)
+    n_solves = 1
+    if spec.objective == "worst" and spec.working_set:
+        # the minimax optimum is fixed by few tubes: solve on a working set of the worst ones and add
+        # every tube that violates the subset's bound, until none does (then the subset optimum,
+        # a relaxation's optimum that is feasible for all tubes, is the full program's optimum)
+        x0 = np.concatenate([(a / Hn_d).real, (a / Hn_d).imag]) / s
+        e0, _ = _convex_residuals(P, an, x0, spec.error)
+        work = np.sort(np.argsort(-e0, kind="stable")[:_WORK_CHUNK])
+        tol = max(_WORK_TOL, 100.0 * spec.accuracy)
+        while True:
+            xv, t_obj, status = _solve(cp, P[work], an, Q, scan, spec, bounds, hf)
+            e_all, g_all = _convex_residuals(P, an, xv, spec.error)
+            viol = e_all > t_obj * (1.0 + tol) + 1e-12
+            if spec.error == "shape":
+                viol |= g_all < 1.0 - tol
+            viol[work] = False
+            if not viol.any():
+                break
+            cand = np.flatnonzero(viol)
+            add = cand[np.argsort(-e_all[cand], kind="stable")[:_WORK_CHUNK]]
+            work = np.sort(np.concatenate([work, add]))
+            n_solves += 1
+        n_work = int(work.size)
     else:
-        # exact least-squares gain of each tube, g = G x (linear), then the residual after projection
-        G = np.hstack([P.real * an, -P.imag * an]) / (an @ an)
-        g = cp.Variable(n)
-        cons += [g == G @ x, g >= 1.0]
-        R = Y - cp.reshape(g, (n, 1), order="C") @ a_row[None, :]
-    e = cp.norm(R, 2, axis=1) / np.sqrt(2.0)
-    if spec.objective == "worst":
-        t = cp.Variable()
-        cons.append(e <= t)
-        objective = t
-    elif spec.objective == "mean":
-        objective = cp.sum(e) / n
-    else:
-        tau = cp.Variable()
-        objective = tau + cp.sum(cp.pos(e - tau)) / ((1.0 - spec.beta) * n)
-    # waveform constraints on the nominal tube charge q = c H_q,nom
-    Q = _complex_map(Hq_nom) * s
-    bounds = []
-    if spec.charge_bound is not None:
-        W = _wave_rows(scan, False) @ Q
-        cons.append(cp.abs((W / spec.charge_bound) @ x) <= 1.0)  # bound 1: well scaled for the solver
-        bounds.append(("peak_charge", spec.charge_bound))
-    if spec.max_slew is not None:
-        W = _wave_rows(scan, True) @ Q
-        cons.append(cp.abs((W / spec.max_slew) @ x) <= 1.0)
-        bounds.append(("peak_slew", spec.max_slew))
-    hf = None
-    if spec.max_hf_rms is not None:
-        hf = np.flatnonzero(scan.frequency_hz * scan.orders > spec.hf_cutoff_hz)
-        if hf.size:
-            sel = np.concatenate([hf, hf + n_h])
-            cons.append(cp.norm((Q[sel] / (np.sqrt(2.0) * spec.max_hf_rms)) @ x, 2) <= 1.0)
-        bounds.append(("hf_rms", spec.max_hf_rms))
-    prob = cp.Problem(cp.Minimize(objective), cons)
-    try:
-        opts = {k: spec.accuracy for k in _TOLERANCE_OPTIONS.get(spec.solver, ())}
-        prob.solve(solver=spec.solver, **opts)
-    except cp.error.SolverError as exc:
-        raise ShapingError(f"solver {spec.solver} failed: {exc}", "solver_error", spec.solver) from None
-    seconds = time.perf_counter() - t0
-    status = str(prob.status)
-    if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-        named = ", ".join(f"{k} <= {v:.4g}" for k, v in bounds) or "(no bound given)"
-        raise ShapingError(f"the shaping problem is infeasible ({status}) with the bounds {named}: no input "
-                           "meets them (with error = 'shape' it must also reach the full amplitude, g* >= 1, "
-                           "on every training tube); relax the bounds", status, spec.solver)
-    if status != cp.OPTIMAL or x.value is None:
-        raise ShapingError(f"the shaping solve by {spec.solver} ended with status {status!r}, not 'optimal'; "
-                           "the answer is not trusted (try another solver)", status, spec.solver)
-    c = s * (x.value[:n_h] + 1j * x.value[n_h:])
+        xv, t_obj, status = _solve(cp, P, an, Q, scan, spec, bounds, hf)
+        n_work = n
+    c = s * (xv[:n_h] + 1j * xv[n_h:])
     if spec.error == "shape":
         # the metric is scale-free: fix the scale at min_i g_i = 1 (shrinks c, so every bound still holds)
         gmin = float(np.min(shape_figures(c * H, scan).static_gain))
@@ -473,7 +535,8 @@ def design_shaping(tubes: model.Tube | Sequence[model.Tube], nominal: model.Tube
     return ShapingResult(
         signal=signal, eq5=eq5, nominal_response=Hn_d, spec=spec, closed_loop=controller is not None,
         n_train=n, n_dropped_unstable=int(np.count_nonzero(~stable)), solver=spec.solver, status=status,
-        seconds=seconds, objective_value=_statistic(e_rob, spec.objective, spec.beta),
+        seconds=time.perf_counter() - t0, n_solves=n_solves, n_working=n_work,
+        objective_value=_statistic(e_rob, spec.objective, spec.beta),
         objective_eq5=_statistic(e_eq5, spec.objective, spec.beta), constraints=tuple(reports))
 
 
