@@ -6,10 +6,10 @@ drawn with resonance +-5 %, damping x0.5-2 and the piston pole 1-100 rad/s
 
 Three ways to the same optimum (same run, same tubes, same solver):
 
-- ``design_shaping`` as shipped: the worst-case program solved on a growing
-  working set of the worst tubes (``ShapingSpec.working_set``);
-- the full program over all tubes at once, built from stacked matrices
-  (``working_set=False``), the named baseline of the ratio;
+- ``design_shaping`` as shipped: the full program over all tubes at once,
+  built from stacked matrices (the target is on this one);
+- the worst-case program solved on a growing working set of the worst tubes
+  (``ShapingSpec(working_set=True)``), for both errors;
 - at 200 tubes, the textbook cvxpy build: one complex-affine expression and
   one norm per tube in a Python loop, minimising ``max_i ||c H_i - g_i a||``
   with the same least-squares gains ``g_i >= 1``.
@@ -85,22 +85,26 @@ def main() -> None:
           f"(median of {args.repeats})")
     for n in (200, 1000):
         train = drift(n, 0)
-        sec, res = median_time(lambda: design_shaping(train, NOM, SCAN, spec), args.repeats)
-        fsec, full = median_time(lambda: design_shaping(train, NOM, SCAN, spec.replace(working_set=False)),
-                                 args.repeats if n <= 200 else 1)
+        sec, res = median_time(lambda: design_shaping(train, NOM, SCAN, spec), args.repeats if n <= 200 else 1)
         vsec, ver = median_time(lambda: verify_shaping(res, fresh), args.repeats)
         target = f" (target <= 2 s: {'met' if sec <= 2 else 'MISSED'})" if n == 200 else ""
-        print(f"  {n:5d} tubes: working set {sec:6.2f} s{target} ({res.n_solves} solves, {res.n_working} tubes); "
-              f"full program {fsec:6.2f} s; ratio full / working set = {fsec / sec:.1f}x; optima agree to "
-              f"{abs(res.objective_value / full.objective_value - 1):.1e}")
-        print(f"         worst shape error {100 * res.objective_value:.3f} % vs eq. (5) {100 * res.objective_eq5:.3f} %;"
-              f" verification on {ver.n} fresh tubes {vsec:.2f} s (max {100 * ver.robust.max:.3f} % vs "
-              f"{100 * ver.eq5.max:.3f} %)")
+        print(f"  {n:5d} tubes: full program {sec:6.2f} s{target}; worst shape error {100 * res.objective_value:.3f} % "
+              f"vs eq. (5) {100 * res.objective_eq5:.3f} %; verification on {ver.n} fresh tubes {vsec:.2f} s "
+              f"(max {100 * ver.robust.max:.3f} % vs {100 * ver.eq5.max:.3f} %)")
+        for err in ("shape", "absolute"):
+            sp_full = spec.replace(error=err)
+            fsec, full = (sec, res) if err == "shape" else median_time(
+                lambda: design_shaping(train, NOM, SCAN, sp_full), args.repeats if n <= 200 else 1)
+            wsec, ws = median_time(lambda: design_shaping(train, NOM, SCAN, sp_full.replace(working_set=True)),
+                                   args.repeats)
+            print(f"         {err:8s} error: working set {wsec:6.2f} s ({ws.n_solves} solves, {ws.n_working} tubes) vs "
+                  f"full {fsec:6.2f} s: ratio full / working set = {fsec / wsec:.1f}x, optima agree to "
+                  f"{abs(ws.objective_value / full.objective_value - 1):.1e}")
         if n == 200:
             bsec, bworst = loop_build(train)
             print(f"         per-tube loop build: {bsec:6.2f} s (worst {100 * bworst:.3f} %, agrees to "
-                  f"{abs(bworst / full.objective_value - 1):.1e}); ratio loop build / full program = "
-                  f"{bsec / fsec:.1f}x")
+                  f"{abs(bworst / res.objective_value - 1):.1e}); ratio loop build / full program = "
+                  f"{bsec / sec:.1f}x")
 
 if __name__ == "__main__":
     main()

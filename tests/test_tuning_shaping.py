@@ -179,7 +179,6 @@ def test_second_solver_agrees():
         pytest.skip("no second conic solver installed")
     # first-order SCS is slow to high accuracy: 40 tubes, tolerance 1e-5, the same (full) program
     small = drift(40, 0)
-    spec = spec.replace(working_set=False)
     ref = design_shaping(small, NOM, SCAN, spec)
     c = design_shaping(small, NOM, SCAN, spec.replace(solver=others[0], accuracy=1e-5))
     # stated tolerance: the worst-case shape error within 1e-3 relative, the coefficients within 1e-4 of
@@ -281,8 +280,8 @@ def _errors_on(result, H, scan, error):
 @pytest.mark.parametrize("error", ["absolute", "shape"])
 def test_working_set_gives_the_full_programs_optimum(train, error):
     spec = ShapingSpec(objective="worst", error=error)
-    ws = design_shaping(train, NOM, SCAN, spec)
-    full = design_shaping(train, NOM, SCAN, spec.replace(working_set=False))
+    ws = design_shaping(train, NOM, SCAN, spec.replace(working_set=True))
+    full = design_shaping(train, NOM, SCAN, spec)
     assert full.n_solves == 1 and full.n_working == 200
     assert ws.n_working < 200
     assert ws.objective_value == pytest.approx(full.objective_value, rel=1e-5)

@@ -121,9 +121,11 @@ class ShapingSpec:
     working_set : bool
         Worst-case objective only: solve on a growing working set of the
         worst tubes until every training tube meets the subset's bound
-        (the same optimum, to a relative max(1e-6, 100 accuracy), in a
-        fraction of the time);
-        False solves the program over all tubes at once.
+        (the same optimum, to a relative max(1e-6, 100 accuracy)). Measured
+        (benchmarks/bench_shaping.py): 3-4x faster for the absolute error
+        and for 1000 tubes, but CLARABEL's time on some subsets of the shape
+        program is erratic (up to 4x slower at 200 tubes), so the default
+        (False) solves the program over all tubes at once.
     """
 
     objective: str = "worst"
@@ -137,7 +139,7 @@ class ShapingSpec:
     max_hf_rms: float | None = None
     solver: str = "CLARABEL"
     accuracy: float = 1e-8
-    working_set: bool = True
+    working_set: bool = False
 
     def __post_init__(self):
         check_choice("objective", self.objective, OBJECTIVES)
