@@ -63,7 +63,8 @@ EXIT_NO_DESIGN = 2
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None,
-                        help="TOML file with [shaping], [plant], [uncertainty], [scenarios], [scan] (default: built-in)")
+                        help="TOML file with [shaping], [plant], [uncertainty], [scenarios], [scan] "
+                             "(default: built-in)")
     parser.add_argument("--objective", choices=("worst", "mean", "cvar"), default=None,
                         help="statistic of the per-tube error to minimise (default: worst)")
     parser.add_argument("--error", choices=("absolute", "shape"), default=None,

@@ -42,7 +42,10 @@ make ``q(t + T/2) = -q(t)``):
 - ``hf_rms``: the rms of the harmonics above ``hf_cutoff_hz`` is at most ``max_hf_rms``.
 
 The problem is built from stacked matrices (no Python loop over tubes) and
-solved by CLARABEL by default. A solve that does not end ``optimal`` raises
+solved by CLARABEL by default. For the worst-case objective an optional
+working set (``ShapingSpec.working_set``) solves on the worst tubes only and
+adds every tube that violates the subset's bound until none does: the same
+optimum, much faster for large training sets. A solve that does not end ``optimal`` raises
 :class:`ShapingError` carrying the status; an infeasible problem names the
 bounds. :func:`verify_shaping` re-evaluates the design and eq. (5) on fresh
 tubes with the model's exact steady-state evaluation.
