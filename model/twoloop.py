@@ -366,9 +366,10 @@ class TwoLoop:
 
     # ---------------------------------------------------------------- margins
     def _margins(self, num: np.ndarray, den: np.ndarray, stable: np.ndarray, P: np.ndarray) -> Margins:
-        num, den = _pad_same(num, den)
-        char = num + den  # == polys["char"] (module notes), as padded rows
-        (pk_S, w_S), (pk_h, w_h) = peak_gains([den, den - num], char, self._p["w_ref"], poles=P)
+        pn, pd = _pad_same(num, den)
+        char = pn + pd  # == polys["char"] (module notes), as padded rows
+        (pk_S, w_S), (pk_h, w_h) = peak_gains([pd, pd - pn], char, self._p["w_ref"], poles=P)
+        # unpadded: a zero leading coefficient would make the crossover polynomials degenerate
         return loop_margins(num, den, self._p["w_ref"], stable, pk_S, pk_h, w_S, w_h)
 
     def metrics(self) -> TwoLoopMetrics:

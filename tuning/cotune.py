@@ -55,7 +55,13 @@ from .optimise import TuningError, tune_robust
 from .scenarios import ScenarioSet
 from .spec import TuningSpec, check_range
 
-__all__ = ["CotuneSpec", "CotuneResult", "cotune", "COTUNE_OBJECTIVES"]
+__all__ = ["CotuneSpec", "CotuneResult", "CotuneProblem", "cotune", "verify", "COTUNE_OBJECTIVES"]
+
+#: Spec fields that only set bounds of the decision variables or drive the starts: a
+#: :class:`CotuneProblem` built for one spec serves every spec that differs only in these.
+BOUND_FIELDS = frozenset({"max_rms_error", "min_damping_db", "tune_inner", "k_i_bounds", "k_p_bounds",
+                          "rolloff_bounds", "g_bounds", "r_c_over_r_bounds", "alpha_bounds", "n_starts",
+                          "seed"})
 
 #: Objectives of :class:`CotuneSpec`.
 COTUNE_OBJECTIVES = ("tracking", "weighted", "damping")
@@ -84,6 +90,9 @@ class CotuneSpec:
     max_rms_error : float or None
         Worst-case rms error bound (relative to the amplitude), required by
         ``damping``, optional otherwise.
+    min_damping_db : float or None
+        Worst-case inner-loop damping bound (dB), optional (the other
+        epsilon-constraint of :mod:`tuning.pareto`).
     tune_inner : bool
         Optimise ``(g, r_c/r, alpha)`` too (True) or keep the start's inner design.
     min_outer_modulus_margin, min_inner_modulus_margin : float
@@ -111,6 +120,7 @@ class CotuneSpec:
     family: str = "integral"
     weight: float = 0.5
     max_rms_error: float | None = None
+    min_damping_db: float | None = None
     tune_inner: bool = True
     min_outer_modulus_margin: float = 0.5
     min_inner_modulus_margin: float = 0.35
@@ -139,6 +149,8 @@ class CotuneSpec:
         s(self, "weight", check_real("weight", self.weight, lo=0.0, hi=1.0, hi_open=True))
         if self.max_rms_error is not None:
             s(self, "max_rms_error", check_real("max_rms_error", self.max_rms_error, lo=0.0))
+        if self.min_damping_db is not None:
+            s(self, "min_damping_db", check_real("min_damping_db", self.min_damping_db, lo=0.0))
         if self.objective == "damping" and self.max_rms_error is None:
             raise ValueError("objective 'damping' needs max_rms_error (the tracking bound), got None")
         if not isinstance(self.tune_inner, bool):
@@ -239,7 +251,7 @@ def _abs2(p, w):
     return re * re + im * im
 
 
-class _NLP:
+class CotuneProblem:
     """The problem for one scenario set, nominal tube, scan and spec (built once per call).
 
     Small SX functions (one tube's tracking error over the harmonics, one
@@ -249,6 +261,8 @@ class _NLP:
     """
 
     def __init__(self, scen: ScenarioSet, spec: CotuneSpec, scan: model.Scan, c_t: float):
+        self.scenarios, self.c_t = scen, float(c_t)
+        self.key = _key(spec)
         nominal = scen.nominal
         tubes = scen.tubes
         self.spec, self.scan = spec, scan
@@ -375,8 +389,8 @@ class _NLP:
                 "ipopt.hessian_approximation": "limited-memory"}
         self.solver = ca.nlpsol("cotune", "ipopt", {"x": X, "f": f, "g": g}, opts)
 
-    def bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        spec = self.spec
+    def bounds(self, x0: np.ndarray, spec: CotuneSpec) -> tuple[np.ndarray, np.ndarray]:
+        """Box of ``x`` for ``spec`` (whose bound-only fields may differ from the build's)."""
         lo, hi = np.full(self.n_x, -np.inf), np.full(self.n_x, np.inf)
         inner = (spec.g_bounds, spec.r_c_over_r_bounds, spec.alpha_bounds)
         for i, b in enumerate(inner):
@@ -387,7 +401,13 @@ class _NLP:
             lo[3 + i], hi[3 + i] = math.log(b[0]), math.log(b[1])
         if spec.max_rms_error is not None:
             hi[self.i_tr] = 2 * math.log(spec.max_rms_error * (1 - BACKOFF))
+        if spec.min_damping_db is not None:
+            hi[self.i_td] = -spec.min_damping_db * (1 + BACKOFF) * math.log(10.0) / 10.0
         return lo, hi
+
+
+def _key(spec: CotuneSpec) -> tuple:
+    return tuple((f.name, getattr(spec, f.name)) for f in fields(spec) if f.name not in BOUND_FIELDS)
 
 
 def _mul(p, q):
@@ -481,7 +501,8 @@ def verify(design: TrackingDesign, scen: ScenarioSet, spec: CotuneSpec, scan: mo
 
 
 def cotune(scenarios: ScenarioSet, spec: CotuneSpec | None = None, *, scan: model.Scan | None = None,
-           start: model.Design | None = None) -> CotuneResult:
+           start: model.Design | TrackingDesign | None = None,
+           problem: CotuneProblem | None = None) -> CotuneResult:
     """Co-tune the damping loop and the tracking loop over a scenario set.
 
     Parameters
@@ -492,9 +513,14 @@ def cotune(scenarios: ScenarioSet, spec: CotuneSpec | None = None, *, scan: mode
     spec : CotuneSpec, optional
     scan : model.Scan, optional
         The triangle to track (default :data:`model.PAPER_SCAN`).
-    start : model.Design, optional
-        Inner design to start from (default: the damping-optimal robust design,
-        :func:`tuning.tune_robust` with the spec's sign).
+    start : model.Design or model.twoloop.TrackingDesign, optional
+        Inner design (or whole two-loop design) to start from (default: the
+        damping-optimal robust design, :func:`tuning.tune_robust` with the
+        spec's sign). A TrackingDesign of the spec's family adds its outer
+        parameters as the first start.
+    problem : CotuneProblem, optional
+        A problem built for the same scenarios, scan and ``c_t`` and a spec
+        that differs only in :data:`BOUND_FIELDS` (reused by the Pareto sweep).
 
     Raises
     ------
@@ -508,9 +534,23 @@ def cotune(scenarios: ScenarioSet, spec: CotuneSpec | None = None, *, scan: mode
         raise ValueError(f"spec must be a CotuneSpec, got {type(spec).__name__}")
     if not isinstance(scenarios, ScenarioSet):
         raise ValueError(f"scenarios must be a tuning.ScenarioSet, got {type(scenarios).__name__}")
+    outer0 = None
+    if isinstance(start, TrackingDesign):
+        if start.outer.family == spec.family and spec.family != "none":
+            outer0 = np.log([start.outer.params[k] for k in ("k_i", "k_p", "rolloff_rad_s")[:spec.n_outer]])
+        start = start.inner
     if start is None:
         start = tune_robust(scenarios, TuningSpec(feedback_sign=spec.feedback_sign)).design
-    nlp = _NLP(scenarios, spec, scan, start.c_t)
+    if not isinstance(start, model.Design):
+        raise ValueError(f"start must be a model.Design or a TrackingDesign, got {type(start).__name__}")
+    if problem is None:
+        nlp = CotuneProblem(scenarios, spec, scan, start.c_t)
+    else:
+        if (not isinstance(problem, CotuneProblem) or problem.key != _key(spec) or problem.scenarios
+                is not scenarios or problem.scan != scan or problem.c_t != start.c_t):
+            raise ValueError("problem was built for other scenarios, scan, c_t or spec fields than "
+                             f"{sorted(BOUND_FIELDS)}; build it with CotuneProblem(scenarios, spec, scan, c_t)")
+        nlp = problem
     build = time.perf_counter() - t0
     u0 = np.log([start.g, start.r_c_over_r, start.alpha])
     # starts: outer gains spread over the lower part of the box (small loop gain is feasible)
@@ -523,6 +563,8 @@ def cotune(scenarios: ScenarioSet, spec: CotuneSpec | None = None, *, scan: mode
              "pi": [lo_ki + frac * 0.5 * (hi_ki - lo_ki), math.log(spec.k_p_bounds[0]),
                     math.log(spec.rolloff_bounds[1])]}[spec.family]
         starts.append(np.r_[u0, v, 0.0, 0.0])
+    if outer0 is not None:
+        starts = [np.r_[u0, outer0, 0.0, 0.0]] + starts[:-1]
     best = None
     tried = verified_n = rounds = 0
     last = None
@@ -530,7 +572,7 @@ def cotune(scenarios: ScenarioSet, spec: CotuneSpec | None = None, *, scan: mode
         J = np.asarray(nlp.j_fn(x0)).ravel()
         x0[nlp.i_tr] = float(np.max(J)) + 1e-3
         x0[nlp.i_td] = 1.0
-        lbx, ubx = nlp.bounds(x0)
+        lbx, ubx = nlp.bounds(x0, spec)
         x0 = np.clip(x0, lbx, ubx)
         ts = time.perf_counter()
         ubg = nlp.ubg.copy()
