@@ -583,6 +583,8 @@ def cotune(scenarios: ScenarioSet, spec: CotuneSpec | None = None, *, scan: mode
             iters += stats["iter_count"]
             x = np.asarray(sol["x"]).ravel()
             design = _design_of(x, spec, start.c_t)
+            if not spec.tune_inner:  # exactly the start's knobs, not exp(log(.)) of them
+                design = TrackingDesign(start, design.outer, design.sign)
             ver = verify(design, scenarios, spec, scan)
             miss = ver["misses"]
             if ver["verified"] or not miss or not ver["worst_case"]["stable"] or rnd == TIGHTEN_ROUNDS:
