@@ -17,6 +17,7 @@ from .margins import Margins, peak_gain, peak_gains
 from .params import PAPER_EMPIRICAL, PAPER_PHYSICAL, PAPER_TUBE, EmpiricalFit, PhysicalParams, Tube
 from .plant import TubeTF, bending_impedance, g_dq, g_vi, g_vq_empirical, g_vq_full, tube_tf
 from .poly import Rational, routh_column, to_tf
+from .twoloop import OuterLoop, TrackingDesign, TwoLoop, TwoLoopMetrics, tracking_samples
 from .scan import (
     PAPER_SCAN,
     Scan,
@@ -40,4 +41,5 @@ __all__ = [
     "Rational", "routh_column", "to_tf",
     "Scan", "PAPER_SCAN", "Tracking", "harmonic_response", "raw_reference", "shaped_reference",
     "simulate", "tracking_metrics", "triangle_harmonics", "waveforms",
+    "OuterLoop", "TrackingDesign", "TwoLoop", "TwoLoopMetrics", "tracking_samples",
 ]

@@ -63,7 +63,7 @@ from .loop import STABILITY_TOL, ClosedLoop
 from .margins import Margins, loop_margins, peak_gains
 from .params import Tube
 from .poly import Rational, padd, pmul, polyval_rows, pscale, pscale_s, roots_rows, stack
-from .scan import Scan, Tracking, harmonic_response, shaped_reference, tracking_metrics, triangle_harmonics
+from .scan import Scan, Tracking, harmonic_response, tracking_metrics, triangle_harmonics
 
 __all__ = ["FAMILIES", "OuterLoop", "outer_polys", "two_loop_polys", "TwoLoop", "TwoLoopMetrics",
            "TrackingDesign", "tracking_samples", "multiloop_disk_margin"]

@@ -14,7 +14,7 @@ import pytest
 
 from pmbc import model, tuning
 from pmbc.model.twoloop import OuterLoop, TrackingDesign, tracking_samples
-from pmbc.tuning.cotune import CotuneSpec, cotune, verify
+from pmbc.tuning.cotune import CotuneProblem, CotuneSpec, cotune, verify
 
 ROBUST = model.Design(g=4.7175881909, r_c_over_r=150.6916000368, alpha=3356.512022979)
 NOM = model.PAPER_TUBE
@@ -64,6 +64,11 @@ def test_integral_outer_loop_on_a_fixed_inner_design(small_set):
                 model.PAPER_SCAN)
     assert lo["verified"] and lo["worst_case"]["rms_error"] > r.worst_rms_error
     assert not hi["verified"] and "modulus margin" in hi["reason"]
+    entry = r.design_entry()
+    assert entry["structure"] == "tracking" and entry["feedforward"] == "nominal_inverse"
+    assert entry["outer"]["family"] == "integral"
+    assert entry["outer"]["num"] == [pytest.approx(r.design.outer.k_i)] and entry["outer"]["den"] == [1.0, 0.0]
+    assert set(entry["loops"]["inner"]) == {"stable", "modulus_margin", "gain_margin_db", "phase_margin_deg"}
 
 
 def test_verify_rejects_an_unstable_design(small_set):
@@ -89,7 +94,7 @@ def test_bad_specs_are_named(kwargs, match):
 
 def test_problem_reuse_is_checked(small_set):
     spec = CotuneSpec(tune_inner=False, n_starts=1, grid_points=10, band_points=5)
-    prob = tuning.cotune.CotuneProblem(small_set, spec, model.PAPER_SCAN, ROBUST.c_t)
+    prob = CotuneProblem(small_set, spec, model.PAPER_SCAN, ROBUST.c_t)
     with pytest.raises(ValueError, match="problem was built"):
         cotune(small_set, spec.replace(min_inner_modulus_margin=0.3), start=ROBUST, problem=prob)
 

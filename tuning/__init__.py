@@ -1,6 +1,8 @@
 """pmbc.tuning -- CasADi optimisers that pick g, r_c and alpha (imports model only)."""
 
 from .compare import DesignRow, compare_designs
+from .cotune import CotuneResult, CotuneSpec
+from .pareto import ParetoFront, ParetoPoint, pareto_front
 from .optimise import OptimaSpread, SolverStats, StartOutcome, TuningError, TuningResult, tune, tune_robust
 from .scenarios import DEFAULT_BOX, ScenarioBox, ScenarioSet, scenario_box
 from .spec import OBJECTIVES, TuningSpec
@@ -12,4 +14,5 @@ __all__ = [
     "ConstraintCheck", "Verification",
     "ScenarioBox", "ScenarioSet", "scenario_box", "DEFAULT_BOX",
     "compare_designs", "DesignRow",
+    "CotuneSpec", "CotuneResult", "pareto_front", "ParetoFront", "ParetoPoint",
 ]

@@ -46,7 +46,7 @@ import numpy as np
 from pmbc import model
 from pmbc.model import json_safe
 from pmbc.model._checks import check_choice, check_int, check_real
-from pmbc.model.poly import peval_jw, pscale, pscale_s, pshift, routh_column
+from pmbc.model.poly import peval_jw, pscale_s, pshift, routh_column
 from pmbc.model.twoloop import FAMILIES, OuterLoop, TrackingDesign, outer_polys, tracking_samples, two_loop_polys
 
 from . import formulas as fm
@@ -224,6 +224,16 @@ class CotuneResult:
     per_loop: dict
     solver: dict
     spec: CotuneSpec
+
+    def design_entry(self) -> dict:
+        """The ``tuning.json`` entry of a two-loop design (issue 13's contract).
+
+        ``structure: "tracking"``, the inner design fields, ``sign``, ``outer: {family,
+        params, num, den}``, ``feedforward: "nominal_inverse"``, ``loops: {inner, outer}``
+        each ``{stable, modulus_margin, gain_margin_db, phase_margin_deg}`` (worst over
+        the scenario tubes) and ``worst_case``.
+        """
+        return json_safe({**self.design.to_dict(), "loops": self.per_loop, "worst_case": self.worst_case})
 
     def to_dict(self) -> dict:
         return json_safe({"design": self.design.to_dict(), "worst_rms_error": self.worst_rms_error,
