@@ -97,6 +97,13 @@ def test_problem_reuse_is_checked(small_set):
     prob = CotuneProblem(small_set, spec, model.PAPER_SCAN, ROBUST.c_t)
     with pytest.raises(ValueError, match="problem was built"):
         cotune(small_set, spec.replace(min_inner_modulus_margin=0.3), start=ROBUST, problem=prob)
+    # the NLP's tracking term is the model core's squared rms error, tube by tube
+    k_i = 700.0
+    x = np.r_[np.log([ROBUST.g, ROBUST.r_c_over_r, ROBUST.alpha, k_i]), 0.0, 0.0]
+    J = np.asarray(prob.j_fn(x)).ravel()
+    out = tracking_samples(TrackingDesign(ROBUST, OuterLoop("integral", k_i=k_i)), NOM, small_set.tubes,
+                           model.PAPER_SCAN, margins=False)
+    np.testing.assert_allclose(np.exp(0.5 * J), out["rms_error"], rtol=1e-9)
 
 
 @pytest.mark.slow
