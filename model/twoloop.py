@@ -145,6 +145,7 @@ class OuterLoop:
         return Rational.of(*outer_polys(self.family, self.k_i, self.k_p, self.rolloff_rad_s))
 
     def to_dict(self) -> dict:
+        """JSON-safe ``{family, params, num, den}`` (``C(s)`` coefficients, highest power first)."""
         C = self.rational
         return json_safe({"family": self.family, "params": self.params, "num": list(C.num), "den": list(C.den)})
 
@@ -231,6 +232,7 @@ class TwoLoopMetrics:
     peak_noise_gain: Any
 
     def to_dict(self) -> dict:
+        """JSON-safe dict; the margins of each loop as nested dicts."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("inner", "outer")}
         for loop in ("inner", "outer"):
             m = getattr(self, loop)
@@ -287,6 +289,7 @@ class TwoLoop:
 
     @property
     def batch_size(self) -> int | None:
+        """Number of tubes of a batch, None for one tube."""
         return self._p["n"] if self._p["batched"] else None
 
     @property
@@ -503,6 +506,7 @@ class TrackingDesign:
         return 1.0 / harmonic_response(T_nom, scan)
 
     def to_dict(self) -> dict:
+        """JSON-safe dict: ``structure: "tracking"``, the inner knobs, ``sign``, ``outer``, ``feedforward``."""
         return json_safe({"structure": "tracking", **self.inner.to_dict(), "sign": self.sign,
                           "outer": self.outer.to_dict(), "feedforward": self.feedforward})
 

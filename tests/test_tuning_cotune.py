@@ -125,3 +125,20 @@ def test_cotuned_design_meets_the_acceptance_on_1e5_default_drift_samples():
         one = NOM.perturbed(resonance_factor=float(p.resonance_factor[i]), gain_factor=float(p.gain_factor[i]),
                             damping_factor=float(p.damping_factor[i]), piston_pole=float(p.piston_pole[i]))
         assert e[i] == pytest.approx(_rms_control(r.design, one, model.PAPER_SCAN), rel=1e-7)
+
+
+def test_tracking_aware_damping_loop_meets_a_sensitivity_bound(small_set):
+    """The damping loop alone (family none), |S| <= 1.2 up to the tenth scan harmonic."""
+    spec = CotuneSpec(family="none", objective="damping", max_rms_error=0.5, max_sensitivity=1.2,
+                      n_starts=1, grid_points=30, band_points=20)
+    r = cotune(small_set, spec, start=ROBUST)
+    K = model.controller(r.design.inner, NOM.params)
+    w = np.linspace(0.0, 2 * np.pi * 400.0, 4001)
+    S = np.abs(model.ClosedLoop(small_set.tubes, K, 1).freqresp("S", w))
+    assert np.max(S) <= 1.2 * (1 + 1e-3)
+    assert r.worst_case["max_sensitivity_band"] <= 1.2
+    # the robust optimum has |S| ~ 1.7-1.9 at scan frequencies: the bound costs damping
+    S_rob = np.abs(model.ClosedLoop(small_set.tubes, model.controller(ROBUST, NOM.params), 1).freqresp("S", w))
+    assert np.max(S_rob) > 1.2
+    assert r.damping_db < verify(TrackingDesign(ROBUST, OuterLoop("none")), small_set, spec,
+                                 model.PAPER_SCAN)["worst_case"]["damping_db"]

@@ -103,6 +103,13 @@ class CotuneSpec:
         ``max |n_d -> q|`` (charge per unit tip-sensor noise) on the grid.
     max_controller_effort : float or None
         ``max |n_v -> q|`` (C/V, the inner loop's ``|K S|``) on the grid.
+    max_sensitivity : float or None
+        Tracking-aware damping loop: ``max |S(jw)| <= max_sensitivity`` of the
+        damping loop (``S = 1/(1 + L)``, ``L = -sign K G_v``) from DC to
+        ``sensitivity_band_hz`` (default 400 Hz: the tenth harmonic of the 40 Hz
+        scan), on the band grid plus every scan harmonic below it.
+    sensitivity_band_hz : float
+        Upper edge of that band, Hz, > 0.
     feedback_sign : {+1, -1}
         Inner sign (``q = u + sign K v2``).
     k_i_bounds, k_p_bounds, rolloff_bounds : (float, float)
@@ -127,6 +134,8 @@ class CotuneSpec:
     min_decay_rate: float = 0.1
     max_noise_gain: float | None = None
     max_controller_effort: float | None = None
+    max_sensitivity: float | None = None
+    sensitivity_band_hz: float = 400.0
     feedback_sign: int = 1
     k_i_bounds: tuple = (1.0, 1e5)
     k_p_bounds: tuple = (1e-4, 10.0)
@@ -160,7 +169,8 @@ class CotuneSpec:
         for name in ("min_outer_modulus_margin", "min_inner_modulus_margin"):
             s(self, name, check_real(name, getattr(self, name), lo=0.0, lo_open=False, hi=1.0, hi_open=True))
         s(self, "min_decay_rate", check_real("min_decay_rate", self.min_decay_rate, lo=0.0, lo_open=False))
-        for name in ("max_noise_gain", "max_controller_effort"):
+        s(self, "sensitivity_band_hz", check_real("sensitivity_band_hz", self.sensitivity_band_hz, lo=0.0))
+        for name in ("max_noise_gain", "max_controller_effort", "max_sensitivity"):
             if getattr(self, name) is not None:
                 s(self, name, check_real(name, getattr(self, name), lo=0.0))
         if isinstance(self.feedback_sign, (bool, np.bool_)):
@@ -189,6 +199,7 @@ class CotuneSpec:
         return CotuneSpec(**d)
 
     def to_dict(self) -> dict:
+        """JSON-safe dict of every field."""
         return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
 
 
@@ -236,6 +247,7 @@ class CotuneResult:
         return json_safe({**self.design.to_dict(), "loops": self.per_loop, "worst_case": self.worst_case})
 
     def to_dict(self) -> dict:
+        """JSON-safe summary: design, figures, per-loop margins, solver statistics, spec."""
         return json_safe({"design": self.design.to_dict(), "worst_rms_error": self.worst_rms_error,
                           "median_rms_error": self.median_rms_error, "damping_db": self.damping_db,
                           "worst_case": self.worst_case, "per_loop": self.per_loop, "solver": self.solver,
@@ -317,8 +329,8 @@ class CotuneProblem:
         P = two_loop_polys(D, Nv, Nd, NK, DK, Nc, Dc, sg)
         lead = P["char"][0]
         # one tube: the polynomials every constraint needs, normalised by char's leading coefficient
-        names = ["Td", "char_i", "char", "L_outer_den", "L_inner_den", "noise_d_q", "noise_v_q"]
-        polys = [_mul(Nd, DK)] + [P[k] for k in names[1:]]
+        names = ["Td", "DDK", "char_i", "char", "L_outer_den", "L_inner_den", "noise_d_q", "noise_v_q"]
+        polys = [_mul(Nd, DK), _mul(D, DK)] + [P[k] for k in names[2:]]
         polys = [[q / lead for q in p] for p in polys]
         plen = [len(p) for p in polys]
         tube_fn = ca.Function("tube", [x, pc], [ca.vertcat(*[ca.vertcat(*p) for p in polys])])
@@ -364,6 +376,9 @@ class CotuneProblem:
         st_fn = ca.Function("st", [cs], [ca.vertcat(*routh_column(pshift(Q["char"], sigma))[1:])])
         # DC: the damping term only (an integrator makes |S_o(0)| = 0, whose log is not finite)
         d0_fn = ca.Function("d0", [cs, lp2], [ca.substitute(terms[0], zz, ca.SX(0.0))])
+        # tracking-aware damping loop: |S| = |D DK / char_i| of the damping loop over the scan band
+        zb = _band_grid(spec, scan) / w0
+        sb_fn = ca.Function("sb", [cs, zz], [ca.log(_abs2(Q["DDK"], zz) / _abs2(Q["char_i"], zz))])
 
         X = ca.MX.sym("x", x.shape[0])
         t_r, t_d = X[3 + n_o], X[4 + n_o]
@@ -381,12 +396,20 @@ class CotuneProblem:
         for i, b in enumerate(bounds):
             # bounds sit in ubg, so that a tightening round needs no rebuild
             groups.append((ca.vec(F[1 + i, :]), -np.inf, b))
+        if spec.max_sensitivity is not None:
+            Cb = ca.horzcat(*[ca.repmat(C[:, j], 1, zb.size) for j in range(n_t)])
+            sb = sb_fn.map(n_t * zb.size)(Cb, ca.DM(np.tile(zb, n_t)).T)
+            groups.append((ca.vec(sb), -np.inf, 2 * math.log(spec.max_sensitivity * (1 - BACKOFF))))
         groups.append((ca.vec(st_fn.map(n_t)(C)), 0.0, np.inf))
         g = ca.vertcat(*[e for e, _, _ in groups])
         self.lbg = np.concatenate([np.full(e.shape[0], lo) for e, lo, _ in groups])
         self.ubg = np.concatenate([np.full(e.shape[0], hi) for e, _, hi in groups])
         first = n_t + n_t * (nz + 1)  # rows of g_r and g_d come first
         self.margin_rows = [slice(first + i * n_t * nz, first + (i + 1) * n_t * nz) for i in range(len(bounds))]
+        if spec.max_sensitivity is not None:
+            self.bound_names.append("sensitivity")
+            end = first + len(bounds) * n_t * nz
+            self.margin_rows.append(slice(end, end + n_t * zb.size))
         if spec.objective == "tracking":
             f = t_r
         elif spec.objective == "weighted":
@@ -417,6 +440,14 @@ class CotuneProblem:
         if spec.min_damping_db is not None:
             hi[self.i_td] = -spec.min_damping_db * (1 + BACKOFF) * math.log(10.0) / 10.0
         return lo, hi
+
+
+def _band_grid(spec: CotuneSpec, scan: model.Scan) -> np.ndarray:
+    """Frequencies (rad/s) of the band constraint on ``|S|``: a log fill from 1 % of the band edge
+    and every scan harmonic below the edge (DC has ``|S(0)|`` of the same kind, included)."""
+    edge = 2 * np.pi * spec.sensitivity_band_hz
+    h = scan.harmonic_rad_s
+    return np.unique(np.r_[0.0, np.geomspace(0.01 * edge, edge, 20), h[h <= edge]])
 
 
 def _key(spec: CotuneSpec) -> tuple:
@@ -494,6 +525,15 @@ def verify(design: TrackingDesign, scen: ScenarioSet, spec: CotuneSpec, scan: mo
     if stable and spec.max_rms_error is not None and worst["rms_error"] > spec.max_rms_error:
         reasons.append(f"worst rms error {worst['rms_error']:.4g} above {spec.max_rms_error:g}")
     loop = design.loop(scen.nominal, scen.tubes)
+    if spec.max_sensitivity is not None:
+        # on a grid 10x denser than the solver's band grid (plus its points): grid-based, not a refined peak
+        wb = _band_grid(spec, scan)
+        wb = np.unique(np.r_[wb, np.linspace(0.0, wb[-1], 10 * wb.size)])
+        S = np.abs(loop.inner.freqresp("S", wb))
+        worst["max_sensitivity_band"] = float(np.max(S))
+        misses["sensitivity"] = worst["max_sensitivity_band"] / spec.max_sensitivity
+        if worst["max_sensitivity_band"] > spec.max_sensitivity:
+            reasons.append(f"max |S| over the band {worst['max_sensitivity_band']:.4g} above {spec.max_sensitivity:g}")
     if stable and (spec.max_noise_gain is not None or spec.max_controller_effort is not None):
         m = loop.metrics()
         worst["peak_noise_gain"] = float(np.max(m.peak_noise_gain))

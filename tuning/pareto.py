@@ -55,6 +55,7 @@ class ParetoPoint:
     end_point: bool = False
 
     def to_dict(self) -> dict:
+        """One ``pareto.json`` entry; a ``pmbc`` point's design has no outer loop."""
         d = self.design.to_dict()
         if self.structure == "pmbc":
             d = {k: v for k, v in d.items() if k not in ("outer", "feedforward")} | {"structure": "pmbc"}
@@ -87,6 +88,7 @@ class ParetoFront:
         return [p.to_dict() for p in self.points]
 
     def summary(self) -> dict:
+        """JSON-safe summary with the dropped points and the run time."""
         return json_safe({"structure": self.structure, "points": self.to_dict(), "dropped": list(self.dropped),
                           "seconds": self.seconds})
 
