@@ -59,7 +59,7 @@ __all__ = ["CotuneSpec", "CotuneResult", "CotuneProblem", "cotune", "verify", "C
 
 #: Spec fields that only set bounds of the decision variables or drive the starts: a
 #: :class:`CotuneProblem` built for one spec serves every spec that differs only in these.
-BOUND_FIELDS = frozenset({"max_rms_error", "min_damping_db", "tune_inner", "k_i_bounds", "k_p_bounds",
+BOUND_FIELDS = frozenset({"max_rms_error", "min_damping_db", "tune_inner", "require_converged", "k_i_bounds", "k_p_bounds",
                           "rolloff_bounds", "g_bounds", "r_c_over_r_bounds", "alpha_bounds", "n_starts",
                           "seed"})
 
@@ -67,6 +67,8 @@ BOUND_FIELDS = frozenset({"max_rms_error", "min_damping_db", "tune_inner", "k_i_
 COTUNE_OBJECTIVES = ("tracking", "weighted", "damping")
 #: Relative tightening of the bounds inside the NLP (verification checks the untightened ones).
 BACKOFF = 1e-3
+#: Weight of the epigraph variable the objective does not name (ln|.|^2 units).
+TIE_WEIGHT = 1e-4
 #: Band (normalised frequency) where the margin peaks crowd; extra grid points there.
 BAND = (0.5, 2.0)
 #: Tightening rounds after a verification that misses a grid-bounded constraint between grid
@@ -121,6 +123,11 @@ class CotuneSpec:
     band_points : int
         Extra log-spaced points over :data:`BAND` (0.5-2 x resonance).
     n_starts, seed, max_iter : int
+    require_converged : bool
+        Accept only IPOPT-converged points (default). False also accepts a
+        verified point at the iteration limit (its status says so): for flat
+        problems such as the tracking end of the damping loop alone, whose
+        optimum runs to the bound of small ``g``.
     """
 
     objective: str = "tracking"
@@ -150,6 +157,7 @@ class CotuneSpec:
     n_starts: int = 3
     seed: int = 0
     max_iter: int = 300
+    require_converged: bool = True
 
     def __post_init__(self):
         s = object.__setattr__
@@ -162,6 +170,8 @@ class CotuneSpec:
             s(self, "min_damping_db", check_real("min_damping_db", self.min_damping_db, lo=0.0))
         if self.objective == "damping" and self.max_rms_error is None:
             raise ValueError("objective 'damping' needs max_rms_error (the tracking bound), got None")
+        if not isinstance(self.require_converged, bool):
+            raise ValueError(f"require_converged must be True or False, got {self.require_converged!r}")
         if not isinstance(self.tune_inner, bool):
             raise ValueError(f"tune_inner must be True or False, got {self.tune_inner!r}")
         if self.family == "none" and not self.tune_inner:
@@ -410,18 +420,21 @@ class CotuneProblem:
             self.bound_names.append("sensitivity")
             end = first + len(bounds) * n_t * nz
             self.margin_rows.append(slice(end, end + n_t * zb.size))
+        # the other epigraph variable gets a tiny weight: otherwise it is free above its constraints
+        # (a non-unique optimum on which IPOPT's quasi-Newton steps wander)
         if spec.objective == "tracking":
-            f = t_r
+            f = t_r + TIE_WEIGHT * t_d
         elif spec.objective == "weighted":
             f = spec.weight * t_r + (1 - spec.weight) * t_d
         else:
-            f = t_d
+            f = t_d + TIE_WEIGHT * t_r
         self.n_x = x.shape[0]
         self.i_tr, self.i_td = 3 + n_o, 4 + n_o
         self.n_tubes = n_t
         self.j_fn = ca.Function("Jall", [X], [g_r + t_r])
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": spec.max_iter,
                 "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6, "expand": False,
+                "ipopt.acceptable_iter": 10, "ipopt.acceptable_obj_change_tol": 1e-7,
                 "ipopt.hessian_approximation": "limited-memory"}
         self.solver = ca.nlpsol("cotune", "ipopt", {"x": X, "f": f, "g": g}, opts)
 
@@ -657,7 +670,8 @@ def cotune(scenarios: ScenarioSet, spec: CotuneSpec | None = None, *, scan: mode
             x0 = x
             rounds += 1
         tried += 1
-        if stats["return_status"] not in SUCCESS_STATUSES:
+        if stats["return_status"] not in SUCCESS_STATUSES and (
+                spec.require_converged or stats["return_status"] != "Maximum_Iterations_Exceeded"):
             ver = dict(ver, verified=False, reason=f"IPOPT ended with {stats['return_status']}")
         entry = {"x": x, "design": design, "ver": ver, "status": stats["return_status"],
                  "iterations": iters, "seconds": time.perf_counter() - ts}

@@ -137,8 +137,10 @@ def pareto_front(scenarios: ScenarioSet, structure: str = "tracking", n_points: 
     else:
         r = cotune(scenarios, spec.replace(tune_inner=False), scan=scan, start=inner, problem=problem)
         end = ParetoPoint(structure, r.damping_db, r.worst_rms_error, r.median_rms_error, r.design, True)
-    best = cotune(scenarios, spec, scan=scan, start=end.design if structure == "tracking" else inner,
-                  problem=problem)
+    # the tracking end of the damping loop alone runs to the small-g bound (less feedback tracks
+    # better with the nominal-inverse feedforward), where IPOPT stops at its iteration limit
+    best = cotune(scenarios, spec.replace(require_converged=structure == "tracking"), scan=scan,
+                  start=end.design if structure == "tracking" else inner, problem=problem)
     pts = [ParetoPoint(structure, best.damping_db, best.worst_rms_error, best.median_rms_error, best.design)]
     dropped = []
     prev = best.design
