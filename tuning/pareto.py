@@ -13,7 +13,9 @@ feedforward; ``"tracking"``: the two-loop structure of
 by minimising the worst-case rms error subject to a worst-case damping of
 at least ``delta`` for ``delta`` evenly spaced between the two ends' damping
 (one NLP, built once: ``delta`` is a bound of the epigraph variable). Every
-point is verified by the model core. Local optima can make a point
+point is verified by the model core. When the tracking-optimal end has no verified design
+(recorded in :attr:`ParetoFront.dropped`), the sweep covers
+:data:`FALLBACK_SPAN_DB` below the end point instead. Local optima can make a point
 dominated (less damping *and* worse tracking than another); such points are
 left off the front and listed in :attr:`ParetoFront.dropped`, so the front
 is monotone: more damping never comes with strictly better worst-case
@@ -41,6 +43,8 @@ __all__ = ["ParetoPoint", "ParetoFront", "pareto_front", "STRUCTURES"]
 
 #: Structures of a front.
 STRUCTURES = ("pmbc", "tracking")
+#: Damping span (dB) below the end point swept when the tracking-optimal end has no verified design.
+FALLBACK_SPAN_DB = 6.0
 
 
 @dataclass(frozen=True)
@@ -139,12 +143,19 @@ def pareto_front(scenarios: ScenarioSet, structure: str = "tracking", n_points: 
         end = ParetoPoint(structure, r.damping_db, r.worst_rms_error, r.median_rms_error, r.design, True)
     # the tracking end of the damping loop alone runs to the small-g bound (less feedback tracks
     # better with the nominal-inverse feedforward), where IPOPT stops at its iteration limit
-    best = cotune(scenarios, spec.replace(require_converged=structure == "tracking"), scan=scan,
-                  start=end.design if structure == "tracking" else inner, problem=problem)
-    pts = [ParetoPoint(structure, best.damping_db, best.worst_rms_error, best.median_rms_error, best.design)]
     dropped = []
-    prev = best.design
-    for delta in np.linspace(best.damping_db, end.damping_db, n_points)[1:-1]:
+    try:
+        best = cotune(scenarios, spec.replace(require_converged=structure == "tracking"), scan=scan,
+                      start=end.design if structure == "tracking" else inner, problem=problem)
+        pts = [ParetoPoint(structure, best.damping_db, best.worst_rms_error, best.median_rms_error, best.design)]
+        low, prev = best.damping_db, best.design
+    except TuningError as exc:
+        # no verified tracking optimum: sweep a fixed span below the end point instead, from its design
+        dropped.append({"min_damping_db": None, "reason": f"tracking-optimal end: {exc}"})
+        pts, low, prev = [], end.damping_db - FALLBACK_SPAN_DB, end.design
+    deltas = np.linspace(low, end.damping_db, n_points)[1:-1] if pts else \
+        np.linspace(low, end.damping_db, n_points)[:-1]
+    for delta in deltas:
         try:
             r = cotune(scenarios, spec.replace(min_damping_db=float(delta)), scan=scan, start=prev,
                        problem=problem)
