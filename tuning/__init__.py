@@ -1,6 +1,8 @@
 """pmbc.tuning -- CasADi optimisers that pick g, r_c and alpha (imports model only)."""
 
 from .compare import DesignRow, compare_designs
+from .cotune import CotuneResult, CotuneSpec
+from .pareto import ParetoFront, ParetoPoint, pareto_front
 from .optimise import OptimaSpread, SolverStats, StartOutcome, TuningError, TuningResult, tune, tune_robust
 from .shaping import ShapingError, ShapingResult, ShapingSpec, ShapingVerification, design_shaping, verify_shaping
 from .scenarios import DEFAULT_BOX, ScenarioBox, ScenarioSet, scenario_box
@@ -14,4 +16,5 @@ __all__ = [
     "ScenarioBox", "ScenarioSet", "scenario_box", "DEFAULT_BOX",
     "compare_designs", "DesignRow",
     "ShapingSpec", "ShapingResult", "ShapingError", "ShapingVerification", "design_shaping", "verify_shaping",
+    "CotuneSpec", "CotuneResult", "pareto_front", "ParetoFront", "ParetoPoint",
 ]
