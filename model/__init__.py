@@ -20,8 +20,6 @@ from .margins import AllMargins, Margins, margins, peak_gain, peak_gains
 from .params import PAPER_EMPIRICAL, PAPER_PHYSICAL, PAPER_TUBE, EmpiricalFit, PhysicalParams, Tube
 from .plant import TubeTF, bending_impedance, g_dq, g_vi, g_vq_empirical, g_vq_full, as_tube, tube_from_tf, tube_tf
 from .poly import Rational, as_rational, routh_column, to_tf
-from .plant import TubeTF, bending_impedance, g_dq, g_vi, g_vq_empirical, g_vq_full, tube_tf
-from .poly import Rational, routh_column, to_tf
 from .twoloop import OuterLoop, TrackingDesign, TwoLoop, TwoLoopMetrics, tracking_samples
 from .scan import (
     PAPER_SCAN,
