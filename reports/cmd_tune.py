@@ -32,7 +32,10 @@ from typing import Any
 
 from pmbc import model
 from pmbc.model import ConfigError, check_keys, json_safe
-from pmbc.tuning import DEFAULT_BOX, ScenarioBox, TuningError, TuningSpec, tune, tune_robust
+from pmbc.tuning import DEFAULT_BOX, ScenarioBox, TuningError, TuningSpec, pareto_front, tune, tune_robust
+from pmbc.tuning.cotune import COTUNE_OBJECTIVES
+from pmbc.tuning.cotune import CotuneSpec, cotune
+from pmbc.tuning.pareto import STRUCTURES
 
 from .config import PlantConfig
 from .store import check_writable_dir, write_json
@@ -54,12 +57,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output directory for tuning.json (default: %(default)s)")
     parser.add_argument("--starts", type=int, default=None, help="number of seeded starts (overrides the config)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the starts (overrides the config)")
+    parser.add_argument("--structure", choices=STRUCTURES, default="pmbc",
+                        help="pmbc: the damping loop alone (paper, nominal, robust); tracking: also co-tune a "
+                             "tracking loop on the tip sensor with the damping loop (design 'tracking')")
+    parser.add_argument("--objective", choices=COTUNE_OBJECTIVES, default="tracking",
+                        help="co-tuning objective with --structure tracking: worst-case rms tracking error, "
+                             "a weighted sum with damping, or damping under a tracking bound (default: %(default)s)")
+    parser.add_argument("--pareto", type=int, default=0, metavar="N",
+                        help="also trace the damping vs worst-case tracking front with N points per structure "
+                             "into pareto.json (0: off)")
     parser.add_argument("--quiet", action="store_true", help="do not print the comparison table")
     parser.epilog = (
         "examples:\n"
         "  pmbc tune\n"
         "  pmbc tune --starts 8 --seed 3 --out runs/tune\n"
-        "  pmbc tune --config tune.toml\n\n"
+        "  pmbc tune --config tune.toml\n"
+        "  pmbc tune --structure tracking --pareto 8\n\n"
         "tune.toml:\n"
         "  [tuning]\n"
         "  min_modulus_margin = 0.5\n"
@@ -147,9 +160,18 @@ def run(args: argparse.Namespace) -> int:
     if overrides:
         spec = spec.replace(**overrides)
     scenarios = box.build(tube)
+    if args.pareto < 0 or args.pareto == 1:
+        raise ValueError(f"--pareto must be 0 (off) or at least 2 points, got {args.pareto}")
     out = check_writable_dir(args.out)  # before the solves, not after them
+    co_spec = CotuneSpec(objective=args.objective, feedback_sign=spec.feedback_sign)
+    tracking = pareto = None
     try:
         results = {"nominal": tune(tube, spec), "robust": tune_robust(scenarios, spec, nominal=tube)}
+        if args.structure == "tracking":
+            tracking = cotune(scenarios, co_spec, start=results["robust"].design)
+        if args.pareto:
+            pareto = [pt for s in STRUCTURES
+                      for pt in pareto_front(scenarios, s, args.pareto, spec=co_spec, robust=results["robust"]).to_dict()]
     except TuningError as exc:
         print(f"pmbc tune: error: {exc}", file=sys.stderr)
         return EXIT_NO_DESIGN
@@ -159,7 +181,11 @@ def run(args: argparse.Namespace) -> int:
     data = tuning_document(tube, spec, designs, results, scenarios)
     data["plant"] = json_safe(tube.to_dict())
     data["designs"]["robust"]["objective_worst_case"] = results["robust"].objective_value
+    if tracking is not None:
+        data["designs"]["tracking"] = tracking.design_entry()
     path = write_json(out / "tuning.json", data, root=out)
+    if pareto is not None:
+        print(f"wrote {write_json(out / 'pareto.json', pareto, root=out)}")
     if not args.quiet:
         print("\n".join(table_lines(data["designs"], scenarios.size)))
         print(f"wrote {path}")
