@@ -45,15 +45,15 @@ def penalised(U: np.ndarray, plants: PlantSet, spec: tuning.TuningSpec, z: np.nd
     u = [U[:, i, None] for i in range(3)]
     NK, DK = fm.controller_polys(u, plants.nominal, spec.c_t)
     cols = [[M[:, j] for j in range(M.shape[1])] for M in (plants.D, plants.Nv, plants.Nd)]
-    A, B, Td, KS = fm.loop_polys(NK, DK, *cols, spec.feedback_sign, plants.w0)
+    A, B, char_z, Td, KS = fm.loop_polys(NK, DK, *cols, spec.feedback_sign, plants.w0)
     S = U.shape[0]
     shape = (S, plants.n)
     with np.errstate(all="ignore"):
-        lT, lS, _ = fm.frequency_terms(*[[np.asarray(c)[..., None] for c in q] for q in (A, B, Td, KS)], z)
+        lT, lS, _ = fm.frequency_terms(*[[np.asarray(c)[..., None] for c in q] for q in (char_z, A, Td, KS)], z)
         peak = np.max(lT - 2 * np.log(plants.open_peak)[None, :, None], axis=(1, 2))
         damping = -10 * peak / math.log(10)
         viol = np.maximum(np.max(lS, axis=(1, 2)) + 2 * math.log(spec.min_modulus_margin), 0.0)
-        char = np.stack([np.broadcast_to(c, shape) for c in fm.psub(A, B)], -1)
+        char = np.stack([np.broadcast_to(c, shape) for c in char_z], -1)
         poles = np.linalg.eigvals(_companion(char))
         viol += np.maximum(np.max(poles.real, axis=(1, 2)) * plants.w0 + spec.min_decay_rate, 0.0) / plants.w0
         gm = spec.min_gain_margin

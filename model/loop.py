@@ -10,19 +10,20 @@ so ``sign = -1`` is eq. (11) as printed, ``G/(1 + K G)``, and ``sign = +1`` is
 assumes either sign.
 
 With ``G_v = Nv/D``, ``G_d = Nd/D`` (one system, two outputs) and
-``K = NK/DK``::
+``K = NK/DK``, written once in :func:`loop_polys`::
 
-    char = D DK - sign Nv NK                    closed-loop characteristic polynomial
+    A    = D DK,  B = sign Nv NK
+    char = A - B                                closed-loop characteristic polynomial
     T_v  = Nv DK / char                         r -> v2
     T_d  = Nd DK / char                         r -> d (tip displacement)
-    S    = D DK / char = 1/(1 + L)              r -> q, with L = -sign K G_v
+    S    = A / char = 1/(1 + L)                 r -> q, with L = -B/A = -sign K G_v
     KS   = NK D / char                          sensor noise -> q (controller effort)
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -30,9 +31,9 @@ from ._checks import check_choice, json_safe
 from .margins import Margins, loop_margins, peak_gains
 from .params import Tube
 from .plant import g_dq_peak, tube_tf
-from .poly import Rational, padd, pmul, polyval_rows, pscale, roots_rows, stack, to_tf
+from .poly import Rational, pmul, pscale, psub, roots_rows, stack, to_tf
 
-__all__ = ["ClosedLoop", "LoopMetrics", "STABILITY_TOL", "OUTPUTS"]
+__all__ = ["ClosedLoop", "LoopMetrics", "LoopPolys", "loop_polys", "STABILITY_TOL", "OUTPUTS"]
 
 #: A closed-loop pole counts as stable only if Re(p) < -STABILITY_TOL * w_ref
 #: (w_ref: the tube's bending frequency). Poles on the axis, e.g. from a
@@ -43,20 +44,92 @@ STABILITY_TOL = 1e-10
 OUTPUTS = ("d", "v2", "S", "KS", "L", "open_d", "open_v2", "K")
 
 
+class LoopPolys(NamedTuple):
+    """The loop's polynomials (any scalar), from :func:`loop_polys`.
+
+    Attributes
+    ----------
+    A, B : list
+        ``A = D DK`` and ``B = sign Nv NK``, so that ``L = -B/A``.
+    char : list
+        Closed-loop characteristic polynomial ``A - B``, eq. (11).
+    D, Nv, Nd, NK, DK : list
+        The building blocks the loop was made from.
+    """
+
+    A: list
+    B: list
+    char: list
+    D: list
+    Nv: list
+    Nd: list
+    NK: list
+    DK: list
+
+    def ratio(self, output: str) -> tuple[list, list]:
+        """Numerator and denominator of the transfer function named ``output`` (see :data:`OUTPUTS`).
+
+        ``"d"``/``"v2"``: r -> tip displacement / sensor voltage; ``"S"``: r ->
+        q; ``"KS"``: sensor noise -> q; ``"L"``: loop gain ``-sign K G_v``;
+        ``"open_d"``/``"open_v2"``: the tube alone; ``"K"``: the controller.
+        """
+        check_choice("output", output, OUTPUTS)
+        if output == "d":
+            return pmul(self.Nd, self.DK), self.char
+        if output == "v2":
+            return pmul(self.Nv, self.DK), self.char
+        if output == "S":
+            return self.A, self.char
+        if output == "KS":
+            return pmul(self.NK, self.D), self.char
+        if output == "L":
+            return pscale(self.B, -1.0), self.A
+        if output == "open_d":
+            return self.Nd, self.D
+        if output == "open_v2":
+            return self.Nv, self.D
+        return self.NK, self.DK
+
+
+def loop_polys(D, Nv, Nd, NK, DK, sign) -> LoopPolys:
+    """The closed loop of eq. (11), ``q = r + sign K v2``, written once over any scalar.
+
+    Parameters
+    ----------
+    D, Nv, Nd : sequence
+        Tube denominator and numerators of ``v2`` and ``d`` (:func:`model.tube_tf`),
+        highest power first.
+    NK, DK : sequence
+        Controller numerator and denominator.
+    sign : scalar
+        Feedback sign (+1 or -1). ``-sign`` gives ``A + B``, the numerator of
+        ``1 - L`` that the disk margin needs.
+
+    Returns
+    -------
+    LoopPolys
+        ``A``, ``B``, the characteristic polynomial and every named transfer
+        function (:meth:`LoopPolys.ratio`).
+
+    Notes
+    -----
+    Coefficients may be floats, numpy arrays (a batch, or complex values of
+    the blocks at ``s = j w`` given as degree-0 polynomials) or CasADi
+    expressions: only ``+ - *`` are used (:mod:`model.poly`). The batch path,
+    the frequency responses, the margins and the tuner all take the loop from here.
+    """
+    D, Nv, Nd, NK, DK = (list(p) for p in (D, Nv, Nd, NK, DK))
+    A = pmul(D, DK)
+    B = pscale(pmul(Nv, NK), sign)
+    return LoopPolys(A, B, psub(A, B), D, Nv, Nd, NK, DK)
+
+
 def _as_rows(p, n: int) -> np.ndarray:
     return np.atleast_2d(stack(p, n))
 
 
 def _cols(C: np.ndarray) -> list:
     return [C[:, j] for j in range(C.shape[1])]
-
-
-def _mul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    return stack(pmul(_cols(A), _cols(B)), A.shape[0])
-
-
-def _add(A: np.ndarray, B: np.ndarray, b: float = 1.0) -> np.ndarray:
-    return stack(padd(_cols(A), pscale(_cols(B), b)), A.shape[0])
 
 
 @dataclass(frozen=True)
@@ -147,11 +220,12 @@ class ClosedLoop:
         tf = tube_tf(self.tube)
         D, Nv, Nd = (_as_rows(tf.den, n), _as_rows(tf.num_v, n), _as_rows(tf.num_d, n))
         NK, DK = _as_rows(self.controller.num, n), _as_rows(self.controller.den, n)
-        char = _add(_mul(D, DK), _mul(Nv, NK), -float(self.sign))
+        lp = loop_polys(_cols(D), _cols(Nv), _cols(Nd), _cols(NK), _cols(DK), float(self.sign))
+        char = stack(lp.char, n)
         w_ref = np.broadcast_to(np.asarray(self.tube.resonance_rad_s, float), (n,)).copy()
         object.__setattr__(self, "_p", dict(
             n=n, batched=(n_t is not None or n_k is not None), D=D, Nv=Nv, Nd=Nd, NK=NK, DK=DK,
-            char=char, w_ref=w_ref,
+            lp=lp, char=char, w_ref=w_ref,
         ))
 
     # ------------------------------------------------------------------ shape
@@ -164,24 +238,9 @@ class ClosedLoop:
 
     # ------------------------------------------------------------ polynomials
     def _rows(self, output: str) -> tuple[np.ndarray, np.ndarray]:
-        p = self._p
-        check_choice("output", output, OUTPUTS)
-        D, Nv, Nd, NK, DK, char = p["D"], p["Nv"], p["Nd"], p["NK"], p["DK"], p["char"]
-        if output == "d":
-            return _mul(Nd, DK), char
-        if output == "v2":
-            return _mul(Nv, DK), char
-        if output == "S":
-            return _mul(D, DK), char
-        if output == "KS":
-            return _mul(NK, D), char
-        if output == "L":
-            return -float(self.sign) * _mul(NK, Nv), _mul(DK, D)
-        if output == "open_d":
-            return Nd, D
-        if output == "open_v2":
-            return Nv, D
-        return NK, DK
+        num, den = self._p["lp"].ratio(output)
+        n = self._p["n"]
+        return stack(num, n), (self._p["char"] if den is self._p["lp"].char else stack(den, n))
 
     def transfer(self, output: str) -> Rational:
         """Closed-loop (or open-loop) transfer function named by ``output``.
@@ -213,18 +272,13 @@ class ClosedLoop:
         for o in outputs:
             check_choice("output", o, OUTPUTS)
         p = self._p
-        D, Nv, Nd, NK, DK = (_polyval_jw(p[k], w) for k in ("D", "Nv", "Nd", "NK", "DK"))
-        sg = float(self.sign)
-        char = D * DK - sg * Nv * NK
-        ratios = {
-            "d": (Nd * DK, char), "v2": (Nv * DK, char), "S": (D * DK, char), "KS": (NK * D, char),
-            "L": (-sg * NK * Nv, DK * D), "open_d": (Nd, D), "open_v2": (Nv, D), "K": (NK, DK),
-        }
+        # the blocks' values at s = j w as degree-0 polynomials: the same loop formula
+        lp = loop_polys(*([_polyval_jw(p[k], w)] for k in ("D", "Nv", "Nd", "NK", "DK")), float(self.sign))
         out = {}
         with np.errstate(divide="ignore", invalid="ignore"):
             for o in outputs:
-                num, den = ratios[o]
-                H = num / den
+                num, den = lp.ratio(o)
+                H = num[0] / den[0]
                 out[o] = H if p["batched"] else H[0]
         return out
 
@@ -274,7 +328,9 @@ class ClosedLoop:
         pk_od, w_od = (np.broadcast_to(v, (n,)) for v in g_dq_peak(self.tube))
         num_d, char = self._rows("d")
         num_S = self._rows("S")[0]
-        num_dm = _add(_mul(D, p["DK"]), _mul(p["Nv"], p["NK"]), float(self.sign))
+        # 1 - L = (A + B)/A: the characteristic polynomial of the opposite sign
+        lp = p["lp"]
+        num_dm = stack(loop_polys(lp.D, lp.Nv, lp.Nd, lp.NK, lp.DK, -float(self.sign)).char, n)
         nums = [num_d, num_S, num_dm] + ([self._rows("v2")[0], self._rows("KS")[0]] if extended else [])
         peaks = peak_gains(nums, char, w_ref, poles=P)
         (pk_cd, w_cd), (pk_S, w_S), (pk_dm, w_dm) = peaks[:3]

@@ -23,6 +23,41 @@ def test_triangle_series_converges_to_the_triangle():
     assert np.max(np.abs(f - tri)) / scan.amplitude < 8 / (np.pi**2 * 2047)
 
 
+@pytest.mark.parametrize("max_harmonic", [1, 7, 15])
+def test_triangle_coefficients_are_the_fourier_series_of_the_triangle(max_harmonic):
+    """Every coefficient against the closed-form series and a numerical integral of the waveform.
+
+    Reference 1 (closed form, written here): the triangle ``A (2/pi) arcsin(sin(w t))``
+    has the sine series ``8 A / pi^2 sum_n (-1)^n sin((2n+1) w t) / (2n+1)^2``.
+    Reference 2: ``b_k = (2/T) int_0^T f(t) sin(k w t) dt`` by ``scipy.integrate.quad``.
+    The harmonic orders are written here too (1, 3, ..., N), so that a scan missing its
+    highest harmonic fails on the count and on the waveform (its term is
+    ``8 A / (pi N)^2``, far above the 1e-12 tolerance).
+    """
+    from scipy.integrate import quad
+
+    scan = Scan(amplitude=3e-6, max_harmonic=max_harmonic, samples_per_period=64)
+    A, T = scan.amplitude, scan.period_s
+    orders = list(range(1, max_harmonic + 1, 2))
+    closed = np.array([8 * A / np.pi**2 * (-1) ** ((k - 1) // 2) / k**2 for k in orders])
+
+    def tri(t):
+        return A * (2 / np.pi) * np.arcsin(np.sin(2 * np.pi * t / T))
+
+    integral = np.array([2 / T * quad(lambda t, k=k: tri(t) * np.sin(2 * np.pi * k * t / T), 0.0, T,
+                                      points=[T / 4, 3 * T / 4], epsabs=1e-16 * A, limit=200)[0]
+                         for k in orders])
+    np.testing.assert_allclose(closed, integral, rtol=1e-9, atol=1e-12 * A)  # the two references agree
+    a = model.triangle_harmonics(scan)
+    assert a.shape == (len(orders),)
+    np.testing.assert_allclose(a, closed, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(a, integral, rtol=1e-9, atol=1e-12 * A)
+    # and the waveform is that partial sum, sample by sample
+    t = scan.time_s
+    partial = sum(c * np.sin(2 * np.pi * k * t / T) for c, k in zip(closed, orders))
+    np.testing.assert_allclose(_waveform(a, scan)[0], partial, rtol=0, atol=1e-12 * A)
+
+
 def test_central_mask_covers_80_percent():
     assert PAPER_SCAN.central_mask.mean() == pytest.approx(0.8, abs=2 / PAPER_SCAN.samples_per_period)
 

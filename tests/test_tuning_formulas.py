@@ -37,11 +37,11 @@ TUBES = [model.PAPER_TUBE, model.Tube(P, piston_pole=10.0),
 @pytest.mark.parametrize("tube", TUBES)
 @pytest.mark.parametrize("sign", [1, -1])
 def test_frequency_terms_match_the_model_core(design, tube, sign):
-    (NK, DK), (A, B, Td, KS) = _polys(tube, *design, sign=sign)
+    (NK, DK), (A, B, char, Td, KS) = _polys(tube, *design, sign=sign)
     K = model.controller(model.Design(*design), P)
     loop = model.ClosedLoop(tube, K, sign=sign)
     z = np.r_[0.0, np.geomspace(1e-3, 1e2, 60)]
-    lT, lS, lKS = fm.frequency_terms(A, B, Td, KS, z)
+    lT, lS, lKS = fm.frequency_terms(char, A, Td, KS, z)
     for out, term in (("d", lT), ("S", lS), ("KS", lKS)):
         ref = np.abs(loop.freqresp(out, z * W0)) ** 2
         np.testing.assert_allclose(np.exp(term), ref, rtol=1e-9)
@@ -50,8 +50,9 @@ def test_frequency_terms_match_the_model_core(design, tube, sign):
 
 
 def test_characteristic_polynomial_is_monic_and_matches_the_loop_poles():
-    _, (A, B, _, _) = _polys(model.PAPER_TUBE, *DESIGNS[0])
-    char = np.array(psub(A, B), float)
+    _, (A, B, char_z, _, _) = _polys(model.PAPER_TUBE, *DESIGNS[0])
+    char = np.array(psub(A, B), float)  # the module notes' char = A - B, written here
+    np.testing.assert_allclose(np.array(char_z, float), char, rtol=1e-13, atol=1e-13)
     assert char[0] == pytest.approx(1.0, abs=1e-14)
     loop = model.ClosedLoop(model.PAPER_TUBE, model.controller(model.PAPER_DESIGN, P), sign=1)
     np.testing.assert_allclose(np.sort_complex(np.roots(char) * W0), np.sort_complex(loop.poles), rtol=1e-8)
@@ -60,7 +61,7 @@ def test_characteristic_polynomial_is_monic_and_matches_the_loop_poles():
 @pytest.fixture(scope="module")
 def paper():
     loop = model.ClosedLoop(model.PAPER_TUBE, model.controller(model.PAPER_DESIGN, P), sign=1)
-    _, (A, B, _, _) = _polys(model.PAPER_TUBE, *DESIGNS[0])
+    _, (A, B, _, _, _) = _polys(model.PAPER_TUBE, *DESIGNS[0])
     return loop.metrics().margins, A, B
 
 

@@ -21,7 +21,8 @@ Scaling (why IPOPT's "success" can be trusted):
   square roots, never raw magnitudes of 1e-10 or 1e+10).
 
 With ``G_v = Nv/D``, ``G_d = Nd/D``, ``K = NK/DK`` and the loop
-``q = r + sign K v2`` (:class:`model.ClosedLoop`)::
+``q = r + sign K v2``, every polynomial comes from the model core's one
+loop formula (:func:`model.loop.loop_polys`, also behind :class:`model.ClosedLoop`)::
 
     A = D DK,  B = sign Nv NK,  char = A - B,  L = -B/A
     S = A / char,  T_d = Nd DK / char,  K S = NK D / char
@@ -67,17 +68,19 @@ method, :mod:`tuning.optimise`).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
 
 from pmbc import model
+from pmbc.model.loop import loop_polys as _model_loop
 from pmbc.model.poly import peval_jw, pmul, pscale, pscale_s, psub, routh_column
 
 __all__ = [
     "knobs",
     "controller_polys",
+    "ZLoop",
     "loop_polys",
     "frequency_terms",
     "hf_gain_term",
@@ -128,24 +131,32 @@ def controller_polys(u: Sequence[Any], nominal: model.PhysicalParams, c_t: float
     return list(K.num), list(K.den)
 
 
-def loop_polys(NK: Sequence[Any], DK: Sequence[Any], D: Sequence[Any], Nv: Sequence[Any],
-               Nd: Sequence[Any], sign: float, w0: float) -> tuple[list, list, list, list]:
-    """``A, B, Td, KS`` (see module notes) as polynomials in ``z = s / w0``.
+class ZLoop(NamedTuple):
+    """The tuner's loop polynomials in ``z = s / w0``, each divided by ``w0**n`` (``n = deg A``)."""
 
-    All four are divided by ``w0**n`` with ``n = deg A``: ratios of them are
-    unchanged and ``A - B`` is monic with O(1) coefficients.
+    A: list
+    B: list
+    char: list
+    Td: list
+    KS: list
+
+
+def loop_polys(NK: Sequence[Any], DK: Sequence[Any], D: Sequence[Any], Nv: Sequence[Any],
+               Nd: Sequence[Any], sign: float, w0: float) -> ZLoop:
+    """``A, B, char, Td, KS`` (see module notes) as polynomials in ``z = s / w0``.
+
+    All are taken from :func:`model.loop.loop_polys` and divided by
+    ``w0**n`` with ``n = deg A``: ratios of them are unchanged and
+    ``char = A - B`` is monic with O(1) coefficients.
     """
-    A = pmul(D, DK)
-    B = pscale(pmul(Nv, NK), float(sign))
-    Td = pmul(Nd, DK)
-    KS = pmul(NK, D)
-    n = len(A) - 1
+    lp = _model_loop(D, Nv, Nd, NK, DK, float(sign))
+    n = len(lp.A) - 1
     scale = 1.0 / float(w0) ** n
 
     def z_poly(p):
         return pscale(pscale_s(p, float(w0)), scale)
 
-    return z_poly(A), z_poly(B), z_poly(Td), z_poly(KS)
+    return ZLoop(z_poly(lp.A), z_poly(lp.B), z_poly(lp.char), z_poly(lp.ratio("d")[0]), z_poly(lp.ratio("KS")[0]))
 
 
 def _abs2(p: Sequence[Any], z: Any) -> Any:
@@ -153,9 +164,9 @@ def _abs2(p: Sequence[Any], z: Any) -> Any:
     return re * re + im * im
 
 
-def frequency_terms(A, B, Td, KS, z) -> tuple[Any, Any, Any]:
-    """``ln|T_d|^2, ln|S|^2, ln|K S|^2`` at ``s = j w0 z`` (ratio forms)."""
-    Q = _abs2(psub(A, B), z)
+def frequency_terms(char, A, Td, KS, z) -> tuple[Any, Any, Any]:
+    """``ln|T_d|^2, ln|S|^2, ln|K S|^2`` at ``s = j w0 z`` (ratio forms over ``char``)."""
+    Q = _abs2(char, z)
     return _log(_abs2(Td, z) / Q), _log(_abs2(A, z) / Q), _log(_abs2(KS, z) / Q)
 
 

@@ -58,13 +58,13 @@ import numpy as np
 
 from pmbc import model
 from pmbc.model.plant import g_dq_peak
-from pmbc.model.poly import pshift, psub, roots_rows, routh_column, stack
+from pmbc.model.poly import pshift, roots_rows, routh_column, stack
 
 from . import formulas as fm
 from .spec import TuningSpec
 
 __all__ = ["PlantSet", "Problem", "SolveOutcome", "get_problem", "gain_grid", "phase_grid",
-           "BACKOFF", "SUCCESS_STATUSES"]
+           "BACKOFF", "SUCCESS_STATUSES", "bounded_terms"]
 
 #: Relative tightening of every bound inside the NLP.
 BACKOFF = 1e-5
@@ -241,9 +241,48 @@ def phase_grid(spec: TuningSpec) -> np.ndarray:
     return np.array([math.radians(spec.min_phase_margin_deg) * (1.0 + BACKOFF)])
 
 
+def bounded_terms(spec: TuningSpec, ft, hf, lnP2, t, backoff: float) -> OrderedDict:
+    """The grid-bound constraint rows, each ``<= 0``, over any scalar (numpy or CasADi).
+
+    One formula for the NLP (``backoff = BACKOFF``, bounds tightened), the
+    numpy mirror :meth:`Problem.groups_numpy` and the start-point screen
+    (``backoff = 0``, the bounds verification checks).
+
+    Parameters
+    ----------
+    spec : TuningSpec
+    ft : tuple
+        ``(ln|T_d|^2, ln|S|^2, ln|K S|^2)`` from :func:`tuning.formulas.frequency_terms`.
+    hf : scalar or callable
+        ``ln|K(j w_hf)|^2`` (:func:`tuning.formulas.hf_gain_term`); a callable is
+        called only when the roll-off bound is set.
+    lnP2, t : scalar or None
+        ``ln`` of the squared open-loop peak and the epigraph variable; None
+        leaves out the ``peak`` row (the screen has no objective).
+    backoff : float
+        Relative tightening of every bound.
+
+    Returns
+    -------
+    OrderedDict
+        ``{group: rows}`` for the groups the spec switches on, in NLP order.
+    """
+    out: OrderedDict = OrderedDict()
+    if spec.objective == "damping_db" and lnP2 is not None:
+        out["peak"] = ft[0] - lnP2 - t
+    if spec.min_modulus_margin > 0:  # |S| <= 1/m
+        out["modulus"] = ft[1] + 2.0 * math.log(spec.min_modulus_margin * (1.0 + backoff))
+    if spec.max_controller_effort is not None:
+        out["effort"] = ft[2] - 2.0 * math.log(spec.max_controller_effort * (1.0 - backoff))
+    if spec.max_hf_gain is not None:
+        out["hf_gain"] = (hf() if callable(hf) else hf) - 2.0 * math.log(spec.max_hf_gain * (1.0 - backoff))
+    return out
+
+
 def _over(polys, par):
     """Coefficients ``(n_x, n_tube)`` times a parameter axis ``(n_par,)`` -> ``(n_x, n_tube, n_par)``."""
-    return [[np.asarray(c)[..., None] * np.ones_like(par) for c in q] for q in polys], par
+    out = [[np.asarray(c)[..., None] * np.ones_like(par) for c in q] for q in polys]
+    return (fm.ZLoop(*out) if isinstance(polys, fm.ZLoop) else out), par
 
 
 def _stack_last(coeffs, shape) -> np.ndarray:
@@ -347,16 +386,15 @@ class Problem:
         q = ca.SX.sym("q")
         y1 = ca.SX.sym("y", n)
         y2 = ca.SX.sym("y", 2 * n)
-        A_, B_, Td_, KS_ = [], [], [], []
+        A_, B_, char_, Td_, KS_ = [], [], [], [], []
         i = 0
-        for lst, size in zip((A_, B_, Td_, KS_), psizes):
+        for lst, size in zip((A_, B_, char_, Td_, KS_), psizes):
             lst += [a[i + m] for m in range(size)]
             i += size
         Y1 = [y1[m] for m in range(n)]
         Y2 = [y2[m] for m in range(2 * n)]
-        char_ = psub(A_, B_)
         vc = ca.vertcat
-        freq_fn = ca.Function("freq", [a, q], [vc(*fm.frequency_terms(A_, B_, Td_, KS_, q))])
+        freq_fn = ca.Function("freq", [a, q], [vc(*fm.frequency_terms(char_, A_, Td_, KS_, q))])
         hf_fn = ca.Function("hf", [xs], [fm.hf_gain_term(NK, DK, self.w_hf)])
         char_fn = ca.Function("char", [a, y1], [vc(*fm.factor_residual(char_, Y1))])
         decay_fn = ca.Function("decay", [y1, q], [vc(*fm.decay_terms(Y1, q, n))])
@@ -387,17 +425,9 @@ class Problem:
         freq = freq_fn.map(S * self.n_z_all)(per_param(P, self.n_z_all), ca.repmat(z_row, 1, S))
         lp2_rep = per_param(lp2, self.n_z_all)
         groups: list = []  # (name, expr, sense, slot kind, rows per parameter)
-        if spec.objective == "damping_db":
-            groups.append(("peak", ca.vec(freq[0, :] - lp2_rep - t), "<=", "z", 1))
-        if spec.min_modulus_margin > 0:
-            mm = spec.min_modulus_margin * (1.0 + BACKOFF)
-            groups.append(("modulus", ca.vec(freq[1, :] + 2.0 * math.log(mm)), "<=", "z", 1))
-        if spec.max_controller_effort is not None:
-            e = spec.max_controller_effort * (1.0 - BACKOFF)
-            groups.append(("effort", ca.vec(freq[2, :] - 2.0 * math.log(e)), "<=", "z", 1))
-        if spec.max_hf_gain is not None:
-            kh = spec.max_hf_gain * (1.0 - BACKOFF)
-            groups.append(("hf_gain", hf_fn(x[:4]) - 2.0 * math.log(kh), "<=", "", 1))
+        ft = (freq[0, :], freq[1, :], freq[2, :])
+        for name, expr in bounded_terms(spec, ft, lambda: hf_fn(x[:4]), lp2_rep, t, BACKOFF).items():
+            groups.append((name, ca.vec(expr) if name != "hf_gain" else expr, "<=", "z" if name != "hf_gain" else "", 1))
         sigma_row = ca.DM(np.full((1, S), self.sigma_z))
         Yc = block("y_char")
         groups.append(("char", ca.vec(char_fn.map(S)(P, Yc)), "==", "tube", n))
@@ -584,10 +614,11 @@ class Problem:
         cols = [[M[:, j] for j in range(M.shape[1])] for M in (D, Nv, Nd)]
         return (NK, DK), fm.loop_polys(NK, DK, *cols, self.spec.feedback_sign, self.w0)
 
-    def _family_polys(self, A, B, k, theta):
+    def _family_polys(self, L: fm.ZLoop, k, theta):
         """Coefficient arrays ``(n_x, n_tube, [n_par,] deg + 1)`` of char, the gain and the (complex) phase families."""
+        A, B = L.A, L.B
         shape = np.broadcast_shapes(*[np.shape(c) for c in A + B])
-        char = _stack_last(psub(A, B), shape)
+        char = _stack_last(L.char, shape)
         (A3, B3), k3 = _over((A, B), np.asarray(k, float))
         gain = _stack_last(fm.gain_poly(A3, B3, k3), shape + (k3.size,))
         (A3, B3), t3 = _over((A, B), np.asarray(theta, float))
@@ -605,21 +636,18 @@ class Problem:
         X = np.atleast_2d(np.asarray(X, float))
         spec, n, nx, nt = self.spec, self.degree, X.shape[0], D.shape[0]
         t = X[:, 3, None]
-        (NK, DK), (A, B, Td, KS) = self._loop_numpy(X[:, :3], D, Nv, Nd)
+        (NK, DK), L = self._loop_numpy(X[:, :3], D, Nv, Nd)
+        A, B = L.A, L.B
         out: dict[str, np.ndarray] = {}
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            (A3, B3, Td3, KS3), z3 = _over((A, B, Td, KS), np.asarray(z, float))
-            ft = fm.frequency_terms(A3, B3, Td3, KS3, z3)
-            if "peak" in self.groups:
-                out["peak"] = ft[0] - np.asarray(lnP2)[None, :, None] - t[..., None]
-            if "modulus" in self.groups:
-                out["modulus"] = ft[1] + 2.0 * math.log(spec.min_modulus_margin * (1.0 + BACKOFF))
-            if "effort" in self.groups:
-                out["effort"] = ft[2] - 2.0 * math.log(spec.max_controller_effort * (1.0 - BACKOFF))
-            if "hf_gain" in self.groups:
-                hf = fm.hf_gain_term(NK, DK, self.w_hf)
-                out["hf_gain"] = np.broadcast_to(hf - 2.0 * math.log(spec.max_hf_gain * (1.0 - BACKOFF)), (nx, 1))
-        char, gain, phase = self._family_polys(A, B, k, theta)
+            L3, z3 = _over(L, np.asarray(z, float))
+            ft = fm.frequency_terms(L3.char, L3.A, L3.Td, L3.KS, z3)
+            terms = bounded_terms(spec, ft, lambda: fm.hf_gain_term(NK, DK, self.w_hf),
+                                  np.asarray(lnP2)[None, :, None], t[..., None], BACKOFF)
+            out.update({name: terms[name] for name in terms if name in self.groups})
+            if "hf_gain" in out:
+                out["hf_gain"] = np.broadcast_to(out["hf_gain"], (nx, 1))
+        char, gain, phase = self._family_polys(L, k, theta)
         char = np.broadcast_to(char, (nx, nt, n + 1))
 
         def ys(name, *shape):
@@ -665,22 +693,19 @@ class Problem:
         """
         U = np.atleast_2d(U)
         idx = np.asarray(tubes, int)
-        (NK, DK), (A, B, Td, KS) = self._loop_numpy(U, plants.D[idx], plants.Nv[idx], plants.Nd[idx])
+        (NK, DK), L = self._loop_numpy(U, plants.D[idx], plants.Nv[idx], plants.Nd[idx])
         worst = np.zeros(len(U))
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            (A3, B3, Td3, KS3), z3 = _over((A, B, Td, KS), self.z)
-            ft = fm.frequency_terms(A3, B3, Td3, KS3, z3)
-            spec = self.spec
-            if "modulus" in self.groups:
-                v = ft[1] + 2.0 * math.log(spec.min_modulus_margin)
-                worst += np.nan_to_num(np.maximum(v, 0.0), nan=np.inf).reshape(len(U), -1).max(axis=1)
-            if "effort" in self.groups:
-                v = ft[2] - 2.0 * math.log(spec.max_controller_effort)
-                worst += np.nan_to_num(np.maximum(v, 0.0), nan=np.inf).reshape(len(U), -1).max(axis=1)
-            if "hf_gain" in self.groups:
-                v = fm.hf_gain_term(NK, DK, self.w_hf) - 2.0 * math.log(spec.max_hf_gain)
-                worst += np.broadcast_to(np.maximum(v, 0.0), (len(U), 1))[:, 0]
-        char, gain, phase = self._family_polys(A, B, self.k, self.theta)
+            L3, z3 = _over(L, self.z)
+            ft = fm.frequency_terms(L3.char, L3.A, L3.Td, L3.KS, z3)
+            # the untightened bounds (backoff 0): what verification will check
+            terms = bounded_terms(self.spec, ft, lambda: fm.hf_gain_term(NK, DK, self.w_hf), None, None, 0.0)
+            for name, v in terms.items():
+                if name == "hf_gain":
+                    worst += np.broadcast_to(np.maximum(v, 0.0), (len(U), 1))[:, 0]
+                else:
+                    worst += np.nan_to_num(np.maximum(v, 0.0), nan=np.inf).reshape(len(U), -1).max(axis=1)
+        char, gain, phase = self._family_polys(L, self.k, self.theta)
         fams = [np.broadcast_to(_stack_last(pshift([char[..., m] for m in range(char.shape[-1])], self.sigma_z),
                                             char.shape[:-1]), (len(U), idx.size, char.shape[-1]))[:, :, None, :]]
         if self.use_gain:
@@ -701,10 +726,10 @@ class Problem:
         U = np.atleast_2d(U)
         idx = np.asarray(tubes, int)
         if self.spec.objective == "damping_db":
-            _, (A, B, Td, KS) = self._loop_numpy(U, plants.D[idx], plants.Nv[idx], plants.Nd[idx])
+            _, L = self._loop_numpy(U, plants.D[idx], plants.Nv[idx], plants.Nd[idx])
             with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-                (A3, B3, Td3, KS3), z3 = _over((A, B, Td, KS), np.r_[self.z, np.asarray(z_extra, float)])
-                g = fm.frequency_terms(A3, B3, Td3, KS3, z3)[0] - 2.0 * np.log(plants.open_peak[idx])[None, :, None]
+                L3, z3 = _over(L, np.r_[self.z, np.asarray(z_extra, float)])
+                g = fm.frequency_terms(L3.char, L3.A, L3.Td, L3.KS, z3)[0] - 2.0 * np.log(plants.open_peak[idx])[None, :, None]
             g = np.where(np.isfinite(g), g, -np.inf).reshape(len(U), -1)
             return np.clip(np.max(g, axis=1) + 0.05, -79.0, 19.0)
         zeta = self.min_damping_ratio(U, plants, idx)
@@ -717,8 +742,8 @@ class Problem:
         """Least closed-loop damping ratio over the listed tubes per point (NaN if any is unstable)."""
         U = np.atleast_2d(U)
         idx = np.asarray(tubes, int)
-        _, (A, B, _, _) = self._loop_numpy(U, plants.D[idx], plants.Nv[idx], plants.Nd[idx])
-        char, _, _ = self._family_polys(A, B, self.k, self.theta)
+        _, L = self._loop_numpy(U, plants.D[idx], plants.Nv[idx], plants.Nd[idx])
+        char, _, _ = self._family_polys(L, self.k, self.theta)
         r = self._roots(np.broadcast_to(char, (U.shape[0], idx.size, char.shape[-1])))
         with np.errstate(invalid="ignore", divide="ignore"):
             zeta = np.min(-r.real / np.abs(r), axis=(1, 2))
@@ -736,8 +761,8 @@ class Problem:
         idx = np.asarray(tubes, int)
         idx = np.r_[idx, np.full(self.n_slots - idx.size, idx[0])]
         _, z, k, theta = self._unpack(p)
-        _, (A, B, _, _) = self._loop_numpy(U, plants.D[idx], plants.Nv[idx], plants.Nd[idx])
-        char, gain, phase = self._family_polys(A, B, k, theta)
+        _, L = self._loop_numpy(U, plants.D[idx], plants.Nv[idx], plants.Nd[idx])
+        char, gain, phase = self._family_polys(L, k, theta)
         X = np.zeros((nu, self.n_x))
         X[:, :3] = U
         X[:, 3] = np.asarray(T, float).reshape(-1)
