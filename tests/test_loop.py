@@ -172,3 +172,41 @@ def test_modulus_margin_frequency(paper_loop):
     m = paper_loop.metrics().margins
     assert m.modulus_margin_hz == 0.0  # the paper's loop comes closest to -1 at DC
     assert m.disk_margin_hz == 0.0
+
+
+def test_loop_polys_is_the_same_formula_over_numpy_and_casadi():
+    """One formula, three number types: CasADi SX evaluated at numbers equals the numpy batch (1e-12)."""
+    import casadi as ca
+
+    loops = random_loops(5, seed=18)
+    p = loops._p
+    blocks = [p[k] for k in ("D", "Nv", "Nd", "NK", "DK")]
+    syms = [ca.SX.sym(k, B.shape[1]) for k, B in zip("abcde", blocks)]
+    sx = model.loop.loop_polys(*[[s[i] for i in range(s.numel())] for s in syms], 1.0)
+    outs = [ca.vertcat(*sx.char)] + [ca.vertcat(*q) for o in model.loop.OUTPUTS for q in sx.ratio(o)]
+    f = ca.Function("loop", syms, outs)
+    for j in range(5):
+        got = [np.array(v, float).ravel() for v in f(*[B[j] for B in blocks])]
+        ref = [loops._p["char"][j]] + [r[j] for o in model.loop.OUTPUTS for r in loops._rows(o)]
+        for g, r in zip(got, ref):
+            np.testing.assert_allclose(g, r, rtol=1e-12, atol=1e-12 * np.max(np.abs(r)))
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_every_named_output_matches_python_control_feedback(paper_K, sign):
+    """Each transfer function of the loop against python-control's own ``feedback`` (independent algebra)."""
+    tube = PAPER_TUBE.perturbed(piston_pole=30.0)
+    loop = ClosedLoop(tube, paper_K, sign=sign)
+    tf = model.tube_tf(tube)
+    Gv, Gd = ct.tf(list(tf.num_v), list(tf.den)), ct.tf(list(tf.num_d), list(tf.den))
+    K = ct.tf(list(paper_K.num), list(paper_K.den))
+    # q = r + sign K v2: python-control's feedback(G, K, sign) is G / (1 - sign K G)
+    S = ct.feedback(ct.tf([1.0], [1.0]), K * Gv, sign=sign)
+    ref = {"d": Gd * S, "v2": Gv * S, "S": S, "KS": K * ct.feedback(ct.tf([1.0], [1.0]), Gv * K, sign=sign),
+           "L": -sign * K * Gv, "open_d": Gd, "open_v2": Gv, "K": K}
+    w = np.geomspace(10.0, 1e5, 40)
+    got = loop.freqresps(model.loop.OUTPUTS, w)
+    for name, H in ref.items():
+        np.testing.assert_allclose(got[name], H(1j * w), rtol=1e-7, err_msg=name)
+        np.testing.assert_allclose(loop.transfer(name).num[-1] / loop.transfer(name).den[-1], H.dcgain(),
+                                   rtol=1e-7, err_msg=name)

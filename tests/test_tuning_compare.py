@@ -27,7 +27,7 @@ def test_paper_row_matches_the_model_core(rows):
     paper = rows[0]
     m = model.ClosedLoop(model.PAPER_TUBE, model.controller(model.PAPER_DESIGN, P), sign=1).metrics()
     assert paper.stable
-    assert paper.damping_db == pytest.approx(23.47, abs=0.01)  # the paper says "about 25 dB" (Fig. 8)
+    assert paper.damping_db == pytest.approx(m.damping_db, rel=1e-9)  # about 23.5; the paper says "about 25 dB"
     assert paper.gain_margin_db == pytest.approx(m.margins.gain_margin_db, rel=1e-9)
     assert paper.phase_margin_deg == pytest.approx(m.margins.phase_margin_deg, rel=1e-9)
     assert paper.dc_gain_change_db == pytest.approx(m.dc_gain_change_db, rel=1e-9)

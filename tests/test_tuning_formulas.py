@@ -1,7 +1,8 @@
 """The tuner's any-scalar formulas against the model core (numpy) and against polynomial roots.
 
-Reference: the paper's loop (Table 1, eq. 10, sign +1) has its gain margin 1.146 at DC
-and a phase margin of 55.2 deg at 929 Hz (model core, tolerance 1e-6 relative here).
+Reference: the paper's loop (Table 1, eq. 10, sign +1) has its gain margin (about 1.146)
+at DC and a phase margin (about 55.2 deg at 929 Hz); both are python-control's
+``stability_margins`` of ``L = -K G_v`` here, tolerance 1e-6 relative.
 """
 
 import numpy as np
@@ -62,12 +63,19 @@ def test_characteristic_polynomial_is_monic_and_matches_the_loop_poles():
 def paper():
     loop = model.ClosedLoop(model.PAPER_TUBE, model.controller(model.PAPER_DESIGN, P), sign=1)
     _, (A, B, _, _, _) = _polys(model.PAPER_TUBE, *DESIGNS[0])
-    return loop.metrics().margins, A, B
+    import control as ct
+
+    tf = model.tube_tf(model.PAPER_TUBE)
+    K = model.controller(model.PAPER_DESIGN, P)
+    gm, pm = ct.stability_margins(-ct.tf(list(K.num), list(K.den)) * ct.tf(list(tf.num_v), list(tf.den)))[:2]
+    m = loop.metrics().margins
+    assert m.gain_margin == pytest.approx(gm, rel=1e-6) and m.phase_margin_deg == pytest.approx(pm, rel=1e-6)
+    return m, A, B
 
 
 def test_gain_family_has_its_root_on_the_axis_at_the_gain_margin(paper):
     m, A, B = paper
-    assert m.gain_margin == pytest.approx(1.146, abs=1e-3) and m.gain_margin_hz == 0.0
+    assert m.gain_margin_hz == 0.0
     C = np.array(fm.gain_poly(A, B, m.gain_margin), float)
     assert abs(C[-1]) < 1e-9 * np.max(np.abs(C))  # a root at z = 0: the DC crossing
     # just inside the margin Routh says stable, just outside unstable
@@ -77,7 +85,6 @@ def test_gain_family_has_its_root_on_the_axis_at_the_gain_margin(paper):
 
 def test_phase_family_has_its_root_on_the_axis_at_the_phase_margin(paper):
     m, A, B = paper
-    assert m.phase_margin_deg == pytest.approx(55.16, abs=0.01)
     theta = np.radians(abs(m.phase_margin_deg))
     re, im = fm.phase_poly(A, B, theta)
     roots = np.roots(np.array(re) + 1j * np.array(im))
