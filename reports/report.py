@@ -496,7 +496,7 @@ def _provenance(run: _Run) -> dict:
 
 
 def _env() -> jinja2.Environment:
-    return jinja2.Environment(loader=jinja2.PackageLoader("reports", "templates"),
+    return jinja2.Environment(loader=jinja2.PackageLoader("pmbc.reports", "templates"),
                               autoescape=jinja2.select_autoescape(["html"]), undefined=jinja2.StrictUndefined,
                               trim_blocks=False, lstrip_blocks=False)
 
