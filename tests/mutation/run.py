@@ -1,0 +1,297 @@
+"""A curated mutation check: plant realistic bugs one at a time and see which default tests kill them.
+
+Usage (from the repository root, in the project's environment)::
+
+    python tests/mutation/run.py                 # every mutant
+    python tests/mutation/run.py --only NAME     # one mutant (repeatable)
+    python tests/mutation/run.py --list          # names, files, tests; nothing is run
+
+Each mutant of :data:`MUTANTS` names a source file, an exact piece of its text, the
+replacement and the test files that should catch it. Replacement is textual, so a
+mutant survives refactors as long as its text does: if the original text is not
+found exactly once the mutant is reported ``not applicable`` (never silently
+passed) and the script exits non-zero, so the list is kept up to date.
+
+For each mutant the script
+
+1. checks that the listed test files pass on the unmutated tree (once per file set),
+2. writes the mutated file in place, runs the default (non-slow) tests of those
+   files (``pytest -x -m "not slow"``, compiled files kept out of ``__pycache__``
+   so no stale bytecode is used), and
+3. restores the original file (``finally``, and on SIGINT/SIGTERM).
+
+It prints a table ``mutant -> killed/survived -> killing test`` and exits 1 if any
+mutant survived or was not applicable. It is not part of the default test run
+(pytest does not collect this folder; see ``conftest.py`` here): one full run takes
+several minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass(frozen=True)
+class Mutant:
+    """One planted bug: ``original`` (exact text, once in ``file``) becomes ``replacement``."""
+
+    name: str
+    file: str
+    original: str
+    replacement: str
+    tests: tuple[str, ...]
+    why: str
+
+
+MUTANTS: tuple[Mutant, ...] = (
+    # ------------------------------------------------------------------ issue 18's survivors
+    Mutant("scan_drops_highest_harmonic", "model/scan.py",
+           "np.arange(1, self.max_harmonic + 1, 2)", "np.arange(1, self.max_harmonic, 2)",
+           ("tests/test_scan.py",), "the triangle loses its highest harmonic"),
+    Mutant("summary_p95_is_p90", "robustness/summary.py",
+           '"p95": 0.95,', '"p95": 0.90,',
+           ("tests/test_summary_quantiles.py", "tests/test_robustness_summary.py"), "p95 computed as p90"),
+    Mutant("resume_ignores_chunk_index", "robustness/store.py",
+           '                    or meta.get(b"pmbc.chunk", b"").decode() != str(chunk)\n', "",
+           ("tests/test_robustness_store.py", "tests/test_robustness_sweep.py"),
+           "a chunk file written for another index is accepted on resume"),
+    Mutant("report_glance_gain_phase_swapped", "reports/report.py",
+           '_f(t["gain_margin_db"]),\n                     _f(t["phase_margin_deg"])',
+           '_f(t["phase_margin_deg"]),\n                     _f(t["gain_margin_db"])',
+           ("tests/test_report_tables.py",), "gain and phase columns swapped in the verdict table"),
+    Mutant("disk_gain_margin_formula", "model/margins.py",
+           "20 * np.log10((2 + disk) / (2 - disk))", "20 * np.log10((1 + disk) / (1 - disk / 2))",
+           ("tests/test_margins.py", "tests/test_loop.py"), "disk gain margin by a wrong formula"),
+    # ------------------------------------------------------------------ caught only by slow/far tests before
+    Mutant("margin_frequencies_swapped", "model/margins.py",
+           "gain_margin_hz=unstable_nan(gm_w / (2 * np.pi)),\n        phase_margin_deg=unstable_nan(np.degrees(pm_min)),\n"
+           "        phase_margin_hz=unstable_nan(pm_w / (2 * np.pi)),",
+           "gain_margin_hz=unstable_nan(pm_w / (2 * np.pi)),\n        phase_margin_deg=unstable_nan(np.degrees(pm_min)),\n"
+           "        phase_margin_hz=unstable_nan(gm_w / (2 * np.pi)),",
+           ("tests/test_margins.py", "tests/test_loop.py"), "gain- and phase-crossover frequencies swapped"),
+    Mutant("feedback_raw_calibrated_open_loop", "robustness/evaluate.py",
+           '"feedback_raw": (model.raw_reference, T_nom),', '"feedback_raw": (model.raw_reference, G_nom),',
+           ("tests/test_robustness_evaluate.py", "tests/test_robustness_summary.py"),
+           "the raw closed-loop scan calibrated on the open-loop model"),
+    # ------------------------------------------------------------------ model
+    Mutant("loop_sign_flipped", "model/loop.py",
+           "B = pscale(pmul(Nv, NK), sign)", "B = pscale(pmul(Nv, NK), -sign)",
+           ("tests/test_loop.py",), "the feedback sign ignored (eq. 11 as printed always)"),
+    Mutant("loop_KS_uses_DK", "model/loop.py",
+           "return pmul(self.NK, self.D), self.char", "return pmul(self.NK, self.DK), self.char",
+           ("tests/test_loop.py",), "controller effort K S with the wrong factor"),
+    Mutant("loop_v2_uses_Nd", "model/loop.py",
+           "return pmul(self.Nv, self.DK), self.char", "return pmul(self.Nd, self.DK), self.char",
+           ("tests/test_loop.py",), "the sensor-voltage output built from the displacement numerator"),
+    Mutant("loop_damping_inverted", "model/loop.py",
+           "damping = 20 * np.log10(pk_od / pk_cd)", "damping = 20 * np.log10(pk_cd / pk_od)",
+           ("tests/test_loop.py",), "damping figure with the ratio upside down"),
+    Mutant("loop_disk_same_sign", "model/loop.py",
+           "lp.DK, -float(self.sign)).char", "lp.DK, float(self.sign)).char",
+           ("tests/test_loop.py", "tests/test_margins.py"), "the disk margin's 1 - L numerator with the loop's own sign"),
+    Mutant("poly_jw_sign", "model/poly.py",
+           "re, im = a - w * im, w * re", "re, im = a + w * im, w * re",
+           ("tests/test_poly.py", "tests/test_tuning_formulas.py"), "real part of p(jw) with the wrong sign"),
+    Mutant("augment_drops_k0", "model/controller.py",
+           "padd(pmul(sa, N.den), pscale(N.num, k0))", "padd(pmul(sa, N.den), N.num)",
+           ("tests/test_controller.py",), "eq. (7) without the k0 factor"),
+    Mutant("plant_piston_term_without_k0", "model/plant.py",
+           "pscale(bend, -k0 * alpha)", "pscale(bend, -alpha)",
+           ("tests/test_plant.py",), "eq. (3)'s third term as printed (no k0)"),
+    Mutant("triangle_sign_pattern", "model/scan.py",
+           "np.where((k - 1) // 2 % 2 == 0, 1.0, -1.0)", "np.where((k + 1) // 2 % 2 == 0, 1.0, -1.0)",
+           ("tests/test_scan.py",), "alternating signs of the triangle series shifted"),
+    Mutant("shaping_multiplies", "model/scan.py",
+           "return triangle_harmonics(scan) / Hk", "return triangle_harmonics(scan) * Hk",
+           ("tests/test_scan.py",), "eq. (5) multiplies by the model instead of inverting it"),
+    # ------------------------------------------------------------------ tuning
+    Mutant("nlp_modulus_backoff_loosens", "tuning/nlp.py",
+           "spec.min_modulus_margin * (1.0 + backoff)", "spec.min_modulus_margin * (1.0 - backoff)",
+           ("tests/test_tuning_nlp.py",), "the modulus bound loosened instead of tightened"),
+    Mutant("nlp_effort_sign", "tuning/nlp.py",
+           "ft[2] - 2.0 * math.log(spec.max_controller_effort", "ft[2] + 2.0 * math.log(spec.max_controller_effort",
+           ("tests/test_tuning_nlp.py", "tests/test_tuning_optimise.py"), "effort bound with the wrong sign"),
+    Mutant("gain_family_reciprocal", "tuning/formulas.py",
+           "return psub(A, pscale(B, k))", "return psub(A, pscale(B, 1.0 / k))",
+           ("tests/test_tuning_formulas.py",), "the gain family scales the loop by 1/k"),
+    Mutant("decay_term_sign", "tuning/formulas.py",
+           "c - sigma * b + sigma * sigma", "c - sigma * b - sigma * sigma",
+           ("tests/test_tuning_formulas.py",), "decay-rate condition of a quadratic factor wrong"),
+    Mutant("sector_factor", "tuning/formulas.py",
+           "- 4.0 * s2 * y[2 * i + 1]", "- 2.0 * s2 * y[2 * i + 1]",
+           ("tests/test_tuning_formulas.py",), "damping-ratio sector condition wrong"),
+    Mutant("spec_gain_margin_ratio", "tuning/spec.py",
+           "10.0 ** (self.min_gain_margin_db / 20.0)", "10.0 ** (self.min_gain_margin_db / 10.0)",
+           ("tests/test_tuning_spec.py", "tests/test_tuning_nlp.py"), "dB to ratio as a power quantity"),
+    Mutant("verify_slack_sign", "tuning/verify.py",
+           "slack = float(filled[j] - bound)", "slack = float(bound - filled[j])",
+           ("tests/test_tuning_verify.py",), "a lower bound's slack with the wrong sign"),
+    Mutant("verify_dense_damping_inverted", "tuning/verify.py",
+           "dense_db = 20 * np.log10(open_peak / np.max(Td, axis=1))",
+           "dense_db = 20 * np.log10(np.max(Td, axis=1) / open_peak)",
+           ("tests/test_tuning_verify.py",), "dense-grid damping upside down"),
+    # ------------------------------------------------------------------ robustness
+    Mutant("uniform_ppf_offset", "robustness/uncertainty.py",
+           "return self.low + np.asarray(u, float) * (self.high - self.low)",
+           "return self.low + np.asarray(u, float) * (self.high - 2 * self.low)",
+           ("tests/test_robustness_uncertainty.py",), "uniform samples outside their range"),
+    Mutant("wilson_centre", "robustness/summary.py",
+           "centre = (p + z * z / (2 * n)) / den", "centre = (p + z * z / n) / den",
+           ("tests/test_robustness_summary.py",), "Wilson interval centre wrong"),
+    Mutant("versus_comparison_flipped", "robustness/summary.py",
+           "fb_better = fb_ok & (~sh_ok | (r_fb < r_sh))", "fb_better = fb_ok & (~sh_ok | (r_fb > r_sh))",
+           ("tests/test_robustness_summary.py",), "feedback 'better' when it tracks worse"),
+    # ------------------------------------------------------------------ reports
+    Mutant("report_montecarlo_p95_is_p99", "reports/report.py",
+           '_pct(_q(s, m, "rms_error", "p95"))', '_pct(_q(s, m, "rms_error", "p99"))',
+           ("tests/test_report_tables.py",), "the Monte-Carlo table prints p99 under 'p95'"),
+    Mutant("report_interval_bounds_swapped", "reports/report.py",
+           'lo, hi = p["wilson95"]', 'hi, lo = p["wilson95"]',
+           ("tests/test_report_tables.py",), "Wilson interval printed upside down"),
+    Mutant("report_tuning_knobs_swapped", "reports/report.py",
+           'rows.append([name, _f(t.get("g"), 4), _f(t.get("r_c_over_r"), 4)',
+           'rows.append([name, _f(t.get("r_c_over_r"), 4), _f(t.get("g"), 4)',
+           ("tests/test_report_tables.py",), "g and r_c/r columns swapped in the tuning table"),
+)
+
+
+@dataclass
+class Outcome:
+    mutant: Mutant
+    status: str  # killed, survived, not applicable, baseline fails
+    detail: str
+    seconds: float
+
+
+def _pytest(tests: tuple[str, ...], cache_dir: str, timeout: float) -> tuple[int, str]:
+    env = dict(os.environ, PYTHONPYCACHEPREFIX=cache_dir, PYTHONDONTWRITEBYTECODE="1")
+    cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-m", "not slow", "-rfE",
+           "--no-header", *tests]
+    try:
+        p = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return -1, "timeout"
+    return p.returncode, p.stdout + p.stderr
+
+
+def _killer(output: str) -> str:
+    m = re.search(r"^(?:FAILED|ERROR) (\S+)", output, flags=re.M)
+    if m:
+        return m.group(1)
+    lines = [ln for ln in output.splitlines() if ln.strip()]
+    return lines[-1] if lines else "(no output)"
+
+
+class _Restore:
+    """Put the original text back whatever happens (exception, Ctrl-C, SIGTERM)."""
+
+    def __init__(self, path: Path, text: str):
+        self.path, self.text = path, text
+
+    def __enter__(self):
+        self._old = {s: signal.signal(s, self._signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def _signal(self, signum, frame):
+        self.path.write_text(self.text, encoding="utf-8")
+        raise KeyboardInterrupt
+
+    def __exit__(self, *exc):
+        self.path.write_text(self.text, encoding="utf-8")
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        return False
+
+
+def run(mutants, timeout: float = 900.0, out=sys.stdout) -> list[Outcome]:
+    """Apply each mutant in turn, run its tests and restore the file; returns the outcomes."""
+    results: list[Outcome] = []
+    baseline: dict[tuple, tuple[int, str]] = {}
+    with tempfile.TemporaryDirectory(prefix="pmbc-mutation-") as cache:
+        for mu in mutants:
+            path = ROOT / mu.file
+            t0 = time.perf_counter()
+            text = path.read_text(encoding="utf-8") if path.is_file() else ""
+            count = text.count(mu.original)
+            if count != 1:
+                why = "file missing" if not path.is_file() else f"original text found {count} times"
+                results.append(Outcome(mu, "not applicable", why, 0.0))
+            else:
+                missing = [t for t in mu.tests if not (ROOT / t).is_file()]
+                tests = tuple(t for t in mu.tests if t not in missing)
+                if not tests:
+                    results.append(Outcome(mu, "not applicable", f"no test file ({', '.join(missing)})", 0.0))
+                else:
+                    if tests not in baseline:
+                        baseline[tests] = _pytest(tests, cache, timeout)
+                    rc0, out0 = baseline[tests]
+                    if rc0 != 0:
+                        results.append(Outcome(mu, "baseline fails", _killer(out0), time.perf_counter() - t0))
+                    else:
+                        with _Restore(path, text):
+                            path.write_text(text.replace(mu.original, mu.replacement), encoding="utf-8")
+                            rc, output = _pytest(tests, cache, timeout)
+                        if rc == 0:
+                            results.append(Outcome(mu, "survived", "", time.perf_counter() - t0))
+                        elif rc == 5:
+                            results.append(Outcome(mu, "survived", "no default test collected",
+                                                   time.perf_counter() - t0))
+                        else:
+                            results.append(Outcome(mu, "killed", "timeout" if rc == -1 else _killer(output),
+                                                   time.perf_counter() - t0))
+            r = results[-1]
+            print(f"  {r.mutant.name}: {r.status} ({r.seconds:.0f} s)", file=sys.stderr, flush=True)
+    return results
+
+
+def table(results: list[Outcome]) -> str:
+    """The results as a plain-text table."""
+    w = max(len(r.mutant.name) for r in results)
+    lines = [f"{'mutant':<{w}}  {'file':<24}  {'result':<14}  killing test / reason", "-" * (w + 80)]
+    for r in results:
+        lines.append(f"{r.mutant.name:<{w}}  {r.mutant.file:<24}  {r.status:<14}  {r.detail}")
+    n = {s: sum(r.status == s for r in results) for s in ("killed", "survived", "not applicable", "baseline fails")}
+    lines.append("-" * (w + 80))
+    lines.append(", ".join(f"{v} {k}" for k, v in n.items()) + f" of {len(results)} mutants")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", action="append", metavar="NAME", help="run only this mutant (repeatable)")
+    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--timeout", type=float, default=900.0, help="seconds per test run (default 900)")
+    args = ap.parse_args(argv)
+    names = {m.name for m in MUTANTS}
+    if len(names) != len(MUTANTS):
+        print("error: duplicate mutant names", file=sys.stderr)
+        return 2
+    chosen = list(MUTANTS)
+    if args.only:
+        unknown = sorted(set(args.only) - names)
+        if unknown:
+            print(f"error: unknown mutant(s) {', '.join(unknown)}; see --list", file=sys.stderr)
+            return 2
+        chosen = [m for m in MUTANTS if m.name in args.only]
+    if args.list:
+        for m in chosen:
+            print(f"{m.name}: {m.file} -> {' '.join(m.tests)}  ({m.why})")
+        return 0
+    results = run(chosen, timeout=args.timeout)
+    print(table(results))
+    return 0 if all(r.status == "killed" for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
