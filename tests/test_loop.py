@@ -49,6 +49,10 @@ def test_paper_loop_margins_match_python_control(paper_loop):
     assert m.gain_margin == pytest.approx(gm[np.argmin(np.abs(np.log(gm)))], rel=1e-6)
     assert m.phase_margin_deg == pytest.approx(pm[np.argmin(np.abs(pm))], abs=1e-5)
     assert m.n_gain_crossovers == len(wgc) == 2
+    # the frequencies belong to the crossover each margin was read at
+    i, j = np.argmin(np.abs(np.log(gm))), np.argmin(np.abs(pm))
+    assert m.gain_margin_hz == pytest.approx(wpc[i] / (2 * np.pi), abs=1e-6)
+    assert m.phase_margin_hz == pytest.approx(wgc[j] / (2 * np.pi), rel=1e-6)
     # python-control's sm skips w = 0, where this loop comes closest to -1
     L0 = paper_loop.to_control("L")(0.0)
     assert m.modulus_margin == pytest.approx(abs(1 + L0), rel=1e-9)

@@ -147,6 +147,31 @@ def test_bounds_are_tightened_by_the_backoff():
     assert prob.sigma_z * plants.w0 > SPEC.min_decay_rate
 
 
+def test_grid_bounds_sit_inside_the_spec_by_the_backoff():
+    """The modulus, effort and roll-off rows are the model core's ln|.|^2 plus a bound tightened by BACKOFF.
+
+    Reference: ``ln|S|^2 <= -2 ln m'``, ``ln|K S|^2 <= 2 ln E'``, ``ln|K(j w_hf)|^2 <= 2 ln K'`` with
+    ``m' = m (1 + b)``, ``E' = E (1 - b)``, ``K' = K (1 - b)``, the values from model.ClosedLoop.
+    """
+    plants, prob, state = _problem(model.PAPER_TUBE)
+    p, used = prob.params(plants, [0])
+    u = np.log([1.6, 40.0, 10.0])
+    x = np.zeros(prob.n_x)
+    x[:3] = u
+    g = np.asarray(prob.g_fn(x, p)).ravel()
+    w = prob.z * plants.w0
+    nz = prob.z.size
+    b = BACKOFF
+    expected = {
+        "modulus": _model_ln_abs2(model.PAPER_TUBE, u, "S", w) + 2 * np.log(SPEC.min_modulus_margin * (1 + b)),
+        "effort": _model_ln_abs2(model.PAPER_TUBE, u, "KS", w) - 2 * np.log(SPEC.max_controller_effort * (1 - b)),
+        "hf_gain": _model_ln_abs2(model.PAPER_TUBE, u, "K", [prob.w_hf]) - 2 * np.log(SPEC.max_hf_gain * (1 - b)),
+    }
+    for name, ref in expected.items():
+        sl = prob.groups[name][0]
+        np.testing.assert_allclose(g[sl][:ref.size], ref, rtol=1e-9, atol=1e-9, err_msg=name)
+
+
 def test_problems_are_cached_per_structure_spec_and_grids():
     plants = PlantSet.build(model.PAPER_TUBE, P)
     z, k, th = solver_grid(SPEC), gain_grid(SPEC), phase_grid(SPEC)

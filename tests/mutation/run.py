@@ -44,7 +44,11 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @dataclass(frozen=True)
 class Mutant:
-    """One planted bug: ``original`` (exact text, once in ``file``) becomes ``replacement``."""
+    """One planted bug: ``original`` (exact text, once in ``file``) becomes ``replacement``.
+
+    ``tests`` are paths from the repository root; glob patterns (``tests/test_margins*.py``)
+    take every matching file, so tests added later in new files are run too.
+    """
 
     name: str
     file: str
@@ -72,7 +76,7 @@ MUTANTS: tuple[Mutant, ...] = (
            ("tests/test_report_tables.py",), "gain and phase columns swapped in the verdict table"),
     Mutant("disk_gain_margin_formula", "model/margins.py",
            "20 * np.log10((2 + disk) / (2 - disk))", "20 * np.log10((1 + disk) / (1 - disk / 2))",
-           ("tests/test_margins.py", "tests/test_loop.py"), "disk gain margin by a wrong formula"),
+           ("tests/test_margins*.py", "tests/test_loop.py"), "disk gain margin by a wrong formula"),
     # ------------------------------------------------------------------ caught only by slow/far tests before
     Mutant("margin_frequencies_swapped", "model/margins.py",
            "gain_margin_hz=unstable_nan(gm_w / (2 * np.pi)),\n        phase_margin_deg=unstable_nan(np.degrees(pm_min)),\n"
@@ -82,7 +86,7 @@ MUTANTS: tuple[Mutant, ...] = (
            ("tests/test_margins.py", "tests/test_loop.py"), "gain- and phase-crossover frequencies swapped"),
     Mutant("feedback_raw_calibrated_open_loop", "robustness/evaluate.py",
            '"feedback_raw": (model.raw_reference, T_nom),', '"feedback_raw": (model.raw_reference, G_nom),',
-           ("tests/test_robustness_evaluate.py", "tests/test_robustness_summary.py"),
+           ("tests/test_raw_calibration.py", "tests/test_robustness_evaluate.py"),
            "the raw closed-loop scan calibrated on the open-loop model"),
     # ------------------------------------------------------------------ model
     Mutant("loop_sign_flipped", "model/loop.py",
@@ -228,8 +232,10 @@ def run(mutants, timeout: float = 900.0, out=sys.stdout) -> list[Outcome]:
                 why = "file missing" if not path.is_file() else f"original text found {count} times"
                 results.append(Outcome(mu, "not applicable", why, 0.0))
             else:
-                missing = [t for t in mu.tests if not (ROOT / t).is_file()]
-                tests = tuple(t for t in mu.tests if t not in missing)
+                found = {t: sorted(str(p.relative_to(ROOT)) for p in ROOT.glob(t) if p.is_file())
+                         for t in mu.tests}
+                missing = [t for t, hits in found.items() if not hits]
+                tests = tuple(h for hits in found.values() for h in hits)
                 if not tests:
                     results.append(Outcome(mu, "not applicable", f"no test file ({', '.join(missing)})", 0.0))
                 else:
