@@ -265,7 +265,8 @@ class ClosedLoop:
 
     def freqresps(self, outputs, w_rad_s) -> dict[str, np.ndarray]:
         """Several frequency responses at once, from one evaluation of the five
-        building blocks (tube numerators and denominator, controller)."""
+        building blocks (tube numerators and denominator, controller) at ``s = j w``,
+        combined by the same :func:`loop_polys` as the polynomials."""
         w = np.asarray(w_rad_s, dtype=float)
         if w.ndim != 1 or not np.all(np.isfinite(w)) or np.any(w < 0):
             raise ValueError("w_rad_s must be a 1-D array of finite, non-negative frequencies in rad/s")

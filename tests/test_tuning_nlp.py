@@ -160,7 +160,6 @@ def test_grid_bounds_sit_inside_the_spec_by_the_backoff():
     x[:3] = u
     g = np.asarray(prob.g_fn(x, p)).ravel()
     w = prob.z * plants.w0
-    nz = prob.z.size
     b = BACKOFF
     expected = {
         "modulus": _model_ln_abs2(model.PAPER_TUBE, u, "S", w) + 2 * np.log(SPEC.min_modulus_margin * (1 + b)),

@@ -1,8 +1,9 @@
 """Closed-loop quantities of the tuning problem, written once over any scalar.
 
 Every function here uses only the model core's formulas
-(:func:`model.controller_chain`, :func:`model.tube_tf`) and its any-scalar
-polynomial algebra (:mod:`model.poly`), so that the same lines serve
+(:func:`model.controller_chain`, :func:`model.tube_tf`, the loop of
+:func:`model.loop.loop_polys`) and its any-scalar polynomial algebra
+(:mod:`model.poly`), so that the same lines serve
 
 - the CasADi NLP (coefficients are ``SX`` expressions in the scaled knobs),
 - the numpy path (coefficients are arrays, broadcast over many designs and

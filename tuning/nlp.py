@@ -35,7 +35,11 @@ model, spec, base grids) and reused by every start and every exchange round:
 
 Every bound is tightened by :data:`BACKOFF` (relative), so that a solution
 accepted within IPOPT's tolerances still meets the untightened bound that
-verification checks.
+verification checks. The grid-bound rows (``peak``, ``modulus``, ``effort``,
+``hf_gain``) are written once, :func:`bounded_terms`, and evaluated over
+CasADi (the NLP), over numpy (:meth:`Problem.groups_numpy`, held to the NLP
+to 1e-12 by the tests) and over numpy without the backoff
+(:meth:`Problem.screen`).
 
 Construction: small SX functions (one tube's polynomials, one frequency
 point, one Routh column or factorisation) are mapped over slots inside an
