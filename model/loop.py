@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ._checks import check_choice, json_safe
+from .damping import resonance_peaks
 from .margins import Margins, loop_margins, peak_gains
 from .params import Tube
 from .plant import g_dq_peak, tube_tf
@@ -72,11 +73,14 @@ class LoopMetrics:
     stable : all closed-loop poles strictly in the left half plane.
     max_real_pole : largest real part of the closed-loop poles (rad/s).
     damping_ratio : damping ratio of the least-damped closed-loop pole.
-    damping_db : resonance-peak reduction of the tip displacement,
-        ``20 log10(max|G_dq| / max|T_d|)``.
-    damping_v2_db : the same for the sensor voltage (what Fig. 8 shows);
-        None when not computed (``metrics(extended=False)``).
-    peak_open_hz, peak_closed_hz : frequencies of those displacement peaks.
+    damping_db : resonant-peak reduction of the tip displacement (Fig. 4),
+        ``20 log10(max|G_dq| / max|T_d|)`` with both maxima over the
+        resonance band of :mod:`model.damping` (defined from the poles).
+    damping_v2_db : the same for the sensor voltage (what Fig. 8 shows).
+    peak_open_hz, peak_closed_hz : frequencies of those two band peaks (tip).
+    peak_gain_change_db : the all-frequency ratio of the tip,
+        ``20 log10(max_w|G_dq| / max_w|T_d|)`` (not a damping: for the paper
+        design the closed-loop maximum is the static gain rise at DC).
     dc_gain_change_db : ``20 log10 |T_d(0) / G_dq(0)|``.
     controller_effort : ``max |K S|`` (C/V), charge per volt of sensor noise;
         None when not computed.
@@ -92,6 +96,7 @@ class LoopMetrics:
     peak_open_hz: Any
     peak_closed_hz: Any
     dc_gain_change_db: Any
+    peak_gain_change_db: Any
     controller_effort: Any
     margins: Margins
 
@@ -260,9 +265,9 @@ class ClosedLoop:
         Parameters
         ----------
         extended : bool
-            Also compute ``damping_v2_db`` and ``controller_effort`` (two more
-            peak searches). With False they are None: not computed, which is
-            what the Monte-Carlo hot path wants.
+            Also compute ``controller_effort`` (one more peak search). With
+            False it is None: not computed, which is what the Monte-Carlo hot
+            path wants. Both damping figures are always computed.
         """
         p = self._p
         n, w_ref = p["n"], p["w_ref"]
@@ -271,15 +276,18 @@ class ClosedLoop:
         with np.errstate(invalid="ignore", divide="ignore"):
             zeta = np.min(np.where(np.abs(P) > 0, -P.real / np.abs(P), 1.0), axis=1)
         D = p["D"]
-        pk_od, w_od = (np.broadcast_to(v, (n,)) for v in g_dq_peak(self.tube))
+        pk_od = np.broadcast_to(g_dq_peak(self.tube)[0], (n,))
         num_d, char = self._rows("d")
         num_S = self._rows("S")[0]
         num_dm = _add(_mul(D, p["DK"]), _mul(p["Nv"], p["NK"]), float(self.sign))
-        nums = [num_d, num_S, num_dm] + ([self._rows("v2")[0], self._rows("KS")[0]] if extended else [])
+        nums = [num_d, num_S, num_dm] + ([self._rows("KS")[0]] if extended else [])
         peaks = peak_gains(nums, char, w_ref, poles=P)
-        (pk_cd, w_cd), (pk_S, w_S), (pk_dm, w_dm) = peaks[:3]
+        (pk_cd, _), (pk_S, w_S), (pk_dm, w_dm) = peaks[:3]
+        e = self.tube.empirical
+        res_d = resonance_peaks(p["Nd"], D, num_d, char, P, e.a1, e.a2)
+        res_v = resonance_peaks(p["Nv"], D, self._rows("v2")[0], char, P, e.a1, e.a2)
         with np.errstate(divide="ignore", invalid="ignore"):
-            damping = 20 * np.log10(pk_od / pk_cd)
+            peak_change = 20 * np.log10(pk_od / pk_cd)
             dc = 20 * np.log10(np.abs((num_d[:, -1] / char[:, -1]) / (p["Nd"][:, -1] / D[:, -1])))
         num_L, den_L = self._rows("L")
         m = loop_margins(num_L, den_L, w_ref, stable, pk_S, pk_dm, w_S, w_dm)
@@ -287,24 +295,19 @@ class ClosedLoop:
         def nan_unstable(v):
             return self._out(np.where(stable, v, np.nan))
 
-        damping_v = effort = None
-        if extended:
-            open_poles = roots_rows(stack(_scaled_cols(D, w_ref), n)) * w_ref[:, None]
-            (pk_ov, _), = peak_gains([p["Nv"]], D, w_ref, poles=open_poles)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                damping_v = nan_unstable(20 * np.log10(pk_ov / peaks[3][0]))
-            effort = nan_unstable(peaks[4][0])
+        effort = nan_unstable(peaks[3][0]) if extended else None
         margins = Margins(**{f.name: self._out(getattr(m, f.name)) for f in fields(m)})
         return LoopMetrics(
             sign=self.sign,
             stable=self._out(stable),
             max_real_pole=self._out(np.max(P.real, axis=1)),
             damping_ratio=self._out(zeta),
-            damping_db=nan_unstable(damping),
-            damping_v2_db=damping_v,
-            peak_open_hz=self._out(w_od / (2 * np.pi)),
-            peak_closed_hz=nan_unstable(w_cd / (2 * np.pi)),
+            damping_db=nan_unstable(res_d.damping_db),
+            damping_v2_db=nan_unstable(res_v.damping_db),
+            peak_open_hz=self._out(res_d.open_w_rad_s / (2 * np.pi)),
+            peak_closed_hz=nan_unstable(res_d.closed_w_rad_s / (2 * np.pi)),
             dc_gain_change_db=nan_unstable(dc),
+            peak_gain_change_db=nan_unstable(peak_change),
             controller_effort=effort,
             margins=margins,
         )

@@ -37,9 +37,9 @@ def test_positive_feedback_is_stable_and_damps_about_25_db(paper_loop):
     ref = ct.feedback(paper_loop.to_control("open_v2"), paper_loop.to_control("K"), sign=1).poles()
     assert np.all(ref.real < 0)
     assert m.damping_v2_db == pytest.approx(25.0, abs=1.0)
-    # the tip displacement is damped as well (Fig. 4), by a little less: its closed-loop maximum is at DC
-    assert 20.0 < m.damping_db < m.damping_v2_db
-    assert m.peak_closed_hz == 0.0
+    # the tip displacement is damped as well (Fig. 4); its all-frequency maximum is the DC rise
+    assert 20.0 < m.peak_gain_change_db < m.damping_db
+    assert 700.0 < m.peak_closed_hz < 1000.0
     assert m.peak_open_hz == pytest.approx(859.4, abs=0.5)
 
 
@@ -129,7 +129,7 @@ def test_peaks_match_exact_stationary_points_and_a_dense_grid(random_batch):
         assert m.margins.disk_margin[i] == pytest.approx(disk_grid, rel=1e-4)
         assert m.margins.disk_margin[i] <= disk_grid * (1 + 1e-12)
         peak_cl, peak_ol = _exact_peak(loop.to_control("d", i)), _exact_peak(loop.to_control("open_d", i))
-        assert m.damping_db[i] == pytest.approx(20 * np.log10(peak_ol / peak_cl), abs=1e-7)
+        assert m.peak_gain_change_db[i] == pytest.approx(20 * np.log10(peak_ol / peak_cl), abs=1e-7)
 
 
 def test_sign_and_inputs_are_validated(paper_K):
