@@ -154,13 +154,33 @@ def _dc(H: Rational) -> Any:
         return np.asarray(H.num[-1], float) / np.asarray(H.den[-1], float)
 
 
-def raw_reference(H_nominal: Rational, scan: Scan) -> np.ndarray:
-    """Harmonics of the statically calibrated triangle ``f_d / H_nom(0)``."""
-    dc = _dc(H_nominal)
-    if not np.all(np.isfinite(dc)) or np.any(dc == 0):
-        raise ValueError("the nominal transfer function has no finite, nonzero static gain to calibrate the scan")
+def raw_reference(H_nominal: Rational, scan: Scan, calibration: str = "dc") -> np.ndarray:
+    """Harmonics of the calibrated triangle ``f_d / g_cal``.
+
+    Parameters
+    ----------
+    H_nominal : Rational
+        The nominal model the scan is calibrated on.
+    scan : Scan
+    calibration : {"dc", "fundamental"}
+        ``"dc"``: ``g_cal = H_nom(0)``, the usual static calibration of a
+        scanner. ``"fundamental"``: ``g_cal = |H_nom(j w0)|`` (with the sign of
+        its real part), the gain of the system at the scan fundamental -- what
+        a calibration that measures the size of the scanned line finds. For
+        the paper's closed loop the two differ sevenfold (``|T_d(0)| = 7.8``,
+        an artefact of eq. (4), against 1.08 at 40 Hz).
+    """
+    check_choice("calibration", calibration, ("dc", "fundamental"))
+    if calibration == "dc":
+        g = _dc(H_nominal)
+    else:
+        h1 = harmonic_response(H_nominal, scan)[..., 0]
+        g = np.where(np.real(h1) < 0, -1.0, 1.0) * np.abs(h1)
+    if not np.all(np.isfinite(g)) or np.any(g == 0):
+        raise ValueError(f"the nominal transfer function has no finite, nonzero gain ({calibration}) "
+                         "to calibrate the scan")
     a = triangle_harmonics(scan)
-    return a / dc if np.ndim(dc) == 0 else a[None, :] / dc[:, None]
+    return a / g if np.ndim(g) == 0 else a[None, :] / g[:, None]
 
 
 def shaped_reference(H_nominal: Rational, scan: Scan) -> np.ndarray:
@@ -191,6 +211,17 @@ class Tracking:
     """Periodic-steady-state tracking figures (scalars or ``(n,)`` arrays).
 
     Errors are relative to the scan amplitude; ``peak_charge`` is in C.
+
+    Attributes
+    ----------
+    rms_error, peak_error : absolute error ``y - f_d`` over the whole period.
+    rms_error_central, peak_error_central : the same over the central part
+        of each ramp (``Scan.central_fraction``).
+    peak_charge : largest tube charge (C).
+    gain_error : ``g* - 1`` with ``g* = <y, f_d> / <f_d, f_d>`` over one
+        period: the static gain a recalibration of the scanner would find.
+    rms_shape_error, peak_shape_error : error ``y / g* - f_d`` left after that
+        recalibration (what corrugates an image), relative to the amplitude.
     """
 
     rms_error: Any
@@ -198,6 +229,9 @@ class Tracking:
     rms_error_central: Any
     peak_error_central: Any
     peak_charge: Any
+    gain_error: Any
+    rms_shape_error: Any
+    peak_shape_error: Any
 
     def to_dict(self) -> dict:
         return {f.name: json_safe(getattr(self, f.name)) for f in fields(self)}
@@ -302,7 +336,9 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
     Hq = None if H_charge is None else np.broadcast_to(np.atleast_2d(H_charge), (n, n_h))
     ok = np.broadcast_to(np.asarray(valid, bool), (n,))
     a = triangle_harmonics(scan)
-    names = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "peak_charge")
+    names = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "peak_charge",
+             "gain_error", "rms_shape_error", "peak_shape_error")
+    a_norm = float(np.dot(a, a))
     out = {k: np.full(n, np.nan) for k in names}
     slices = _ramp_slices(scan)
     # |x| repeats every half period (odd harmonics), so peaks are searched in the first half;
@@ -330,7 +366,15 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
     for start in range(0, idx.size, _BLOCK):
         rows = slice(start, min(start + _BLOCK, n)) if contiguous else idx[start:start + _BLOCK]
         r = ref[rows]
-        b = r * Ho[rows] - a[None, :]
+        y = r * Ho[rows]
+        b = y - a[None, :]
+        # <y, f_d> = sum 0.5 Re(y_k) a_k over a period (a_k real): Parseval, harmonic by harmonic
+        g = (y.real @ a) / a_norm
+        out["gain_error"][rows] = g - 1.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bs = y / g[:, None] - a[None, :]
+        out["rms_shape_error"][rows] = np.sqrt(0.5 * np.sum(bs.real**2 + bs.imag**2, axis=1)) / scan.amplitude
+        out["peak_shape_error"][rows] = _peak_abs(_waveform(bs, scan), bs, scan, *whole) / scan.amplitude
         out["rms_error"][rows] = np.sqrt(0.5 * np.sum(b.real**2 + b.imag**2, axis=1)) / scan.amplitude
         e = _waveform(b, scan)
         out["peak_error"][rows] = _peak_abs(e, b, scan, *whole) / scan.amplitude
