@@ -260,14 +260,15 @@ def _series(c: np.ndarray, t: np.ndarray, scan: Scan):
 
 
 def _peak_abs(x: np.ndarray, c: np.ndarray, scan: Scan, mask: np.ndarray, t_lo: np.ndarray,
-              t_hi: np.ndarray) -> np.ndarray:
+              t_hi: np.ndarray, seeds: int = 2) -> np.ndarray:
     """``max |x(t)|`` of the band-limited waveform over the time samples ``mask``.
 
     ``x`` holds the samples of ``sum Im(c_k exp(j k w0 t))`` over the first
     ``mask.size`` columns of the period; ``t_lo``/``t_hi`` give, per column,
     the time interval the peak must stay in (the ramp part it belongs to).
-    Two seeds (the largest sample and the largest one a few samples away:
-    sharp corner features of nearly equal height compete) are each located
+    ``seeds`` seeds (the largest sample, then each time the largest one a
+    few samples away from the previous seeds: sharp corner features or the
+    ripple of a residual resonance, of nearly equal height, compete) are each located
     between samples by the parabola through three samples, then corrected by
     one Newton step on ``x'(t) = 0`` evaluated exactly from the harmonics.
     The peak is thus that of the continuous waveform, not of its samples.
@@ -279,9 +280,9 @@ def _peak_abs(x: np.ndarray, c: np.ndarray, scan: Scan, mask: np.ndarray, t_lo: 
     if not mask.all():
         score[:, ~mask] = -np.inf
     best = score.max(axis=1)
-    for seed in range(2):
+    for seed in range(seeds):
         i = np.argmax(score, axis=1)
-        if seed == 0:
+        if seed < seeds - 1:
             np.put_along_axis(score, np.clip(i[:, None] + np.arange(-3, 4)[None, :], 0, mask.size - 1),
                               -np.inf, axis=1)
         lo, hi = t_lo[i], t_hi[i]
@@ -374,7 +375,8 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
         with np.errstate(divide="ignore", invalid="ignore"):
             bs = y / g[:, None] - a[None, :]
         out["rms_shape_error"][rows] = np.sqrt(0.5 * np.sum(bs.real**2 + bs.imag**2, axis=1)) / scan.amplitude
-        out["peak_shape_error"][rows] = _peak_abs(_waveform(bs, scan), bs, scan, *whole) / scan.amplitude
+        # a shape error is mostly resonance ripple: many lobes of nearly equal height
+        out["peak_shape_error"][rows] = _peak_abs(_waveform(bs, scan), bs, scan, *whole, seeds=8) / scan.amplitude
         out["rms_error"][rows] = np.sqrt(0.5 * np.sum(b.real**2 + b.imag**2, axis=1)) / scan.amplitude
         e = _waveform(b, scan)
         out["peak_error"][rows] = _peak_abs(e, b, scan, *whole) / scan.amplitude

@@ -1,18 +1,40 @@
 """The ``[sweep]`` configuration: what is swept, how, and against which controller.
 
 A sweep evaluates, for every sample of the :class:`~robustness.uncertainty.Uncertainty`,
-the methods of section 4 of the paper:
+the methods of :data:`METHOD_TABLE` (section 4 of the paper and beyond):
 
 ``shaping``
     pure input shaping: eq. (5) designed on the *nominal* open-loop ``G_dq``,
     applied to the perturbed open-loop tube (no feedback);
 ``feedback_shaping``
     the given controller closes the loop on the perturbed tube, and eq. (5)
-    is designed on the *nominal* closed loop ``G_dq^cl`` (section 6, Fig. 10);
+    is designed on the *nominal* closed loop ``G_dq^cl`` (``inverse =
+    "model"``: the nominal eq. (4) model, no piston pole);
+``feedback_shaping_calibrated``
+    the same loop, eq. (5) designed on the closed loop *as measured at
+    calibration* (``inverse = "calibrated"``, section 6 / Fig. 10: the paper
+    shaped on the closed loop it measured);
 ``feedback_raw``
-    the same loop driven by the statically calibrated triangle;
+    the same loop driven by the triangle calibrated by the nominal closed
+    loop's gain at the scan fundamental (not at DC, where eq. (4)'s
+    positive-feedback loop has a static gain of 7.8);
 ``open_loop_raw``
     the statically calibrated triangle on the open-loop tube (Fig. 5).
+
+Calibration model. The uncertain parameters split into what a calibration
+at installation captures and what drifts afterwards (:data:`DRIFT_PARAMETERS`
+against :data:`CALIBRATED_PARAMETERS`). The piston pole (and the
+feedthrough, both properties of the tube's electrodes fixed at
+manufacture) are contained in a closed-loop FRF measured at installation;
+resonance, gain and damping drift in service. ``inverse = "calibrated"``
+inverts the loop of the sampled tube's fixed properties with nominal drift
+factors. For the open-loop tip output both inverses coincide (``G_dq``
+contains neither the piston pole nor the feedthrough, which enter ``G_vq``
+only), so pure shaping has only its model variant.
+
+Adding a method is one :class:`Method` entry in :data:`METHOD_TABLE` (name,
+whether it closes the loop, reference kind, inverse/calibration); a new
+reference kind also needs one builder in ``robustness.evaluate._REFERENCES``.
 """
 
 from __future__ import annotations
@@ -28,12 +50,68 @@ from pmbc.model._checks import check_bool, check_choice, check_int, config_call
 
 from .uncertainty import SAMPLERS
 
-__all__ = ["METHODS", "FEEDBACK_METHODS", "SweepConfig", "config_hash"]
+__all__ = ["METHODS", "FEEDBACK_METHODS", "METHOD_TABLE", "Method", "DRIFT_PARAMETERS",
+           "CALIBRATED_PARAMETERS", "SweepConfig", "config_hash"]
 
+
+@dataclass(frozen=True)
+class Method:
+    """One way of scanning that a sweep evaluates (one row per sample).
+
+    Parameters
+    ----------
+    name : str
+        The method's name in tables and configs.
+    loop : bool
+        Whether the controller closes the loop (margins and damping exist).
+    reference : {"shaped", "raw"}
+        Eq. (5) (``shaped``) or a calibrated triangle (``raw``).
+    inverse : {"model", "calibrated"} or None
+        For shaped references: what eq. (5) inverts (module notes).
+    calibration : {"dc", "fundamental"} or None
+        For raw references: where the triangle's gain is calibrated
+        (:func:`model.raw_reference`).
+    label : str
+        Human-readable name for reports.
+    """
+
+    name: str
+    loop: bool
+    reference: str
+    inverse: str | None = None
+    calibration: str | None = None
+    label: str = ""
+
+    def __post_init__(self):
+        check_choice("reference", self.reference, ("shaped", "raw"))
+        if self.reference == "shaped":
+            check_choice("inverse", self.inverse, ("model", "calibrated"))
+        else:
+            check_choice("calibration", self.calibration, ("dc", "fundamental"))
+
+
+#: The methods a sweep can evaluate, in the order of the sample table.
+METHOD_TABLE = (
+    Method("shaping", loop=False, reference="shaped", inverse="model",
+           label="input shaping (open loop)"),
+    Method("feedback_shaping", loop=True, reference="shaped", inverse="model",
+           label="feedback + shaping (model inverse)"),
+    Method("feedback_shaping_calibrated", loop=True, reference="shaped", inverse="calibrated",
+           label="feedback + shaping (calibrated inverse)"),
+    Method("feedback_raw", loop=True, reference="raw", calibration="fundamental",
+           label="feedback, raw triangle"),
+    Method("open_loop_raw", loop=False, reference="raw", calibration="dc",
+           label="open loop, raw triangle"),
+)
+METHOD_BY_NAME = {m.name: m for m in METHOD_TABLE}
 #: Methods, in the order of the sample table.
-METHODS = ("shaping", "feedback_shaping", "feedback_raw", "open_loop_raw")
+METHODS = tuple(m.name for m in METHOD_TABLE)
 #: Methods that close the loop (their margins and damping exist).
-FEEDBACK_METHODS = ("feedback_shaping", "feedback_raw")
+FEEDBACK_METHODS = tuple(m.name for m in METHOD_TABLE if m.loop)
+#: Uncertain parameters that drift in service (not seen by a calibration at installation).
+DRIFT_PARAMETERS = ("resonance_factor", "gain_factor", "damping_factor")
+#: Fixed properties of the tube, contained in the closed-loop FRF measured at installation.
+CALIBRATED_PARAMETERS = ("piston_pole", "feedthrough_factor")
 
 _DESIGN_KEYS = tuple(f.name for f in fields(model.Design))
 _SCAN_KEYS = tuple(f.name for f in fields(model.Scan))

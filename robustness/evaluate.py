@@ -8,10 +8,23 @@ three frequency responses that the four methods need at the scan harmonics
 the reference to the tube charge), and the tracking figures of each method
 with :func:`model.tracking_metrics`.
 
-The references are designed once, on the *nominal* model
-(:class:`Evaluator`): eq. (5) inverts the nominal open loop (``shaping``) or
-the nominal closed loop (``feedback_shaping``); the raw scans use the static
-calibration ``f_d / H_nom(0)``.
+The references of the ``inverse = "model"`` and raw methods are designed
+on the *nominal* model (:class:`Evaluator`): eq. (5) inverts the nominal
+open loop (``shaping``) or the nominal closed loop (``feedback_shaping``);
+``open_loop_raw`` uses the static calibration ``f_d / G_nom(0)`` and
+``feedback_raw`` the closed loop's gain at the scan fundamental,
+``f_d / |T_nom(j w0)|``. ``inverse = "calibrated"`` references
+(``feedback_shaping_calibrated``) are per sample: eq. (5) inverts the closed
+loop of the *calibration tube*, the nominal tube with the sample's fixed
+properties (:data:`~robustness.config.CALIBRATED_PARAMETERS`: piston pole,
+feedthrough) and nominal drift factors -- what an FRF measured at
+installation contains. A calibration loop that is itself unstable has no
+FRF to measure: those rows are ``failed: calibration loop unstable``.
+
+Tracking figures per method and sample: absolute ``rms_error`` /
+``peak_error`` against the commanded triangle, ``gain_error = g* - 1`` (the
+static gain a recalibration would find) and ``rms_shape_error`` /
+``peak_shape_error`` of ``y/g* - f_d`` (:class:`model.scan.Tracking`).
 
 Open-loop methods have no loop: their ``stable`` is the stability of the
 tube itself (poles of its denominator; always true for positive
@@ -44,31 +57,40 @@ import numpy as np
 
 from pmbc import model
 
-from .config import FEEDBACK_METHODS, SweepConfig
+from .config import FEEDBACK_METHODS, METHOD_BY_NAME, SweepConfig
 from .uncertainty import PARAMETERS, Perturbations
 
 __all__ = ["COLUMNS", "METRIC_COLUMNS", "STATUS_OK", "STATUS_UNSTABLE", "Evaluator", "evaluate"]
 
-#: Figures of the loop (NaN for open-loop methods and unstable loops).
-LOOP_COLUMNS = ("damping_db", "gain_margin", "gain_margin_db", "phase_margin_deg", "modulus_margin",
-                "disk_margin", "delay_margin_s")
+#: Figures of the loop (NaN for open-loop methods and unstable loops); the
+#: first three come from model.LoopMetrics, the others from model.Margins.
+LOOP_COLUMNS = ("damping_db", "damping_v2_db", "peak_gain_change_db", "gain_margin", "gain_margin_db",
+                "phase_margin_deg", "modulus_margin", "disk_margin", "delay_margin_s")
 #: Tracking figures (NaN for unstable loops).
-TRACKING_COLUMNS = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "peak_charge")
+TRACKING_COLUMNS = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "peak_charge",
+                    "gain_error", "rms_shape_error", "peak_shape_error")
 METRIC_COLUMNS = ("max_real_pole",) + LOOP_COLUMNS + TRACKING_COLUMNS
 #: Columns of the sample table, in order (one row per sample and method).
-COLUMNS = ("sample", "method") + PARAMETERS + ("stable",) + METRIC_COLUMNS + ("status",)
+COLUMNS = ("sample", "method") + PARAMETERS + ("stable",) + METRIC_COLUMNS + ("inverse", "status")
 
 STATUS_OK = "ok"
 STATUS_UNSTABLE = "unstable"
+STATUS_CALIBRATION_UNSTABLE = "failed: calibration loop unstable (no closed-loop FRF to measure)"
 
-#: LOOP_COLUMNS that are fields of model.Margins (damping_db comes from LoopMetrics itself)
-_MARGIN_FIELDS = LOOP_COLUMNS[1:]
+_METRICS_FIELDS = LOOP_COLUMNS[:3]
+_MARGIN_FIELDS = LOOP_COLUMNS[3:]
 _ZERO_K = model.Rational.of([0.0], [1.0])
 
 
 @dataclass(frozen=True)
 class Evaluator:
-    """The nominal design of a sweep: controller and references, built once per worker.
+    """The nominal design of a sweep: controller and nominal-model references.
+
+    Cheap (one controller design and a few responses at the scan
+    harmonics): :func:`robustness.sweep.compute_chunk` builds one per chunk,
+    from the plain config it receives, so that workers never receive model
+    objects; :func:`robustness.run_sweep` builds one first to validate the
+    design before any worker starts.
 
     Parameters
     ----------
@@ -80,7 +102,9 @@ class Evaluator:
     controller : model.Rational
         ``K(s)`` of eq. (10) designed on the nominal tube.
     references : dict
-        Harmonics of the applied reference of each method (eq. 5 or raw).
+        Harmonics of the applied reference of each method (eq. 5 or raw);
+        None for ``inverse = "calibrated"`` methods, whose references are
+        made per sample (:func:`evaluate`).
     nominal_stable : bool
         Whether the design stabilises its own nominal model (a sweep of an
         unstable design is allowed; every sample will say so).
@@ -95,20 +119,56 @@ class Evaluator:
         cfg = self.config
         K = model.controller(cfg.design, cfg.tube.params)
         nominal = model.ClosedLoop(cfg.tube, K, cfg.feedback_sign)
-        G_nom, T_nom = nominal.transfer("open_d"), nominal.transfer("d")
-        builders = {
-            "shaping": (model.shaped_reference, G_nom),
-            "open_loop_raw": (model.raw_reference, G_nom),
-            "feedback_shaping": (model.shaped_reference, T_nom),
-            "feedback_raw": (model.raw_reference, T_nom),
-        }
-        refs = {m: builders[m][0](builders[m][1], cfg.scan) for m in cfg.methods}
+        nom = {False: nominal.transfer("open_d"), True: nominal.transfer("d")}
+        refs = {}
+        for name in cfg.methods:
+            spec = METHOD_BY_NAME[name]
+            refs[name] = _REFERENCES[(spec.reference, spec.inverse)](spec, nom[spec.loop], cfg.scan)
         object.__setattr__(self, "controller", K)
         object.__setattr__(self, "references", refs)
         object.__setattr__(self, "nominal_stable", bool(nominal.stable))
 
     def __call__(self, pert: Perturbations) -> dict[str, np.ndarray]:
         return evaluate(self, pert)
+
+
+def _shaped_on_model(spec, H_nominal, scan):
+    return model.shaped_reference(H_nominal, scan)
+
+
+def _raw(spec, H_nominal, scan):
+    return model.raw_reference(H_nominal, scan, calibration=spec.calibration)
+
+
+def _per_sample(spec, H_nominal, scan):
+    return None
+
+
+#: Reference builder per (reference kind, inverse) of a config.Method: nominal
+#: references are made once; None marks a reference made per sample.
+_REFERENCES = {
+    ("shaped", "model"): _shaped_on_model,
+    ("shaped", "calibrated"): _per_sample,
+    ("raw", None): _raw,
+}
+
+
+def _calibrated_reference(ev: Evaluator, p: Perturbations, piston_present: bool, loop: bool):
+    """Eq. (5) on the loop measured at calibration, per sample, and whether it could be measured.
+
+    The calibration tube is the nominal tube with the sample's fixed
+    properties (piston pole, feedthrough) and nominal drift factors.
+    """
+    cfg = ev.config
+    tube = cfg.tube.perturbed(feedthrough_factor=p.feedthrough_factor,
+                              piston_pole=p.piston_pole if piston_present else None)
+    K = ev.controller if loop else _ZERO_K
+    cal = model.ClosedLoop(tube, K, cfg.feedback_sign)
+    Hc = cal.freqresp("d" if loop else "open_d", cfg.scan.harmonic_rad_s)
+    ok = np.asarray(cal.stable) & np.all(np.isfinite(Hc) & (Hc != 0), axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ref = model.triangle_harmonics(cfg.scan)[None, :] / Hc
+    return np.where(ok[:, None], ref, np.nan), ok
 
 
 def _invalid_reason(p: Perturbations, tube: model.Tube) -> np.ndarray:
@@ -131,6 +191,7 @@ def _blank(n: int, n_m: int) -> dict[str, np.ndarray]:
     out = {c: np.full((n, n_m), np.nan) for c in METRIC_COLUMNS}
     out["stable"] = np.zeros((n, n_m), dtype=bool)
     out["status"] = np.full((n, n_m), "", dtype=object)
+    out["inverse"] = np.full((n, n_m), None, dtype=object)
     return out
 
 
@@ -149,6 +210,7 @@ def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: 
         resonance_factor=p.resonance_factor, gain_factor=p.gain_factor, damping_factor=p.damping_factor,
         feedthrough_factor=p.feedthrough_factor, piston_pole=p.piston_pole if piston_present else None)
     col = {m: j for j, m in enumerate(methods)}
+    cal_failed = np.zeros((len(p), len(methods)), dtype=bool)
     open_methods = [m for m in methods if m not in FEEDBACK_METHODS]
     fb_methods = [m for m in methods if m in FEEDBACK_METHODS]
     w = cfg.scan.harmonic_rad_s
@@ -164,7 +226,12 @@ def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: 
             j = col[m]
             out["stable"][rows, j] = ol_stable
             out["max_real_pole"][rows, j] = ol_pole
-            _tracking(ev.references[m], H_open, None, cfg.scan, ol_stable, out, rows, j)
+            ref, valid = ev.references[m], ol_stable
+            if ref is None:
+                ref, cal_ok = _calibrated_reference(ev, p, piston_present, loop=False)
+                valid = valid & cal_ok
+                cal_failed[:, j] = ~cal_ok
+            _tracking(ref, H_open, None, cfg.scan, valid, out, rows, j)
     if fb_methods:
         met = loop.metrics(extended=False)
         stable = np.asarray(met.stable)
@@ -172,14 +239,21 @@ def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: 
             j = col[m]
             out["stable"][rows, j] = stable
             out["max_real_pole"][rows, j] = met.max_real_pole
-            out["damping_db"][rows, j] = met.damping_db
+            for c in _METRICS_FIELDS:
+                out[c][rows, j] = getattr(met, c)
             for c in _MARGIN_FIELDS:
                 out[c][rows, j] = getattr(met.margins, c)
-            _tracking(ev.references[m], H["d"], H["S"], cfg.scan, stable, out, rows, j)
+            ref, valid = ev.references[m], stable
+            if ref is None:
+                ref, cal_ok = _calibrated_reference(ev, p, piston_present, loop=True)
+                valid = valid & cal_ok
+                cal_failed[:, j] = ~cal_ok
+            _tracking(ref, H["d"], H["S"], cfg.scan, valid, out, rows, j)
     # statuses: verdict from the poles, then any figure that should exist but does not
     sub = {c: out[c][rows] for c in METRIC_COLUMNS + ("stable",)}
     status = np.where(sub["stable"], STATUS_OK, STATUS_UNSTABLE).astype(object)
     status[~np.isfinite(sub["max_real_pole"])] = "failed: non-finite closed-loop poles"
+    status[cal_failed & (status == STATUS_OK)] = STATUS_CALIBRATION_UNSTABLE
     for j, m in enumerate(methods):
         expected = TRACKING_COLUMNS + (LOOP_COLUMNS if m in FEEDBACK_METHODS else ())
         for c in expected:
@@ -208,6 +282,7 @@ def evaluate(ev: Evaluator, pert: Perturbations) -> dict[str, np.ndarray]:
     methods = ev.config.methods
     n, n_m = len(pert), len(methods)
     out = _blank(n, n_m)
+    out["inverse"][:] = np.array([METHOD_BY_NAME[m].inverse for m in methods], dtype=object)[None, :]
     reason = _invalid_reason(pert, ev.config.tube)
     out["status"][reason != ""] = reason[reason != ""][:, None]
     valid = reason == ""
@@ -229,7 +304,7 @@ def evaluate(ev: Evaluator, pert: Perturbations) -> dict[str, np.ndarray]:
              "method": np.tile(np.arange(n_m, dtype=np.int8), n)}
     for name in PARAMETERS:
         table[name] = np.repeat(getattr(pert, name), n_m)
-    for c in ("stable",) + METRIC_COLUMNS + ("status",):
+    for c in ("stable",) + METRIC_COLUMNS + ("inverse", "status"):
         table[c] = out[c].reshape(-1)
     return table
 

@@ -5,16 +5,20 @@ HTML belong to ``reports``. Per method:
 
 - ``P(unstable)`` with the Wilson 95 % score interval (failed samples are
   counted apart, not as stable or unstable);
-- quantiles of damping, margins and tracking figures over the samples whose
-  status is ``ok`` (quantiles by the inverted empirical CDF, so an ``inf``
-  margin is reported as such instead of poisoning an interpolation);
+- quantiles of damping, margins and tracking figures, each over a stated
+  sample set (quantiles by the inverted empirical CDF, so an ``inf`` is
+  reported as such instead of poisoning an interpolation): ``quantiles``
+  over the method's own ``ok`` samples, ``quantiles_all`` over every
+  evaluated sample with an unstable loop as ``+inf`` error, and
+  ``quantiles_stable`` over the jointly stable samples (``n_stable``);
 - the worst samples (largest tracking error, least damping, smallest
   modulus margin, most unstable);
 
-and across methods the fraction of samples where ``feedback_shaping`` tracks
-better than ``shaping`` (a loop that is unstable loses; shaping, open loop,
-is never unstable for a physical tube), and the tracking error and
-``P(unstable)`` binned against each perturbation parameter.
+and across methods the paired comparisons (``paired``: per sample, over
+both sample sets, absolute and shape error), the older
+``feedback_vs_shaping`` fraction (a loop that is unstable loses; shaping,
+open loop, is never unstable for a physical tube), and the tracking error
+and ``P(unstable)`` binned against each perturbation parameter.
 """
 
 from __future__ import annotations
@@ -23,15 +27,19 @@ import math
 from typing import Any
 
 import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from pmbc.model import json_safe
 
-from .config import FEEDBACK_METHODS, SweepConfig
+from .config import FEEDBACK_METHODS, METHOD_BY_NAME, METHOD_TABLE, SweepConfig
 from .evaluate import LOOP_COLUMNS, STATUS_OK, STATUS_UNSTABLE, TRACKING_COLUMNS, Evaluator, evaluate
 from .uncertainty import PARAMETERS, Perturbations, Uncertainty
 from .worst_case import worst_case_search
 
-__all__ = ["QUANTILES", "wilson_interval", "summarise", "summarise_run", "nominal_figures"]
+__all__ = ["QUANTILES", "ERROR_FIGURES", "PAIRED_FIGURES", "wilson_interval", "median_interval", "summarise",
+           "summarise_run", "nominal_figures"]
 
 #: Quantile levels reported for every figure.
 QUANTILES = {"min": 0.0, "p01": 0.01, "p05": 0.05, "p25": 0.25, "median": 0.5, "p75": 0.75,
@@ -39,6 +47,11 @@ QUANTILES = {"min": 0.0, "p01": 0.01, "p05": 0.05, "p25": 0.25, "median": 0.5, "
 _Z95 = 1.959963984540054
 #: Figures reported per method (loop figures only for feedback methods).
 FIGURES = LOOP_COLUMNS + TRACKING_COLUMNS
+#: Error figures (>= 0, larger is worse): their ``quantiles_all`` count an unstable loop as +inf.
+ERROR_FIGURES = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "rms_shape_error",
+                 "peak_shape_error")
+#: Figures of the paired comparisons: the absolute and the shape error.
+PAIRED_FIGURES = ("rms_error", "rms_shape_error")
 # which extreme is "worst" for a figure
 _WORST = {"damping_db": "min", "modulus_margin": "min", "disk_margin": "min", "rms_error": "max"}
 
@@ -73,58 +86,132 @@ def _quantiles(v: np.ndarray) -> dict:
     return out
 
 
-#: Tables up to this many rows keep every column read in memory (else re-read).
-_CACHE_ROWS = 1_000_000
+class _Table:
+    """Bounded-memory access to a sample table, one figure column at a time.
 
-
-class _Columns:
-    """Column access over a DataFrame, a SweepRun or a RunStore (one column at a time).
-
-    Small tables are cached whole; for a large stored run only the columns
-    asked for with ``cache=True`` stay in memory, so the summary of 10^6
-    samples never holds the full table.
+    The table is read part by part: one Parquet chunk file at a time for a
+    stored run (a :class:`SweepRun` with a store, or a :class:`RunStore`),
+    the whole table for an in-memory run or a DataFrame. What stays in memory
+    for the whole summary is one byte per row (method and status codes) and,
+    while a figure is processed, that figure's values split by method (eight
+    bytes per row): never the whole table, never a Python string per row.
+    Within each method, rows are in sample order (chunk files are sample
+    major; a DataFrame is sorted), so the same position in two methods'
+    arrays is the same tube.
     """
 
-    def __init__(self, data):
+    def __init__(self, data, methods: tuple):
         self._data = data
-        self._cache: dict[str, Any] = {}
-        self._cache_all = False
-        self._cache_all = len(self.get("sample", cache=True)) <= _CACHE_ROWS
+        self.methods = tuple(methods)
+        store = getattr(data, "store", None) if not hasattr(data, "read_arrow") else data
+        self._files = list(store.chunk_files()) if store is not None else None
+        if self._files is not None and not self._files:
+            raise FileNotFoundError(f"the sweep in {str(store.path)!r} has no finished chunks")
+        self._parts = []  # per part: (per-method row indices, status codes per method, failure strings)
+        status_parts = {m: [] for m in self.methods}
+        self.failures = {m: {} for m in self.methods}
+        self.n_samples = 0
+        for k in range(self._n_parts()):
+            cols = self._read(k, ("sample", "method", "status"))
+            code = _codes(cols["method"], self.methods)
+            sample = np.asarray(cols["sample"])
+            idx = []
+            ref = None
+            for j, m in enumerate(self.methods):
+                rows = np.flatnonzero(code == j)
+                rows = rows[np.argsort(sample[rows], kind="stable")]
+                if ref is None:
+                    ref = sample[rows]
+                elif not np.array_equal(sample[rows], ref):
+                    raise ValueError("the sample table does not hold every method for the same samples")
+                idx.append(rows)
+            self.n_samples += 0 if ref is None else int(np.unique(ref).size)
+            st_names, st_code = _categories(cols["status"])
+            kind = np.array([0 if n == STATUS_OK else 1 if n == STATUS_UNSTABLE else 2 for n in st_names],
+                            dtype=np.int8)
+            for j, m in enumerate(self.methods):
+                c = st_code[idx[j]]
+                status_parts[m].append(kind[c])
+                for f, cnt in zip(*np.unique(c[kind[c] == 2], return_counts=True)):
+                    self.failures[m][st_names[f]] = self.failures[m].get(st_names[f], 0) + int(cnt)
+            self._parts.append(idx)
+        #: per method: 0 ok, 1 unstable, 2 failed (int8, in sample order)
+        self.status = {m: np.concatenate(v) if v else np.zeros(0, np.int8) for m, v in status_parts.items()}
+        self.n_rows = int(sum(v.size for v in self.status.values()))
 
-    def get(self, name: str, cache: bool = False):
-        cache = cache or self._cache_all
-        if name in self._cache:
-            return self._cache[name]
+    def _n_parts(self) -> int:
+        return len(self._files) if self._files is not None else 1
+
+    def _read(self, k: int, columns) -> dict:
+        cols = list(columns)
+        if self._files is not None:
+            t = pq.read_table(self._files[k], columns=cols)
+            return {c: t.column(c) for c in cols}
         d = self._data
-        if hasattr(d, "arrow"):  # SweepRun
-            v = d.arrow([name]).column(name).to_pandas()
-        elif hasattr(d, "read_arrow"):  # RunStore
-            v = d.read_arrow([name]).column(name).to_pandas()
-        else:  # pandas DataFrame
-            v = d[name]
-        v = v if name in ("method", "status") else v.to_numpy()
-        if cache:
-            self._cache[name] = v
-        return v
+        if hasattr(d, "arrow"):  # SweepRun in memory
+            t = d.arrow(cols)
+            return {c: t.column(c) for c in cols}
+        return {c: d[c] for c in cols}  # pandas DataFrame
+
+    def values(self, name: str, methods=None) -> dict[str, np.ndarray]:
+        """Column ``name`` split by method (float arrays in sample order)."""
+        methods = self.methods if methods is None else tuple(methods)
+        parts = {m: [] for m in methods}
+        for k in range(self._n_parts()):
+            v = _numeric(self._read(k, (name,))[name])
+            for m in methods:
+                parts[m].append(v[self._parts[k][self.methods.index(m)]])
+        return {m: np.concatenate(p) for m, p in parts.items()}
+
+    def rows(self, wanted: list[tuple[str, int]]) -> list[dict]:
+        """Full table rows at (method, position-in-method) pairs (for the worst samples)."""
+        if not wanted:
+            return []
+        sizes = np.array([len(p[0]) for p in self._parts])
+        starts = np.concatenate([[0], np.cumsum(sizes)])
+        out: list[dict] = [{} for _ in wanted]
+        cols = ("sample",) + PARAMETERS + ("stable", "max_real_pole") + FIGURES + ("status",)
+        by_part: dict[int, list[int]] = {}
+        for i, (_, pos) in enumerate(wanted):
+            by_part.setdefault(int(np.searchsorted(starts, pos, side="right") - 1), []).append(i)
+        for k, items in by_part.items():
+            data = self._read(k, cols)
+            for i in items:
+                m, pos = wanted[i]
+                r = int(self._parts[k][self.methods.index(m)][pos - starts[k]])
+                for c in cols:
+                    if c == "status":
+                        names, code = _categories(data[c])
+                        out[i][c] = str(names[code[r]])
+                    else:
+                        x = _numeric(data[c])[r]
+                        out[i][c] = bool(x) if c == "stable" else x.item()
+        return out
 
 
-def _fill_rows(cols: _Columns, pending: list[tuple[dict, str, int]]) -> None:
-    """Put the full table row ``i`` into ``target[key]`` for every pending entry.
+def _categories(col) -> tuple[list, np.ndarray]:
+    """(names, codes) of a string column (Arrow dictionary, Arrow string, pandas or numpy)."""
+    if isinstance(col, (pa.ChunkedArray, pa.Array)):
+        arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+        if not pa.types.is_dictionary(arr.type):
+            arr = arr.dictionary_encode()
+        return [str(x) for x in arr.dictionary.to_pylist()], np.asarray(arr.indices.to_numpy(zero_copy_only=False))
+    cat = pd.Categorical(np.asarray(col, dtype=object).astype(str) if not isinstance(
+        getattr(col, "dtype", None), pd.CategoricalDtype) else col)
+    return [str(x) for x in cat.categories], np.asarray(cat.codes)
 
-    Each column is read once for all pending rows (reading a column of a
-    stored run touches every chunk file).
-    """
-    if not pending:
-        return
-    idx = np.array([i for _, _, i in pending])
-    rows = [{} for _ in pending]
-    for c in ("sample",) + PARAMETERS + ("stable", "max_real_pole") + FIGURES + ("status",):
-        v = cols.get(c, cache=c in ("sample", "status", "stable"))
-        vals = v.iloc[idx].astype(str).tolist() if c == "status" else v[idx].tolist()
-        for r, x in zip(rows, vals):
-            r[c] = x
-    for (target, key, _), r in zip(pending, rows):
-        target[key] = r
+
+def _codes(col, names: tuple) -> np.ndarray:
+    """Index into ``names`` of every entry of a method column (-1 for other methods)."""
+    cats, code = _categories(col)
+    lut = np.array([names.index(c) if c in names else -1 for c in cats] + [-1], dtype=np.int16)
+    return lut[np.where(code < 0, len(cats), code)]
+
+
+def _numeric(col) -> np.ndarray:
+    if isinstance(col, (pa.ChunkedArray, pa.Array)):
+        return np.asarray(col.to_numpy() if isinstance(col, pa.ChunkedArray) else col.to_numpy(zero_copy_only=False))
+    return np.asarray(col)
 
 
 def _bin_edges(values: np.ndarray, dist, n_bins: int) -> tuple[np.ndarray, str]:
@@ -151,9 +238,91 @@ def nominal_figures(config: SweepConfig) -> dict:
     return json_safe(out)
 
 
+def _quantiles_all(v: np.ndarray, status: np.ndarray) -> dict:
+    """Quantiles over every evaluated sample, an unstable one counted as ``+inf`` error."""
+    x = np.where(status == 1, np.inf, v)[status != 2]
+    x = x[~np.isnan(x)]
+    out: dict[str, Any] = {"n": int(x.size), "n_unstable": int((status == 1).sum())}
+    if x.size == 0:
+        out.update({k: None for k in QUANTILES})
+        return out
+    qs = np.quantile(x, list(QUANTILES.values()), method="inverted_cdf")
+    out.update(dict(zip(QUANTILES, (float(q) for q in qs))))
+    return out
+
+
+def median_interval(x: np.ndarray, z: float = _Z95) -> tuple[float, float]:
+    """Distribution-free 95 % interval of the median: order statistics ``x_(l), x_(u)``.
+
+    ``l, u = n/2 -+ z sqrt(n)/2`` (the normal approximation of the
+    Binomial(n, 1/2) count of samples below the median, the same score
+    argument as the Wilson interval). Exact coverage needs no resampling, and
+    it holds with infinite values (an unstable loop's error).
+    """
+    x = x[~np.isnan(x)]
+    n = x.size
+    if n == 0:
+        return (math.nan, math.nan)
+    half = 0.5 * z * math.sqrt(n)
+    lo, hi = max(0, int(math.floor(n / 2 - half)) - 1), min(n - 1, int(math.ceil(n / 2 + half)))
+    part = np.partition(x, (lo, hi))
+    return (float(part[lo]), float(part[hi]))
+
+
+def _paired(a: str, b: str, figure: str, va: np.ndarray, vb: np.ndarray, sa: np.ndarray,
+            sb: np.ndarray, sample_set: str) -> dict:
+    """Paired comparison of methods ``a`` and ``b`` on one figure over one sample set."""
+    if sample_set == "all":
+        keep = (sa != 2) & (sb != 2)
+        xa, xb = np.where(sa == 1, np.inf, va)[keep], np.where(sb == 1, np.inf, vb)[keep]
+    else:
+        keep = (sa == 0) & (sb == 0)
+        xa, xb = va[keep], vb[keep]
+    with np.errstate(invalid="ignore"):
+        diff = np.where(np.isinf(xa) & np.isinf(xb), 0.0, xa - xb)  # both unstable: a tie
+        better = int(np.sum(xa < xb))
+    n = int(xa.size)
+    return {"a": a, "b": b, "figure": figure, "sample_set": sample_set, "n": n,
+            "frac_a_better": (better / n if n else math.nan), "ci": list(wilson_interval(better, n)),
+            "median_diff": (float(np.quantile(diff, 0.5, method="inverted_cdf")) if n else math.nan),
+            "median_diff_ci": list(median_interval(diff))}
+
+
+def _pairs(methods: tuple) -> list[tuple[str, str]]:
+    """Every method against pure shaping, and each calibrated variant against its model variant."""
+    out = [(m, "shaping") for m in methods if m != "shaping" and "shaping" in methods]
+    for m in methods:
+        spec = METHOD_BY_NAME.get(m)
+        if spec is not None and spec.inverse == "calibrated":
+            twin = [t.name for t in METHOD_TABLE if t.loop == spec.loop and t.reference == spec.reference
+                    and t.inverse == "model" and t.name in methods]
+            out += [(m, t) for t in twin if (m, t) not in out]
+    return out
+
+
 def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | None = None, *,
               n_bins: int = 10) -> dict:
-    """The JSON-safe summary of a sample table.
+    """The JSON-safe summary of a sample table, in bounded memory.
+
+    Per method: counts and ``P(unstable)`` (Wilson interval); ``quantiles``
+    of every figure over that method's own ``ok`` samples (kept for
+    readers of earlier summaries); ``quantiles_all`` of the error figures
+    over every evaluated sample with an unstable loop counted as ``+inf``
+    error (so a quantile is ``inf`` as soon as more than its share of the
+    samples is unstable; failed samples are counted apart, never as either);
+    ``quantiles_stable`` of every figure over the samples where *every*
+    configured method is ``ok`` (their count is ``n_stable``, the same for
+    all methods). ``paired``: per-sample comparisons ``{a, b, figure,
+    sample_set, n, frac_a_better, ci, median_diff, median_diff_ci}`` for the
+    absolute (``rms_error``) and shape (``rms_shape_error``) error, over
+    both sample sets (``all``: unstable = inf; ``stable``: jointly stable);
+    ``frac_a_better`` counts ``a < b`` strictly (two unstable loops tie),
+    ``ci`` is its Wilson 95 % interval, ``median_diff`` the median of
+    ``a - b`` with its order-statistic 95 % interval (:func:`median_interval`).
+
+    Memory: one column at a time (:class:`_Table`), so the summary of 10^6
+    samples holds a few bytes per row, not the table. Quantiles are exact
+    (order statistics of the whole column, inverted empirical CDF).
 
     Parameters
     ----------
@@ -167,73 +336,78 @@ def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | N
     n_bins : int
         Bins per perturbation parameter.
     """
-    cols = _Columns(data)
-    method = cols.get("method", cache=True)
-    status = cols.get("status", cache=True)
-    sample = cols.get("sample", cache=True)
-    st = status.astype(str).to_numpy() if hasattr(status, "astype") else np.asarray(status, str)
-    is_ok = st == STATUS_OK
-    is_unstable = st == STATUS_UNSTABLE
-    is_failed = ~(is_ok | is_unstable)
-    method = np.asarray(method.astype(str).to_numpy() if hasattr(method, "astype") else method, dtype=object)
-    masks = {m: method == m for m in config.methods}
-    n_samples = int(np.unique(sample).size)
+    tab = _Table(data, config.methods)
+    st = tab.status
+    jointly = np.logical_and.reduce([st[m] == 0 for m in config.methods])
     per_method: dict[str, Any] = {}
-    pending: list[tuple[dict, str, int]] = []
-    for m, mk in masks.items():
-        figures = FIGURES if m in FEEDBACK_METHODS else TRACKING_COLUMNS
-        n = int(mk.sum())
-        n_fail = int((mk & is_failed).sum())
-        reasons: dict[str, int] = {}
-        if n_fail:
-            r, c = np.unique(st[mk & is_failed], return_counts=True)
-            reasons = {str(a): int(b) for a, b in zip(r, c)}
-        entry = {
-            "n": n, "n_ok": int((mk & is_ok).sum()), "n_unstable": int((mk & is_unstable).sum()),
-            "n_failed": n_fail, "failures": reasons,
-            "p_unstable": _proportion(int((mk & is_unstable).sum()), n - n_fail),
-            "quantiles": {}, "worst_samples": {},
+    wanted: list[tuple[dict, str, str, int]] = []
+    paired: list[dict] = []
+    for m in config.methods:
+        s_m = st[m]
+        n, n_fail, n_uns = int(s_m.size), int((s_m == 2).sum()), int((s_m == 1).sum())
+        per_method[m] = {
+            "n": n, "n_ok": int((s_m == 0).sum()), "n_unstable": n_uns, "n_failed": n_fail,
+            "failures": dict(tab.failures[m]), "inverse": getattr(METHOD_BY_NAME.get(m), "inverse", None),
+            "p_unstable": _proportion(n_uns, n - n_fail),
+            "quantiles": {}, "quantiles_all": {}, "quantiles_stable": {}, "n_stable": int(jointly.sum()),
+            "worst_samples": {},
         }
-        ok_idx = np.flatnonzero(mk & is_ok)
-        for f in figures:
-            v = cols.get(f)
-            entry["quantiles"][f] = _quantiles(v[ok_idx])
-            if f in _WORST and ok_idx.size:
-                vals = v[ok_idx]
-                if np.all(np.isnan(vals)):
-                    continue
-                i = ok_idx[np.nanargmin(vals) if _WORST[f] == "min" else np.nanargmax(vals)]
-                pending.append((entry["worst_samples"], f, int(i)))
-        uns = np.flatnonzero(mk & is_unstable)
-        if uns.size:
-            rp = cols.get("max_real_pole")[uns]
-            pending.append((entry["worst_samples"], "most_unstable", int(uns[np.nanargmax(rp)])))
-        per_method[m] = entry
-    _fill_rows(cols, pending)
+    for f in FIGURES:
+        ms = tuple(m for m in config.methods if m in FEEDBACK_METHODS or f in TRACKING_COLUMNS)
+        if not ms:
+            continue
+        vals = tab.values(f, ms)
+        for m in ms:
+            v, s_m, entry = vals[m], st[m], per_method[m]
+            ok = s_m == 0
+            entry["quantiles"][f] = _quantiles(v[ok])
+            entry["quantiles_stable"][f] = _quantiles(v[jointly])
+            if f in ERROR_FIGURES:
+                entry["quantiles_all"][f] = _quantiles_all(v, s_m)
+            if f in _WORST and ok.any() and not np.all(np.isnan(v[ok])):
+                masked = np.where(ok, v, np.nan)
+                pos = int(np.nanargmin(masked) if _WORST[f] == "min" else np.nanargmax(masked))
+                wanted.append((entry["worst_samples"], f, m, pos))
+        if f in PAIRED_FIGURES:
+            for a, b in _pairs(config.methods):
+                for sample_set in ("all", "stable"):
+                    paired.append(_paired(a, b, f, vals[a], vals[b], st[a], st[b], sample_set))
+        del vals
+    rp = None
+    for m in config.methods:
+        uns = st[m] == 1
+        if uns.any():
+            if rp is None:
+                rp = tab.values("max_real_pole")
+            pos = int(np.nanargmax(np.where(uns, rp[m], np.nan)))
+            wanted.append((per_method[m]["worst_samples"], "most_unstable", m, pos))
+    for (target, key, _, _), row in zip(wanted, tab.rows([(m, pos) for _, _, m, pos in wanted])):
+        target[key] = row
     out: dict[str, Any] = {
-        "samples": n_samples, "rows": int(method.size), "methods": list(config.methods),
+        "samples": tab.n_samples, "rows": tab.n_rows, "methods": list(config.methods),
         "feedback_sign": config.feedback_sign, "design": config.design.to_dict(),
         "nominal": nominal_figures(config), "per_method": per_method,
+        "n_jointly_stable": int(jointly.sum()),
     }
-    if "shaping" in masks and "feedback_shaping" in masks:
-        out["feedback_vs_shaping"] = _versus(cols, masks, st)
-    out["binned"] = _binned(cols, masks, is_ok, is_unstable, is_failed, source, n_bins)
+    out["paired"] = paired
+    if "shaping" in config.methods and "feedback_shaping" in config.methods:
+        out["feedback_vs_shaping"] = _versus(tab, st)
+    out["binned"] = _binned(tab, config.methods, st, source, n_bins)
     return json_safe(out)
 
 
-def _versus(cols: _Columns, masks: dict, st: np.ndarray) -> dict:
-    """Per-sample comparison of feedback_shaping against shaping (tracking RMS)."""
-    sample = cols.get("sample", cache=True)
-    fb, sh = masks["feedback_shaping"], masks["shaping"]
-    if not np.array_equal(sample[fb], sample[sh]):
-        raise ValueError("the sample table does not hold both methods for the same samples")
-    rms = cols.get("rms_error")
-    r_fb, r_sh = rms[fb], rms[sh]
-    s_fb, s_sh = st[fb], st[sh]
-    evaluated = (s_fb == STATUS_OK) | (s_fb == STATUS_UNSTABLE)
-    evaluated &= (s_sh == STATUS_OK) | (s_sh == STATUS_UNSTABLE)
-    fb_ok, sh_ok = evaluated & (s_fb == STATUS_OK), evaluated & (s_sh == STATUS_OK)
-    with np.errstate(invalid="ignore"):
+def _versus(tab: _Table, st: dict) -> dict:
+    """Per-sample comparison of feedback_shaping against shaping (tracking RMS), as before.
+
+    Kept for the report; :func:`summarise`'s ``paired`` entries state the
+    same comparison over both sample sets with the shape error as well.
+    """
+    vals = tab.values("rms_error", ("feedback_shaping", "shaping"))
+    r_fb, r_sh = vals["feedback_shaping"], vals["shaping"]
+    s_fb, s_sh = st["feedback_shaping"], st["shaping"]
+    evaluated = (s_fb != 2) & (s_sh != 2)
+    fb_ok, sh_ok = evaluated & (s_fb == 0), evaluated & (s_sh == 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
         fb_better = fb_ok & (~sh_ok | (r_fb < r_sh))
         sh_better = sh_ok & (~fb_ok | (r_sh < r_fb))
         ratio = np.where(fb_ok & sh_ok, r_fb / r_sh, np.nan)
@@ -243,36 +417,37 @@ def _versus(cols: _Columns, masks: dict, st: np.ndarray) -> dict:
         "n_pairs": n,
         "feedback_better": _proportion(int(fb_better.sum()), n),
         "shaping_better": _proportion(int(sh_better.sum()), n),
-        "n_feedback_unstable": int((evaluated & (s_fb == STATUS_UNSTABLE)).sum()),
+        "n_feedback_unstable": int((evaluated & (s_fb == 1)).sum()),
         "rms_ratio_feedback_over_shaping": _quantiles(ratio),
     }
 
 
-def _binned(cols, masks, is_ok, is_unstable, is_failed, source, n_bins) -> dict:
+def _binned(tab: _Table, methods: tuple, st: dict, source, n_bins) -> dict:
     out = {}
     names = (source.random_parameters if isinstance(source, Uncertainty) else PARAMETERS)
     rms = None
+    first = methods[0]
     for p in names:
-        values = cols.get(p)
+        values = tab.values(p, (first,))[first]  # the same tube in every method
         fin = values[np.isfinite(values)]
         if fin.size == 0 or fin.min() == fin.max():
             continue
         if rms is None:
-            rms = cols.get("rms_error")
+            rms = tab.values("rms_error")
         if isinstance(source, Uncertainty):
             edges, scale = _bin_edges(values, getattr(source, p), n_bins)
         else:
             edges, scale = np.linspace(fin.min(), fin.max(), n_bins + 1), "linear"
         idx = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, n_bins - 1)
-        idx = np.where(np.isfinite(values), idx, -1)
+        b_m = np.where(np.isfinite(values), idx, -1)
+        keep = b_m >= 0
         entry = {"edges": edges.tolist(), "scale": scale, "methods": {}}
-        for m, mk in masks.items():
-            b_m, ok_m, r_m = idx[mk], is_ok[mk], rms[mk]
-            keep = b_m >= 0
+        for m in methods:
+            s_m, r_m = st[m], rms[m]
             n_all = np.bincount(b_m[keep], minlength=n_bins)
-            n_eval = np.bincount(b_m[keep & ~is_failed[mk]], minlength=n_bins)
-            n_uns = np.bincount(b_m[keep & is_unstable[mk]], minlength=n_bins)
-            sel = keep & ok_m
+            n_eval = np.bincount(b_m[keep & (s_m != 2)], minlength=n_bins)
+            n_uns = np.bincount(b_m[keep & (s_m == 1)], minlength=n_bins)
+            sel = keep & (s_m == 0)
             order = np.argsort(b_m[sel], kind="stable")
             groups = np.split(r_m[sel][order], np.cumsum(np.bincount(b_m[sel], minlength=n_bins))[:-1])
             entry["methods"][m] = {

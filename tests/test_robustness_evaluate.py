@@ -57,6 +57,24 @@ def _peak(H, lo=-3.0, hi=5.5):
     return max(mag[i], -r.fun)
 
 
+def _band_peak(H, lo, hi):
+    """max |H(jw)| over [lo, hi] (rad/s): dense log grid, refined by a bounded search."""
+    w = np.geomspace(lo, hi, 20000)
+    mag = np.abs(H(1j * w))
+    i = int(np.argmax(mag))
+    a, b = np.log(w[max(i - 1, 0)]), np.log(w[min(i + 1, w.size - 1)])
+    r = minimize_scalar(lambda u: -abs(H(1j * np.exp(u))), bounds=(a, b), method="bounded",
+                        options={"xatol": 1e-12})
+    return max(mag[i], -r.fun)
+
+
+def _band(w_b, cl_poles):
+    """The resonance band of model.damping, from the poles: the bending mode and the closed-loop
+    complex modes within an octave of it, widened by sqrt(2) beyond the outermost one."""
+    modes = [abs(p) for p in cl_poles if p.imag > 0 and w_b / 2 <= abs(p) <= 2 * w_b]
+    return min([w_b] + modes) / np.sqrt(2), max([w_b] + modes) * np.sqrt(2)
+
+
 def _scan_reference(scan):
     k = scan.orders
     a = 8 * scan.amplitude * (-1.0) ** ((k - 1) // 2) / (np.pi * k) ** 2
@@ -97,8 +115,9 @@ def reference(case):
     a, w, basis, central = _scan_reference(cfg.scan)
     Gv0, Gd0 = _plant(1.0, 1.0, 1.0, math.nan)
     T0 = lambda s: Gd0(s) / (1 - SIGN * Kc(s) * Gv0(s))  # noqa: E731
+    t1 = T0(1j * w[0])
     refs = {"shaping": a / Gd0(1j * w), "open_loop_raw": a / Gd0(0j),
-            "feedback_shaping": a / T0(1j * w), "feedback_raw": a / T0(0j)}
+            "feedback_shaping": a / T0(1j * w), "feedback_raw": a / (np.sign(t1.real) * abs(t1))}
     desired = _wave(a.astype(complex), basis)
     # peaks are of the continuous waveform: a 64x finer time grid, plus the exact
     # ends of the central ramp parts (where a central peak often sits)
@@ -119,6 +138,10 @@ def reference(case):
         L = -SIGN * Kc * Gv
         Sens = lambda s, L=L: 1 / (1 + L(s))  # noqa: E731
         Td = lambda s, Gd=Gd, Sens=Sens: Gd(s) * Sens(s)  # noqa: E731
+        # the loop measured at calibration: nominal drift factors, the sample's piston pole
+        Gv_c, Gd_c = _plant(1.0, 1.0, 1.0, p.piston_pole[i])
+        T_c = lambda s, Gv_c=Gv_c, Gd_c=Gd_c: Gd_c(s) / (1 - SIGN * Kc(s) * Gv_c(s))  # noqa: E731
+        refs["feedback_shaping_calibrated"] = a / T_c(1j * w)
         for j, m in enumerate(cfg.methods):
             fb = m.startswith("feedback")
             ok = stable if fb else bool(np.all(control.poles(Gd).real < 0))
@@ -126,7 +149,11 @@ def reference(case):
             if not ok:
                 continue
             if fb:
-                out["damping_db"][i, j] = 20 * np.log10(_peak(Gd) / _peak(Td))
+                out["peak_gain_change_db"][i, j] = 20 * np.log10(_peak(Gd) / _peak(Td))
+                lo, hi = _band(np.sqrt(p.resonance_factor[i] ** 2 * E.a2), cl_poles)
+                out["damping_db"][i, j] = 20 * np.log10(_band_peak(Gd, lo, hi) / _band_peak(Td, lo, hi))
+                Tv = lambda s, Gv=Gv, Sens=Sens: Gv(s) * Sens(s)  # noqa: E731
+                out["damping_v2_db"][i, j] = 20 * np.log10(_band_peak(Gv, lo, hi) / _band_peak(Tv, lo, hi))
                 gm, pm, _, wpc, wgc, _ = control.stability_margins(L, returnall=True)
                 gm = np.atleast_1d(gm)
                 gm = gm[np.isfinite(gm) & (gm > 0)]
@@ -150,6 +177,12 @@ def reference(case):
             out["rms_error_central"][i, j] = np.sqrt(np.mean(e[central] ** 2))
             out["peak_error_central"][i, j] = np.max(np.abs(e_f[central_f]))
             out["peak_charge"][i, j] = np.max(np.abs(q_f))
+            y, f = _wave(r * H, basis), desired
+            g = np.mean(y * f) / np.mean(f * f)
+            out["gain_error"][i, j] = g - 1
+            e_s = (y / g - f) / cfg.scan.amplitude
+            out["rms_shape_error"][i, j] = np.sqrt(np.mean(e_s**2))
+            out["peak_shape_error"][i, j] = np.max(np.abs(_wave(r * H, basis_f) / g - desired_f)) / cfg.scan.amplitude
     return out
 
 
@@ -173,8 +206,7 @@ def test_status_follows_the_verdict(case):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("column", ["damping_db", "gain_margin", "gain_margin_db", "phase_margin_deg",
-                                    "modulus_margin", "disk_margin", "delay_margin_s"])
+@pytest.mark.parametrize("column", LOOP_COLUMNS)
 def test_loop_figures_match_python_control(case, reference, column):
     cfg, _, cols = case
     for j, m in enumerate(cfg.methods):
@@ -191,7 +223,8 @@ def test_tracking_figures_match_direct_summation(case, reference, column):
     """RMS figures exactly (Parseval / the same samples); peaks against the continuous
     waveform (pmbc refines them between samples; the reference grid is good to ~1e-4)."""
     _, _, cols = case
-    rtol = {"peak_error": 2e-4, "peak_error_central": 2e-4, "peak_charge": 2e-4}.get(column, 1e-8)
+    rtol = {"peak_error": 2e-4, "peak_error_central": 2e-4, "peak_charge": 2e-4,
+            "peak_shape_error": 2e-4}.get(column, 1e-8)
     np.testing.assert_allclose(cols[column], reference[column], rtol=rtol, atol=1e-12, equal_nan=True)
 
 
