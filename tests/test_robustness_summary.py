@@ -164,3 +164,90 @@ def test_paper_design_shaping_vs_feedback_comparison(paper):
     assert nominal["shaping"]["rms_error"] < 1e-9
     assert nominal["feedback_shaping"]["stable"]
     assert nominal["feedback_shaping"]["rms_error"] < 1e-9
+
+
+# ----------------------------------------------------------------- stated sample sets, paired statistics
+
+def _hand_table(n=20, n_unstable=5, order="sample"):
+    """shaping: rms 0.01 (i + 1), always ok; feedback_shaping: unstable on the first samples,
+    else rms 0.005 (i + 1); shape error = rms / 2 for both."""
+    import pandas as pd
+
+    rows = []
+    for i in range(n):
+        for m in ("shaping", "feedback_shaping"):
+            uns = m == "feedback_shaping" and i < n_unstable
+            rms = math.nan if uns else (0.01 if m == "shaping" else 0.005) * (i + 1)
+            row = {c: (math.nan if uns else 1.0) for c in rb.COLUMNS}
+            row.update({"sample": i, "method": m, "resonance_factor": 1.0 + 0.001 * i, "gain_factor": 1.0,
+                        "damping_factor": 1.0, "piston_pole": math.nan, "feedthrough_factor": 1.0,
+                        "stable": not uns, "max_real_pole": 5.0 if uns else -1.0, "rms_error": rms,
+                        "rms_shape_error": rms / 2, "inverse": "model",
+                        "status": rb.STATUS_UNSTABLE if uns else rb.STATUS_OK})
+            rows.append(row)
+    df = pd.DataFrame(rows)
+    if order == "blocked":  # methods one after the other, samples shuffled (as a study concatenates them)
+        df = df.sort_values(["method", "sample"], ascending=[True, False]).reset_index(drop=True)
+    return df
+
+
+def _inverted_cdf(x, q):
+    """The k-th order statistic, k = ceil(q n) (at least 1): numpy's 'inverted_cdf'."""
+    x = np.sort(np.asarray(x, float))
+    return x[max(math.ceil(q * x.size), 1) - 1]
+
+
+HAND_CFG = rb.SweepConfig(methods=("shaping", "feedback_shaping"), worst_case=False)
+
+
+@pytest.mark.parametrize("order", ["sample", "blocked"])
+def test_quantiles_over_all_samples_count_unstable_as_infinite(order):
+    s = rb.summarise(_hand_table(order=order), HAND_CFG)
+    fb = s["per_method"]["feedback_shaping"]
+    qa = fb["quantiles_all"]["rms_error"]
+    errors = [math.inf] * 5 + [0.005 * (i + 1) for i in range(5, 20)]
+    assert qa["n"] == 20 and qa["n_unstable"] == 5
+    # 25 % unstable: every quantile above 0.75 is infinite, the others are order statistics
+    for key, q in rb.QUANTILES.items():
+        want = _inverted_cdf(errors, q)
+        got = qa[key]
+        assert (got == "inf") if math.isinf(want) else got == pytest.approx(want), key
+    assert qa["p75"] != "inf" and qa["p95"] == "inf"
+    # the stable set: samples where both methods are ok
+    assert fb["n_stable"] == 15 == s["n_jointly_stable"]
+    qs = fb["quantiles_stable"]["rms_error"]
+    assert qs["n"] == 15 and qs["median"] == pytest.approx(_inverted_cdf(errors[5:], 0.5))
+    sh = s["per_method"]["shaping"]["quantiles_stable"]["rms_error"]
+    assert sh["median"] == pytest.approx(_inverted_cdf([0.01 * (i + 1) for i in range(5, 20)], 0.5))
+    # shaping is never unstable: its all-sample quantiles are its own
+    assert s["per_method"]["shaping"]["quantiles_all"]["rms_error"]["max"] == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("order", ["sample", "blocked"])
+def test_paired_differences_over_both_sample_sets(order):
+    s = rb.summarise(_hand_table(order=order), HAND_CFG)
+    by = {(p["figure"], p["sample_set"]): p for p in s["paired"] if p["a"] == "feedback_shaping"}
+    assert set(by) == {("rms_error", "all"), ("rms_error", "stable"), ("rms_shape_error", "all"),
+                       ("rms_shape_error", "stable")}
+    diff_all = [math.inf] * 5 + [(0.005 - 0.01) * (i + 1) for i in range(5, 20)]
+    p = by[("rms_error", "all")]
+    assert p["b"] == "shaping" and p["n"] == 20
+    assert p["frac_a_better"] == pytest.approx(15 / 20)
+    assert p["ci"] == pytest.approx(list(rb.wilson_interval(15, 20)))
+    assert p["median_diff"] == pytest.approx(_inverted_cdf(diff_all, 0.5))
+    lo, hi = map(float, p["median_diff_ci"])
+    assert lo <= p["median_diff"] <= hi
+    q = by[("rms_error", "stable")]
+    assert q["n"] == 15 and q["frac_a_better"] == 1.0
+    assert q["median_diff"] == pytest.approx(_inverted_cdf(diff_all[5:], 0.5))
+    assert by[("rms_shape_error", "stable")]["median_diff"] == pytest.approx(q["median_diff"] / 2)
+
+
+def test_median_interval_covers_the_median_at_the_stated_rate():
+    rng = np.random.default_rng(0)
+    hits = 0
+    for _ in range(400):
+        lo, hi = rb.summary.median_interval(rng.standard_normal(101))
+        hits += lo <= 0.0 <= hi
+    # nominal 95 %: the binomial spread over 400 trials is about +-2.2 %
+    assert 0.9 <= hits / 400 <= 0.99
