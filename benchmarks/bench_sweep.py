@@ -106,14 +106,15 @@ def baseline_seconds_per_sample(n: int, repeats: int) -> float:
             t0 = time.perf_counter()
             for i in range(n):
                 _baseline_sample(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i],
-                                 Kc, ev.references, cfg.scan, grid)
+                                 Kc, {m: r for m, r in ev.references.items() if r is not None},  # per-sample refs skipped
+                                 cfg.scan, grid)
             times.append((time.perf_counter() - t0) / n)
     return statistics.median(times)
 
 
 # --------------------------------------------------------------------------------- pmbc
-def pmbc_seconds_per_sample(chunk: int, repeats: int) -> float:
-    cfg = rb.SweepConfig(chunk_size=chunk)
+def pmbc_seconds_per_sample(chunk: int, repeats: int, methods: tuple = rb.METHODS) -> float:
+    cfg = rb.SweepConfig(chunk_size=chunk, methods=methods)
     ev = rb.Evaluator(cfg)
     p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
     times = []
@@ -210,14 +211,16 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline-samples", type=int, default=40, help="python-control subset (default 40)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--profile", action="store_true", help="print where the time goes in one chunk")
+    ap.add_argument("--methods", default=",".join(rb.METHODS), help="comma-separated methods of the "
+                    "evaluate timing (default all)")
     args = ap.parse_args(argv)
 
     print(f"pmbc sweep benchmark: {os.cpu_count()} cores, chunk {args.chunk_size}, methods {', '.join(rb.METHODS)}")
     base = baseline_seconds_per_sample(args.baseline_samples, args.repeats)
-    ours = pmbc_seconds_per_sample(args.chunk_size, args.repeats)
+    ours = pmbc_seconds_per_sample(args.chunk_size, args.repeats, tuple(args.methods.split(",")))
     print(f"python-control loop, one core ({args.baseline_samples} samples, median of {args.repeats}): "
           f"{1e6 * base:9.1f} us/sample = {1 / base:9.1f} samples/s")
-    print(f"pmbc batched evaluate, one core (chunk of {args.chunk_size}, median of {args.repeats}): "
+    print(f"pmbc batched evaluate of {args.methods}, one core (chunk of {args.chunk_size}, median of {args.repeats}): "
           f"{1e6 * ours:9.1f} us/sample = {1 / ours:9.1f} samples/s")
     print(f"ratio per sample on one core: {base / ours:.1f}x  (target >= 100x)")
     if args.profile:

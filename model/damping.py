@@ -42,14 +42,14 @@ import numpy as np
 
 from ._checks import json_safe
 
-__all__ = ["ResonancePeak", "resonance_band", "band_peak", "resonance_peaks"]
+__all__ = ["ResonancePeak", "resonance_band", "band_peak", "resonance_peaks", "resonance_damping"]
 
 #: Closed-loop modes within this factor of the bending frequency belong to the band.
 MODE_FACTOR = 2.0
 #: The band extends this factor beyond its outermost mode.
 EDGE_FACTOR = np.sqrt(2.0)
-_N_GRID = 64
-_ITER = 40
+_N_GRID = 32
+_ITER = 22
 _INVPHI = (np.sqrt(5.0) - 1.0) / 2.0
 
 
@@ -105,19 +105,37 @@ def resonance_band(w_bend: np.ndarray, closed_poles: np.ndarray) -> tuple[np.nda
     return w_min / EDGE_FACTOR, w_max * EDGE_FACTOR
 
 
-def _gain2(num: np.ndarray, den: np.ndarray, w: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
-    """``|num(jw)/den(jw)|^2`` per row, with polynomials scaled to ``z = w/w_ref``."""
-    z = 1j * (w / w_ref[:, None])
+def _even_odd(C: np.ndarray, w_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients (in ``nu = z^2``, highest first) of ``E``, ``O`` with ``p(jz w_ref) = E(nu) + j z O(nu)``.
 
-    def horner(C):
-        d = C.shape[1] - 1
-        acc = np.broadcast_to((C[:, 0] * w_ref ** d)[:, None], z.shape).astype(complex)
+    ``s^k = (jz)^k``: even powers give ``(-nu)^(k/2)``, odd ones ``j z (-nu)^((k-1)/2)``, so the
+    magnitude follows in real arithmetic, half the degree (no complex numbers).
+    """
+    d = C.shape[1] - 1
+    k = np.arange(d, -1, -1)  # power of each column
+    Cz = C * w_ref[:, None] ** k[None, :]
+    sign = np.where((k // 2) % 2 == 0, 1.0, -1.0)
+    even, odd = Cz[:, k % 2 == 0] * sign[k % 2 == 0], Cz[:, k % 2 == 1] * sign[k % 2 == 1]
+    return even, (odd if odd.shape[1] else np.zeros((C.shape[0], 1)))
+
+
+def _mag2(eo: tuple[np.ndarray, np.ndarray], nu: np.ndarray) -> np.ndarray:
+    """``|p(jz)|^2 = E(nu)^2 + nu O(nu)^2`` by two real Horner schemes, rows broadcast over ``nu``."""
+    out = []
+    for C in eo:
+        acc = np.broadcast_to(C[:, :1], nu.shape).copy()
         for j in range(1, C.shape[1]):
-            acc = acc * z + (C[:, j] * w_ref ** (d - j))[:, None]
-        return acc
+            acc *= nu
+            acc += C[:, j:j + 1]
+        out.append(acc)
+    return out[0] ** 2 + nu * out[1] ** 2
 
+
+def _gain2(num_eo, den_eo, x: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
+    """``|num/den|^2`` at ``w = exp(x)`` (rad/s), per row; non-finite values become ``-inf``."""
+    nu = np.exp(2.0 * x) / (w_ref * w_ref)[:, None]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        g = np.abs(horner(num) / horner(den)) ** 2
+        g = _mag2(num_eo, nu) / _mag2(den_eo, nu)
     return np.where(np.isfinite(g), g, -np.inf)
 
 
@@ -145,14 +163,16 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
     w_lo = np.broadcast_to(np.asarray(w_lo, float), (n,))
     w_hi = np.broadcast_to(np.asarray(w_hi, float), (n,))
     w_ref = np.sqrt(w_lo * w_hi)
+    num_eo, den_eo = _even_odd(num, w_ref), _even_odd(den, w_ref)
     x_lo, x_hi = np.log(w_lo), np.log(w_hi)
     grid = x_lo[:, None] + (x_hi - x_lo)[:, None] * np.linspace(0.0, 1.0, _N_GRID)[None, :]
-    g = _gain2(num, den, np.exp(grid), w_ref)
+    g = _gain2(num_eo, den_eo, grid, w_ref)
     i = np.argmax(g, axis=1)
     lo = [grid[np.arange(n), np.maximum(i - 1, 0)]]
     hi = [grid[np.arange(n), np.minimum(i + 1, _N_GRID - 1)]]
     if poles is not None:
         P = np.atleast_2d(np.asarray(poles, complex))
+        P = P[:, np.any(P.imag > 0, axis=0)]  # one bracket per upper-half-plane pole column
         with np.errstate(invalid="ignore", divide="ignore"):
             keep = (P.imag > 0) & (P.imag >= w_lo[:, None]) & (P.imag <= w_hi[:, None])
             rel = 3.0 * np.abs(P.real) / P.imag
@@ -163,15 +183,15 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
     b = np.column_stack(hi)
     c1 = b - _INVPHI * (b - a)
     c2 = a + _INVPHI * (b - a)
-    f1 = _gain2(num, den, np.exp(c1), w_ref)
-    f2 = _gain2(num, den, np.exp(c2), w_ref)
+    f1 = _gain2(num_eo, den_eo, c1, w_ref)
+    f2 = _gain2(num_eo, den_eo, c2, w_ref)
     for _ in range(_ITER):
         left = f1 >= f2  # the maximum lies in [a, c2]
         b = np.where(left, c2, b)
         a = np.where(left, a, c1)
         c2n = np.where(left, c1, a + _INVPHI * (b - a))
         c1n = np.where(left, b - _INVPHI * (b - a), c2)
-        f_new = _gain2(num, den, np.exp(np.where(left, c1n, c2n)), w_ref)
+        f_new = _gain2(num_eo, den_eo, np.where(left, c1n, c2n), w_ref)
         f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
         c1, c2 = c1n, c2n
     cand_x = np.concatenate([c1, c2, grid], axis=1)
@@ -181,35 +201,93 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
     return np.sqrt(np.maximum(cand_g[rows, j], 0.0)), np.exp(cand_x[rows, j])
 
 
-def resonance_peaks(open_num: np.ndarray, open_den: np.ndarray, closed_num: np.ndarray,
-                    closed_den: np.ndarray, closed_poles: np.ndarray, a1: np.ndarray,
-                    a2: np.ndarray) -> ResonancePeak:
-    """Resonant-peak reduction of one output (Figs. 4 and 8), vectorised over rows.
+def _pad(C: np.ndarray, width: int) -> np.ndarray:
+    C = np.atleast_2d(np.asarray(C, float))
+    return np.concatenate([np.zeros((C.shape[0], width - C.shape[1])), C], axis=1) if C.shape[1] < width else C
+
+
+def _stacked_band_peaks(problems: list, w_lo: np.ndarray, w_hi: np.ndarray) -> list:
+    """:func:`band_peak` of several (num, den, poles) over the same band in one stacked call."""
+    n = w_lo.size
+    width = max(max(np.atleast_2d(num).shape[1], np.atleast_2d(den).shape[1]) for num, den, _ in problems)
+    n_p = max(np.atleast_2d(P).shape[1] for _, _, P in problems)
+    nums = [np.broadcast_to(_pad(num, width), (n, width)) for num, _, _ in problems]
+    dens = [np.broadcast_to(_pad(den, width), (n, width)) for _, den, _ in problems]
+    poles = []
+    for _, _, P in problems:
+        P = np.broadcast_to(np.atleast_2d(np.asarray(P, complex)), (n, np.atleast_2d(P).shape[1]))
+        poles.append(np.concatenate([P, np.full((n, n_p - P.shape[1]), np.nan + 0j)], axis=1))
+    k = len(problems)
+    pk, w = band_peak(np.concatenate(nums), np.concatenate(dens), np.tile(w_lo, k), np.tile(w_hi, k),
+                      poles=np.concatenate(poles))
+    return [(pk[i * n:(i + 1) * n], w[i * n:(i + 1) * n]) for i in range(k)]
+
+
+def resonance_damping(open_nums: list, open_den: np.ndarray, closed_nums: list, closed_den: np.ndarray,
+                      closed_poles: np.ndarray, a1: np.ndarray, a2: np.ndarray,
+                      open_peaks: list | None = None) -> list[ResonancePeak]:
+    """Resonant-peak reduction of several outputs of one loop (Figs. 4 and 8), vectorised over rows.
 
     Parameters
     ----------
-    open_num, open_den : ndarray (n, .)
-        The tube alone (e.g. ``G_dq`` or ``G_vq``, eqs. 3-4).
-    closed_num, closed_den : ndarray (n, .)
-        The same output in closed loop (eq. 11); ``closed_den`` is the
+    open_nums : list of ndarray (n, .)
+        Numerators of the tube alone over ``open_den`` (e.g. ``G_dq`` and
+        ``G_vq``, eqs. 3-4), one per output.
+    open_den : ndarray (n, .)
+    closed_nums : list of ndarray (n, .)
+        The same outputs in closed loop (eq. 11) over ``closed_den``, the
         characteristic polynomial whose roots are ``closed_poles``.
+    closed_den : ndarray (n, .)
     closed_poles : ndarray (n, p), complex
         Closed-loop poles (rad/s).
     a1, a2 : ndarray (n,)
         Bending-mode coefficients of eq. (4), ``s^2 + a1 s + a2``.
+    open_peaks : list of (peak, w_rad_s) or None, optional
+        Per output, the open-loop peak in closed form (e.g.
+        :func:`model.plant.g_dq_peak` for the tip, a second-order mode):
+        used for the rows where its frequency lies in the band, searched for
+        the others.
 
     Returns
     -------
-    ResonancePeak
-        Both peaks over the same band (module notes) and their ratio in dB.
+    list of ResonancePeak
+        Per output, both peaks over the same band (module notes) and their
+        ratio in dB.
     """
     n = np.atleast_2d(closed_den).shape[0]
     a1 = np.broadcast_to(np.asarray(a1, float), (n,))
     a2 = np.broadcast_to(np.asarray(a2, float), (n,))
     w_lo, w_hi = resonance_band(np.sqrt(a2), closed_poles)
-    bend = -0.5 * a1 + 1j * np.sqrt((a2 - 0.25 * a1 * a1).astype(complex))
-    pk_o, w_o = band_peak(open_num, open_den, w_lo, w_hi, poles=bend[:, None])
-    pk_c, w_c = band_peak(closed_num, closed_den, w_lo, w_hi, poles=closed_poles)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        damping = 20.0 * np.log10(pk_o / pk_c)
-    return ResonancePeak(damping, w_lo, w_hi, pk_o, w_o, pk_c, w_c)
+    bend = (-0.5 * a1 + 1j * np.sqrt((a2 - 0.25 * a1 * a1).astype(complex)))[:, None]
+    open_peaks = open_peaks or [None] * len(open_nums)
+    problems, slots = [], []
+    for i, (num_o, num_c, known) in enumerate(zip(open_nums, closed_nums, open_peaks)):
+        problems.append((num_c, closed_den, closed_poles))
+        slots.append(("closed", i))
+        if known is None:
+            problems.append((num_o, open_den, bend))
+            slots.append(("open", i))
+    found = dict(zip(slots, _stacked_band_peaks(problems, w_lo, w_hi)))
+    out = []
+    for i, (num_o, known) in enumerate(zip(open_nums, open_peaks)):
+        if known is None:
+            pk_o, w_o = found[("open", i)]
+        else:
+            pk_o, w_o = (np.broadcast_to(np.asarray(v, float), (n,)).copy() for v in known)
+            miss = ~((w_o >= w_lo) & (w_o <= w_hi))
+            if miss.any():
+                pk_o[miss], w_o[miss] = band_peak(np.broadcast_to(_pad(num_o, 1), (n, np.atleast_2d(num_o).shape[1]))[miss],
+                                                  np.broadcast_to(np.atleast_2d(open_den), (n, np.atleast_2d(open_den).shape[1]))[miss],
+                                                  w_lo[miss], w_hi[miss], poles=bend[miss])
+        pk_c, w_c = found[("closed", i)]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            damping = 20.0 * np.log10(pk_o / pk_c)
+        out.append(ResonancePeak(damping, w_lo, w_hi, pk_o, w_o, pk_c, w_c))
+    return out
+
+
+def resonance_peaks(open_num: np.ndarray, open_den: np.ndarray, closed_num: np.ndarray,
+                    closed_den: np.ndarray, closed_poles: np.ndarray, a1: np.ndarray,
+                    a2: np.ndarray) -> ResonancePeak:
+    """Resonant-peak reduction of one output; see :func:`resonance_damping`."""
+    return resonance_damping([open_num], open_den, [closed_num], closed_den, closed_poles, a1, a2)[0]

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from ._checks import check_choice, json_safe
-from .damping import resonance_peaks
+from .damping import resonance_damping
 from .margins import Margins, loop_margins, peak_gains
 from .params import Tube
 from .plant import g_dq_peak, tube_tf
@@ -276,7 +276,7 @@ class ClosedLoop:
         with np.errstate(invalid="ignore", divide="ignore"):
             zeta = np.min(np.where(np.abs(P) > 0, -P.real / np.abs(P), 1.0), axis=1)
         D = p["D"]
-        pk_od = np.broadcast_to(g_dq_peak(self.tube)[0], (n,))
+        pk_od = np.broadcast_to(g_dq_peak(self.tube)[0], (n,))  # all-frequency peak (closed form)
         num_d, char = self._rows("d")
         num_S = self._rows("S")[0]
         num_dm = _add(_mul(D, p["DK"]), _mul(p["Nv"], p["NK"]), float(self.sign))
@@ -284,8 +284,8 @@ class ClosedLoop:
         peaks = peak_gains(nums, char, w_ref, poles=P)
         (pk_cd, _), (pk_S, w_S), (pk_dm, w_dm) = peaks[:3]
         e = self.tube.empirical
-        res_d = resonance_peaks(p["Nd"], D, num_d, char, P, e.a1, e.a2)
-        res_v = resonance_peaks(p["Nv"], D, self._rows("v2")[0], char, P, e.a1, e.a2)
+        res_d, res_v = resonance_damping([p["Nd"], p["Nv"]], D, [num_d, self._rows("v2")[0]], char, P,
+                                         e.a1, e.a2, open_peaks=[g_dq_peak(self.tube), None])
         with np.errstate(divide="ignore", invalid="ignore"):
             peak_change = 20 * np.log10(pk_od / pk_cd)
             dc = 20 * np.log10(np.abs((num_d[:, -1] / char[:, -1]) / (p["Nd"][:, -1] / D[:, -1])))

@@ -276,14 +276,15 @@ def _peak_abs(x: np.ndarray, c: np.ndarray, scan: Scan, mask: np.ndarray, t_lo: 
     N = x.shape[1]
     dt = scan.period_s / N
     rows = np.arange(x.shape[0])
-    score = np.abs(x[:, :mask.size])
+    m = mask.size
+    score = np.abs(x[:, :m])
     if not mask.all():
         score[:, ~mask] = -np.inf
     best = score.max(axis=1)
     for seed in range(seeds):
         i = np.argmax(score, axis=1)
         if seed < seeds - 1:
-            np.put_along_axis(score, np.clip(i[:, None] + np.arange(-3, 4)[None, :], 0, mask.size - 1),
+            np.put_along_axis(score, np.clip(i[:, None] + np.arange(-3, 4)[None, :], 0, m - 1),
                               -np.inf, axis=1)
         lo, hi = t_lo[i], t_hi[i]
         sgn = np.where(x[rows, i] < 0, -1.0, 1.0)
@@ -340,6 +341,7 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
     names = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "peak_charge",
              "gain_error", "rms_shape_error", "peak_shape_error")
     a_norm = float(np.dot(a, a))
+    f_wave = _waveform(a, scan)[0]
     out = {k: np.full(n, np.nan) for k in names}
     slices = _ramp_slices(scan)
     # |x| repeats every half period (odd harmonics), so peaks are searched in the first half;
@@ -375,10 +377,14 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
         with np.errstate(divide="ignore", invalid="ignore"):
             bs = y / g[:, None] - a[None, :]
         out["rms_shape_error"][rows] = np.sqrt(0.5 * np.sum(bs.real**2 + bs.imag**2, axis=1)) / scan.amplitude
-        # a shape error is mostly resonance ripple: many lobes of nearly equal height
-        out["peak_shape_error"][rows] = _peak_abs(_waveform(bs, scan), bs, scan, *whole, seeds=8) / scan.amplitude
         out["rms_error"][rows] = np.sqrt(0.5 * np.sum(b.real**2 + b.imag**2, axis=1)) / scan.amplitude
         e = _waveform(b, scan)
+        # y/g - f_d = e/g + f_d (1/g - 1): the shape-error waveform without another inverse FFT
+        with np.errstate(divide="ignore", invalid="ignore"):
+            es = e / g[:, None]
+            es += np.outer(1.0 / g - 1.0, f_wave)
+        # a shape error is mostly resonance ripple: lobes of nearly equal height, so more seeds
+        out["peak_shape_error"][rows] = _peak_abs(es, bs, scan, *whole, seeds=4) / scan.amplitude
         out["peak_error"][rows] = _peak_abs(e, b, scan, *whole) / scan.amplitude
         sq = sum(np.einsum("ij,ij->i", e[:, s], e[:, s]) for s in slices)
         out["rms_error_central"][rows] = np.sqrt(sq / n_central) / scan.amplitude

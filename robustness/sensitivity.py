@@ -1,0 +1,211 @@
+"""Which drift matters: one-at-a-time sweeps and variance-based (Sobol) attribution.
+
+Under the default drift the gain swamps everything in the absolute error of
+pure shaping (a perfectly shaped triangle of the wrong size), which hides
+what the resonance drift does. This module separates the uncertain
+parameters:
+
+One at a time (:func:`one_at_a_time`)
+    each random parameter alone over its distribution, the others at their
+    medians (1 for the default factors, 10 rad/s for the default piston
+    pole), evaluated at ``n_points`` stratified quantile levels
+    ``(i + 1/2)/n``: a curve of every figure against the parameter, and the
+    median and p95 of the error (an unstable loop counted as ``+inf``) and
+    ``P(unstable)`` under that parameter's drift alone.
+
+Sobol indices (:func:`sobol_analysis`)
+    first-order and total indices of each method's ``rms_error`` and
+    ``rms_shape_error`` and of the instability indicator, by
+    :func:`scipy.stats.sobol_indices` (Saltelli 2010 first-order, Jansen
+    total-order estimators on a scrambled Sobol design of ``n`` base
+    samples, ``n (d + 2)`` evaluations), with 95 % bootstrap intervals
+    (:meth:`scipy.stats._sensitivity_analysis.SobolResult.bootstrap`).
+    Variance needs a finite output: the error of an unstable loop is set to
+    :data:`UNSTABLE_ERROR` (1.0, the scan amplitude: the line is lost), so
+    a method's error indices attribute its instability too; ``P(unstable)``
+    has its own indices. A failed sample (impossible tube) makes that
+    method's indices NaN and is counted.
+
+Both are computed from fresh, deterministic evaluations
+(:func:`robustness.evaluate`), not from the sweep's table.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from pmbc.model import json_safe
+
+from .config import FEEDBACK_METHODS, SweepConfig
+from .evaluate import STATUS_OK, STATUS_UNSTABLE, Evaluator, evaluate
+from .uncertainty import PARAMETERS, Perturbations, Uncertainty
+
+__all__ = ["UNSTABLE_ERROR", "SOBOL_FIGURES", "one_at_a_time", "sobol_analysis", "sensitivity"]
+
+#: Error given to an unstable loop in the variance decomposition (relative to the amplitude).
+UNSTABLE_ERROR = 1.0
+#: Figures attributed by the Sobol analysis (``unstable``: the instability indicator).
+SOBOL_FIGURES = ("rms_error", "rms_shape_error", "unstable")
+_OAT_FIGURES = ("rms_error", "rms_shape_error", "gain_error", "peak_error")
+_BLOCK = 8192
+
+
+def _medians(unc: Uncertainty) -> dict[str, float]:
+    out = {}
+    for name in PARAMETERS:
+        d = getattr(unc, name)
+        out[name] = math.nan if d is None else float(d.ppf(np.array([0.5]))[0])
+    return out
+
+
+def _evaluate_columns(config: SweepConfig, cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Evaluate explicit parameter columns in blocks; figures reshaped to ``(n, n_methods)``."""
+    ev = Evaluator(config)
+    n = next(iter(cols.values())).size
+    n_m = len(config.methods)
+    keep = ("rms_error", "rms_shape_error", "gain_error", "peak_error", "status")
+    out = {k: [] for k in keep}
+    for lo in range(0, n, _BLOCK):
+        p = Perturbations(**{k: v[lo:lo + _BLOCK] for k, v in cols.items()})
+        t = evaluate(ev, p)
+        for k in keep:
+            out[k].append(np.asarray(t[k]).reshape(-1, n_m))
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def one_at_a_time(config: SweepConfig, uncertainty: Uncertainty, n_points: int = 17) -> dict:
+    """Each random parameter alone over its distribution, the others at their medians.
+
+    Parameters
+    ----------
+    config : SweepConfig
+        Design, scan and methods.
+    uncertainty : Uncertainty
+        The distributions; only ``random_parameters`` are swept.
+    n_points : int
+        Stratified quantile levels ``(i + 1/2) / n_points`` per parameter, >= 3.
+
+    Returns
+    -------
+    dict
+        ``{parameter: {"values": [...], "methods": {method: {figure: [...],
+        "stable": [...], "median": {...}, "p95": {...}, "p_unstable": p}}}}``;
+        median and p95 count an unstable loop as ``+inf`` error.
+    """
+    if not isinstance(n_points, int) or isinstance(n_points, bool) or not 3 <= n_points <= 10_000:
+        raise ValueError(f"n_points = {n_points!r} is not allowed; it must be an integer in [3, 10000]")
+    med = _medians(uncertainty)
+    names = uncertainty.random_parameters
+    levels = (np.arange(n_points) + 0.5) / n_points
+    cols = {k: [] for k in PARAMETERS}
+    for p in names:
+        values = getattr(uncertainty, p).ppf(levels)
+        for k in PARAMETERS:
+            cols[k].append(values if k == p else np.full(n_points, med[k]))
+    res = _evaluate_columns(config, {k: np.concatenate(v) for k, v in cols.items()})
+    out = {}
+    for i, p in enumerate(names):
+        rows = slice(i * n_points, (i + 1) * n_points)
+        entry = {"values": cols[p][i].tolist(), "others": {k: med[k] for k in PARAMETERS if k != p},
+                 "methods": {}}
+        for j, m in enumerate(config.methods):
+            status = res["status"][rows, j]
+            ok, uns = status == STATUS_OK, status == STATUS_UNSTABLE
+            e: dict[str, Any] = {f: res[f][rows, j].tolist() for f in _OAT_FIGURES}
+            e["stable"] = ok.tolist()
+            e["median"], e["p95"] = {}, {}
+            for f in ("rms_error", "rms_shape_error"):
+                x = np.where(uns, np.inf, res[f][rows, j])[ok | uns]
+                e["median"][f] = float(np.quantile(x, 0.5, method="inverted_cdf")) if x.size else None
+                e["p95"][f] = float(np.quantile(x, 0.95, method="inverted_cdf")) if x.size else None
+            n_eval = int((ok | uns).sum())
+            e["p_unstable"] = (int(uns.sum()) / n_eval) if n_eval else None
+            entry["methods"][m] = e
+        out[p] = entry
+    return json_safe(out)
+
+
+def sobol_analysis(config: SweepConfig, uncertainty: Uncertainty, n: int = 1024, *, seed: int = 0,
+                   n_resamples: int = 200) -> dict:
+    """First-order and total Sobol indices of each method's errors and of ``P(unstable)``.
+
+    Parameters
+    ----------
+    config : SweepConfig
+    uncertainty : Uncertainty
+        The random parameters and their distributions (the Sobol inputs).
+    n : int
+        Base samples, a power of two >= 64 (``n (d + 2)`` evaluations).
+    seed : int
+        Seed of the scrambled Sobol design and of the bootstrap.
+    n_resamples : int
+        Bootstrap resamples of the 95 % intervals.
+
+    Returns
+    -------
+    dict
+        ``{method: {figure: {parameter: {first, total, first_ci, total_ci}}}}``
+        plus ``"n"``, ``"evaluations"``, ``"parameters"`` and per method
+        ``"n_failed"`` (failed evaluations make that method's indices NaN).
+        For open-loop methods ``unstable`` is left out (never unstable).
+    """
+    if not isinstance(n, int) or isinstance(n, bool) or n < 64 or n & (n - 1) or n > 2**22:
+        raise ValueError(f"n = {n!r} is not allowed; it must be a power of two in [64, 2^22]")
+    names = uncertainty.random_parameters
+    if not names:
+        raise ValueError("the uncertainty has no random parameter: nothing to attribute")
+    med = _medians(uncertainty)
+    methods = config.methods
+    n_m = len(methods)
+    failed = np.zeros(n_m, dtype=np.int64)
+
+    def func(x):
+        cols = {k: (x[names.index(k)] if k in names else np.full(x.shape[1], med[k])) for k in PARAMETERS}
+        r = _evaluate_columns(config, cols)
+        status = r["status"]
+        uns = status == STATUS_UNSTABLE
+        bad = ~((status == STATUS_OK) | uns)
+        failed[:] += bad.sum(axis=0)
+        outs = []
+        for f in SOBOL_FIGURES:
+            if f == "unstable":
+                v = uns.astype(float)
+            else:
+                v = np.where(uns, UNSTABLE_ERROR, r[f])
+            outs.append(np.where(bad, np.nan, v))
+        return np.concatenate([o.T for o in outs], axis=0)  # (n_fig * n_m, n)
+
+    dists = [getattr(uncertainty, p) for p in names]
+    rng = np.random.default_rng(seed)
+    with np.errstate(all="ignore"):
+        res = stats.sobol_indices(func=func, n=n, dists=dists, rng=rng)
+        boot = res.bootstrap(confidence_level=0.95, n_resamples=n_resamples)
+    first, total = np.asarray(res.first_order), np.asarray(res.total_order)
+    f_ci, t_ci = boot.first_order.confidence_interval, boot.total_order.confidence_interval
+    out: dict[str, Any] = {"n": n, "evaluations": n * (len(names) + 2), "parameters": list(names),
+                           "estimator": "scipy.stats.sobol_indices (Saltelli 2010 / Jansen), bootstrap 95 %",
+                           "unstable_error": UNSTABLE_ERROR, "methods": {}}
+    for j, m in enumerate(methods):
+        e: dict[str, Any] = {"n_failed": int(failed[j])}
+        for fi, f in enumerate(SOBOL_FIGURES):
+            if f == "unstable" and m not in FEEDBACK_METHODS:
+                continue
+            row = fi * n_m + j
+            e[f] = {p: {"first": first[row, k], "total": total[row, k],
+                        "first_ci": [f_ci.low[row, k], f_ci.high[row, k]],
+                        "total_ci": [t_ci.low[row, k], t_ci.high[row, k]]} for k, p in enumerate(names)}
+        out["methods"][m] = e
+    return json_safe(out)
+
+
+def sensitivity(config: SweepConfig, uncertainty: Uncertainty, *, n_points: int = 17, n_sobol: int = 1024,
+                seed: int | None = None) -> dict:
+    """``{"one_at_a_time": ..., "sobol": ...}`` for ``summary.json`` (seed defaults to the sweep's)."""
+    cfg = replace(config, worst_case=False)
+    return {"one_at_a_time": one_at_a_time(cfg, uncertainty, n_points),
+            "sobol": sobol_analysis(cfg, uncertainty, n_sobol, seed=config.seed if seed is None else seed)}
