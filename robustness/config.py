@@ -116,7 +116,7 @@ CALIBRATED_PARAMETERS = ("piston_pole", "feedthrough_factor")
 _DESIGN_KEYS = tuple(f.name for f in fields(model.Design))
 _SCAN_KEYS = tuple(f.name for f in fields(model.Scan))
 _TUBE_KEYS = ("K", "a1", "a2", "d", "piston_pole")
-_NOT_HASHED = ("worst_case", "worst_case_budget")
+_NOT_HASHED = ("worst_case", "worst_case_budget", "sensitivity", "sensitivity_samples")
 
 
 def _wrap(path: str, fn, *args, **kw):
@@ -161,6 +161,11 @@ class SweepConfig:
         Run the bounded worst-case search after the Monte-Carlo sweep.
     worst_case_budget : int
         Model evaluations per worst-case objective (differential evolution).
+    sensitivity : bool
+        Add one-at-a-time sweeps and Sobol indices to the summary
+        (:mod:`robustness.sensitivity`).
+    sensitivity_samples : int
+        Sobol base samples, a power of two >= 64 (``n (d + 2)`` evaluations).
     """
 
     samples: int = 10_000
@@ -174,6 +179,8 @@ class SweepConfig:
     methods: tuple = METHODS
     worst_case: bool = True
     worst_case_budget: int = 1500
+    sensitivity: bool = True
+    sensitivity_samples: int = 512
 
     def __post_init__(self):
         check_int("samples", self.samples, lo=1, hi=10**10)
@@ -197,6 +204,11 @@ class SweepConfig:
         object.__setattr__(self, "methods", tuple(m for m in METHODS if m in methods))
         check_bool("worst_case", self.worst_case)
         check_int("worst_case_budget", self.worst_case_budget, lo=10, hi=10**7)
+        check_bool("sensitivity", self.sensitivity)
+        check_int("sensitivity_samples", self.sensitivity_samples, lo=64, hi=2**22)
+        n = self.sensitivity_samples
+        if n & (n - 1):
+            raise ValueError(f"sensitivity_samples = {n} is not allowed; it must be a power of two (e.g. 1024)")
 
     @property
     def n_chunks(self) -> int:
@@ -214,6 +226,7 @@ class SweepConfig:
             "design": self.design.to_dict(), "tube": _tube_to_dict(self.tube),
             "scan": self.scan.to_dict(), "methods": list(self.methods),
             "worst_case": self.worst_case, "worst_case_budget": self.worst_case_budget,
+            "sensitivity": self.sensitivity, "sensitivity_samples": self.sensitivity_samples,
         })
 
     @classmethod
@@ -221,7 +234,8 @@ class SweepConfig:
         """The ``[sweep]`` table of a TOML file (every key validated).
 
         Keys: ``samples``, ``seed``, ``chunk_size``, ``sampler``,
-        ``feedback_sign``, ``methods``, ``worst_case``, ``worst_case_budget``
+        ``feedback_sign``, ``methods``, ``worst_case``, ``worst_case_budget``,
+        ``sensitivity``, ``sensitivity_samples``
         and the sub-tables ``[sweep.design]`` (g, r_c_over_r, alpha, c_t,
         integrator; default the paper's), ``[sweep.tube]`` (the nominal eq.
         (4) fit K, a1, a2, d and an optional piston_pole; default Table 1) and

@@ -33,8 +33,9 @@ Both are computed from fresh, deterministic evaluations
 from __future__ import annotations
 
 import math
-from dataclasses import replace
-from typing import Any
+import warnings
+from dataclasses import dataclass, replace
+from typing import Any, Callable
 
 import numpy as np
 from scipy import stats
@@ -45,7 +46,8 @@ from .config import FEEDBACK_METHODS, SweepConfig
 from .evaluate import STATUS_OK, STATUS_UNSTABLE, Evaluator, evaluate
 from .uncertainty import PARAMETERS, Perturbations, Uncertainty
 
-__all__ = ["UNSTABLE_ERROR", "SOBOL_FIGURES", "one_at_a_time", "sobol_analysis", "sensitivity"]
+__all__ = ["UNSTABLE_ERROR", "SOBOL_FIGURES", "SobolIndices", "sobol", "one_at_a_time", "sobol_analysis",
+           "sensitivity"]
 
 #: Error given to an unstable loop in the variance decomposition (relative to the amplitude).
 UNSTABLE_ERROR = 1.0
@@ -53,6 +55,65 @@ UNSTABLE_ERROR = 1.0
 SOBOL_FIGURES = ("rms_error", "rms_shape_error", "unstable")
 _OAT_FIGURES = ("rms_error", "rms_shape_error", "gain_error", "peak_error")
 _BLOCK = 8192
+
+
+@dataclass(frozen=True)
+class SobolIndices:
+    """First-order and total Sobol indices of ``s`` outputs on ``d`` inputs, with 95 % intervals.
+
+    Attributes
+    ----------
+    first, total : ndarray (s, d)
+    first_ci, total_ci : ndarray (2, s, d)
+        Bootstrap 95 % intervals (low, high); NaN where an output is constant.
+    n : int
+        Base samples (``n (d + 2)`` evaluations).
+    """
+
+    first: np.ndarray
+    total: np.ndarray
+    first_ci: np.ndarray
+    total_ci: np.ndarray
+    n: int
+
+    def to_dict(self) -> dict:
+        return json_safe({"first": self.first, "total": self.total, "first_ci": self.first_ci,
+                          "total_ci": self.total_ci, "n": self.n})
+
+
+def sobol(func: Callable[[np.ndarray], np.ndarray], dists: list, n: int, *, seed: int = 0,
+          n_resamples: int = 200) -> SobolIndices:
+    """Sobol indices of ``func`` by :func:`scipy.stats.sobol_indices`, with bootstrap intervals.
+
+    Parameters
+    ----------
+    func : callable
+        ``func(x)`` with ``x`` of shape ``(d, m)`` returns ``(s, m)`` outputs
+        (vectorised over the ``m`` points).
+    dists : list
+        One distribution per input, each with a ``ppf`` (scipy's frozen
+        distributions or :class:`robustness.uncertainty.Distribution`).
+    n : int
+        Base samples, a power of two >= 64.
+    seed : int
+        Seed of the scrambled Sobol design and of the bootstrap.
+    n_resamples : int
+        Bootstrap resamples (BCa 95 % intervals).
+    """
+    if not isinstance(n, int) or isinstance(n, bool) or n < 64 or n & (n - 1) or n > 2**22:
+        raise ValueError(f"n = {n!r} is not allowed; it must be a power of two in [64, 2^22]")
+    rng = np.random.default_rng(seed)
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        # a constant output (e.g. a method that is never unstable) has no variance to attribute
+        warnings.simplefilter("ignore", stats.DegenerateDataWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = stats.sobol_indices(func=func, n=n, dists=dists, rng=rng)
+        boot = res.bootstrap(confidence_level=0.95, n_resamples=n_resamples)
+    f_ci, t_ci = boot.first_order.confidence_interval, boot.total_order.confidence_interval
+    first = np.atleast_2d(res.first_order)
+    return SobolIndices(first, np.atleast_2d(res.total_order),
+                        np.stack([np.reshape(f_ci.low, first.shape), np.reshape(f_ci.high, first.shape)]),
+                        np.stack([np.reshape(t_ci.low, first.shape), np.reshape(t_ci.high, first.shape)]), n)
 
 
 def _medians(unc: Uncertainty) -> dict[str, float]:
@@ -154,8 +215,6 @@ def sobol_analysis(config: SweepConfig, uncertainty: Uncertainty, n: int = 1024,
         ``"n_failed"`` (failed evaluations make that method's indices NaN).
         For open-loop methods ``unstable`` is left out (never unstable).
     """
-    if not isinstance(n, int) or isinstance(n, bool) or n < 64 or n & (n - 1) or n > 2**22:
-        raise ValueError(f"n = {n!r} is not allowed; it must be a power of two in [64, 2^22]")
     names = uncertainty.random_parameters
     if not names:
         raise ValueError("the uncertainty has no random parameter: nothing to attribute")
@@ -180,13 +239,8 @@ def sobol_analysis(config: SweepConfig, uncertainty: Uncertainty, n: int = 1024,
             outs.append(np.where(bad, np.nan, v))
         return np.concatenate([o.T for o in outs], axis=0)  # (n_fig * n_m, n)
 
-    dists = [getattr(uncertainty, p) for p in names]
-    rng = np.random.default_rng(seed)
-    with np.errstate(all="ignore"):
-        res = stats.sobol_indices(func=func, n=n, dists=dists, rng=rng)
-        boot = res.bootstrap(confidence_level=0.95, n_resamples=n_resamples)
-    first, total = np.asarray(res.first_order), np.asarray(res.total_order)
-    f_ci, t_ci = boot.first_order.confidence_interval, boot.total_order.confidence_interval
+    res = sobol(func, [getattr(uncertainty, p) for p in names], n, seed=seed, n_resamples=n_resamples)
+    first, total, f_ci, t_ci = res.first, res.total, res.first_ci, res.total_ci
     out: dict[str, Any] = {"n": n, "evaluations": n * (len(names) + 2), "parameters": list(names),
                            "estimator": "scipy.stats.sobol_indices (Saltelli 2010 / Jansen), bootstrap 95 %",
                            "unstable_error": UNSTABLE_ERROR, "methods": {}}
@@ -197,8 +251,8 @@ def sobol_analysis(config: SweepConfig, uncertainty: Uncertainty, n: int = 1024,
                 continue
             row = fi * n_m + j
             e[f] = {p: {"first": first[row, k], "total": total[row, k],
-                        "first_ci": [f_ci.low[row, k], f_ci.high[row, k]],
-                        "total_ci": [t_ci.low[row, k], t_ci.high[row, k]]} for k, p in enumerate(names)}
+                        "first_ci": [f_ci[0, row, k], f_ci[1, row, k]],
+                        "total_ci": [t_ci[0, row, k], t_ci[1, row, k]]} for k, p in enumerate(names)}
         out["methods"][m] = e
     return json_safe(out)
 

@@ -35,6 +35,7 @@ from pmbc.model import json_safe
 
 from .config import FEEDBACK_METHODS, METHOD_BY_NAME, METHOD_TABLE, SweepConfig
 from .evaluate import LOOP_COLUMNS, STATUS_OK, STATUS_UNSTABLE, TRACKING_COLUMNS, Evaluator, evaluate
+from .sensitivity import sensitivity as sensitivity_analysis
 from .uncertainty import PARAMETERS, Perturbations, Uncertainty
 from .worst_case import worst_case_search
 
@@ -462,13 +463,17 @@ def _binned(tab: _Table, methods: tuple, st: dict, source, n_bins) -> dict:
 
 
 def summarise_run(data, config: SweepConfig, source: Uncertainty | Perturbations | None = None, *,
-                  worst_case: bool | None = None, n_bins: int = 10) -> dict:
-    """:func:`summarise` plus the worst-case search, reported beside the Monte-Carlo figures.
+                  worst_case: bool | None = None, sensitivity: bool | None = None, n_bins: int = 10) -> dict:
+    """:func:`summarise` plus the worst-case search and the sensitivity analysis.
 
     ``worst_case`` defaults to ``config.worst_case``; the search needs an
     :class:`Uncertainty` box (it is skipped for explicit perturbations).
     Each result lands in ``summary["worst_case"]`` and in
     ``summary["per_method"][method]["worst_case"][figure]``.
+    ``sensitivity`` defaults to ``config.sensitivity``: with an
+    :class:`Uncertainty`, ``summary["sensitivity"]`` holds
+    ``one_at_a_time`` and ``sobol`` (:func:`robustness.sensitivity.sensitivity`,
+    ``config.sensitivity_samples`` Sobol base samples).
     """
     out = summarise(data, config, source, n_bins=n_bins)
     worst_case = config.worst_case if worst_case is None else worst_case
@@ -477,4 +482,7 @@ def summarise_run(data, config: SweepConfig, source: Uncertainty | Perturbations
         out["worst_case"] = results
         for r in results:
             out["per_method"][r["method"]].setdefault("worst_case", {})[r["figure"]] = r
+    sensitivity = config.sensitivity if sensitivity is None else sensitivity
+    if sensitivity and isinstance(source, Uncertainty) and source.random_parameters:
+        out["sensitivity"] = sensitivity_analysis(config, source, n_sobol=config.sensitivity_samples)
     return out
