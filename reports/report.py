@@ -35,6 +35,7 @@ _FREQ_HZ = np.geomspace(10.0, 1e4, 700)
 METHOD_LABELS = {
     "shaping": "pure input shaping (eq. 5, open loop)",
     "feedback_shaping": "feedback + shaping",
+    "feedback_shaping_calibrated": "feedback + shaping (calibrated inverse)",
     "feedback_raw": "feedback, raw triangle",
     "open_loop_raw": "open loop, raw triangle",
 }
@@ -449,7 +450,7 @@ def _montecarlo(run: _Run) -> dict:
         s = run.summaries[name]
         for m in s["methods"]:
             pm = s["per_method"][m]
-            rows.append([name if m in ("feedback_shaping", "feedback_raw") else "—", METHOD_LABELS[m],
+            rows.append([name if m.startswith("feedback") else "—", METHOD_LABELS.get(m, m),
                          _interval(pm["p_unstable"]), _f(_q(s, m, "damping_db", "p05")),
                          _f(_q(s, m, "damping_db", "median")), _f(_q(s, m, "modulus_margin", "p05")),
                          _pct(_q(s, m, "rms_error", "median")), _pct(_q(s, m, "rms_error", "p95")),

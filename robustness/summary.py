@@ -73,14 +73,16 @@ def _proportion(k: int, n: int) -> dict:
     return {"k": int(k), "n": int(n), "estimate": (k / n if n else math.nan), "wilson95": [lo, hi]}
 
 
-def _quantiles(v: np.ndarray) -> dict:
-    v = v[~np.isnan(v)]
+def _quantiles(v: np.ndarray, select: np.ndarray | None = None) -> dict:
+    keep = ~np.isnan(v) if select is None else (select & ~np.isnan(v))
+    v = v[keep]  # the one copy: the quantiles below partition it in place
+    del keep
     out: dict[str, Any] = {"n": int(v.size)}
     if v.size == 0:
         out.update({k: None for k in QUANTILES})
         out["mean"] = None
         return out
-    qs = np.quantile(v, list(QUANTILES.values()), method="inverted_cdf")
+    qs = np.quantile(v, list(QUANTILES.values()), method="inverted_cdf", overwrite_input=True)
     out.update(dict(zip(QUANTILES, (float(q) for q in qs))))
     fin = v[np.isfinite(v)]
     out["mean"] = float(np.mean(fin)) if fin.size else None
@@ -108,6 +110,7 @@ class _Table:
         self._files = list(store.chunk_files()) if store is not None else None
         if self._files is not None and not self._files:
             raise FileNotFoundError(f"the sweep in {str(store.path)!r} has no finished chunks")
+        self._sizes: list[int] = []  # rows per method in each part
         self._parts = []  # per part: (per-method row indices, status codes per method, failure strings)
         status_parts = {m: [] for m in self.methods}
         self.failures = {m: {} for m in self.methods}
@@ -116,11 +119,17 @@ class _Table:
             cols = self._read(k, ("sample", "method", "status"))
             code = _codes(cols["method"], self.methods)
             sample = np.asarray(cols["sample"])
+            n_m = len(self.methods)
+            strided = (code.size % n_m == 0 and np.array_equal(code, np.tile(np.arange(n_m), code.size // n_m))
+                       and np.all(np.diff(sample[::n_m]) > 0))
             idx = []
             ref = None
             for j, m in enumerate(self.methods):
-                rows = np.flatnonzero(code == j)
-                rows = rows[np.argsort(sample[rows], kind="stable")]
+                if strided:  # a chunk file: sample major, methods in table order (no index array kept)
+                    rows = slice(j, None, n_m)
+                else:
+                    rows = np.flatnonzero(code == j)
+                    rows = rows[np.argsort(sample[rows], kind="stable")]
                 if ref is None:
                     ref = sample[rows]
                 elif not np.array_equal(sample[rows], ref):
@@ -136,6 +145,7 @@ class _Table:
                 for f, cnt in zip(*np.unique(c[kind[c] == 2], return_counts=True)):
                     self.failures[m][st_names[f]] = self.failures[m].get(st_names[f], 0) + int(cnt)
             self._parts.append(idx)
+            self._sizes.append(int(ref.size) if ref is not None else 0)
         #: per method: 0 ok, 1 unstable, 2 failed (int8, in sample order)
         self.status = {m: np.concatenate(v) if v else np.zeros(0, np.int8) for m, v in status_parts.items()}
         self.n_rows = int(sum(v.size for v in self.status.values()))
@@ -157,18 +167,21 @@ class _Table:
     def values(self, name: str, methods=None) -> dict[str, np.ndarray]:
         """Column ``name`` split by method (float arrays in sample order)."""
         methods = self.methods if methods is None else tuple(methods)
-        parts = {m: [] for m in methods}
+        out = {m: np.empty(sum(self._sizes)) for m in methods}
+        pos = 0
         for k in range(self._n_parts()):
             v = _numeric(self._read(k, (name,))[name])
             for m in methods:
-                parts[m].append(v[self._parts[k][self.methods.index(m)]])
-        return {m: np.concatenate(p) for m, p in parts.items()}
+                out[m][pos:pos + self._sizes[k]] = v[self._parts[k][self.methods.index(m)]]
+            pos += self._sizes[k]
+            del v
+        return out
 
     def rows(self, wanted: list[tuple[str, int]]) -> list[dict]:
         """Full table rows at (method, position-in-method) pairs (for the worst samples)."""
         if not wanted:
             return []
-        sizes = np.array([len(p[0]) for p in self._parts])
+        sizes = np.array(self._sizes)
         starts = np.concatenate([[0], np.cumsum(sizes)])
         out: list[dict] = [{} for _ in wanted]
         cols = ("sample",) + PARAMETERS + ("stable", "max_real_pole") + FIGURES + ("status",)
@@ -179,7 +192,7 @@ class _Table:
             data = self._read(k, cols)
             for i in items:
                 m, pos = wanted[i]
-                r = int(self._parts[k][self.methods.index(m)][pos - starts[k]])
+                r = int(np.arange(len(data["sample"]))[self._parts[k][self.methods.index(m)]][pos - starts[k]])
                 for c in cols:
                     if c == "status":
                         names, code = _categories(data[c])
@@ -241,52 +254,64 @@ def nominal_figures(config: SweepConfig) -> dict:
 
 def _quantiles_all(v: np.ndarray, status: np.ndarray) -> dict:
     """Quantiles over every evaluated sample, an unstable one counted as ``+inf`` error."""
-    x = np.where(status == 1, np.inf, v)[status != 2]
-    x = x[~np.isnan(x)]
+    keep = (status == 1) | ((status != 2) & ~np.isnan(v))
+    x = v[keep]  # one copy; unstable rows (NaN figures) become +inf in place
+    x[status[keep] == 1] = np.inf
+    del keep
     out: dict[str, Any] = {"n": int(x.size), "n_unstable": int((status == 1).sum())}
     if x.size == 0:
         out.update({k: None for k in QUANTILES})
         return out
-    qs = np.quantile(x, list(QUANTILES.values()), method="inverted_cdf")
+    qs = np.quantile(x, list(QUANTILES.values()), method="inverted_cdf", overwrite_input=True)
     out.update(dict(zip(QUANTILES, (float(q) for q in qs))))
     return out
 
 
-def median_interval(x: np.ndarray, z: float = _Z95) -> tuple[float, float]:
+def median_interval(x: np.ndarray, z: float = _Z95, overwrite: bool = False) -> tuple[float, float]:
     """Distribution-free 95 % interval of the median: order statistics ``x_(l), x_(u)``.
 
-    ``l, u = n/2 -+ z sqrt(n)/2`` (the normal approximation of the
+    ``x`` holds no NaN; with ``overwrite`` it is reordered in place. ``l, u = n/2 -+ z sqrt(n)/2`` (the normal approximation of the
     Binomial(n, 1/2) count of samples below the median, the same score
     argument as the Wilson interval). Exact coverage needs no resampling, and
     it holds with infinite values (an unstable loop's error).
     """
-    x = x[~np.isnan(x)]
     n = x.size
     if n == 0:
         return (math.nan, math.nan)
     half = 0.5 * z * math.sqrt(n)
     lo, hi = max(0, int(math.floor(n / 2 - half)) - 1), min(n - 1, int(math.ceil(n / 2 + half)))
+    if overwrite:  # reorder the caller's scratch array instead of copying it
+        x.partition((lo, hi))
+        return (float(x[lo]), float(x[hi]))
     part = np.partition(x, (lo, hi))
     return (float(part[lo]), float(part[hi]))
 
 
 def _paired(a: str, b: str, figure: str, va: np.ndarray, vb: np.ndarray, sa: np.ndarray,
             sb: np.ndarray, sample_set: str) -> dict:
-    """Paired comparison of methods ``a`` and ``b`` on one figure over one sample set."""
+    """Paired comparison of methods ``a`` and ``b`` on one figure over one sample set.
+
+    ``all``: every sample where both were evaluated, an unstable loop's error
+    ``+inf`` (two unstable loops tie: difference 0); ``stable``: both ``ok``.
+    """
+    with np.errstate(invalid="ignore"):
+        diff = va - vb
     if sample_set == "all":
+        ua, ub = sa == 1, sb == 1
+        diff[ua & ub] = 0.0
+        diff[ua & ~ub] = np.inf
+        diff[~ua & ub] = -np.inf
         keep = (sa != 2) & (sb != 2)
-        xa, xb = np.where(sa == 1, np.inf, va)[keep], np.where(sb == 1, np.inf, vb)[keep]
     else:
         keep = (sa == 0) & (sb == 0)
-        xa, xb = va[keep], vb[keep]
-    with np.errstate(invalid="ignore"):
-        diff = np.where(np.isinf(xa) & np.isinf(xb), 0.0, xa - xb)  # both unstable: a tie
-        better = int(np.sum(xa < xb))
-    n = int(xa.size)
+    diff = diff[keep & ~np.isnan(diff)]
+    n = int(diff.size)
+    better = int(np.count_nonzero(diff < 0))
+    lo, hi = median_interval(diff, overwrite=True)
+    med = float(np.quantile(diff, 0.5, method="inverted_cdf", overwrite_input=True)) if n else math.nan
     return {"a": a, "b": b, "figure": figure, "sample_set": sample_set, "n": n,
             "frac_a_better": (better / n if n else math.nan), "ci": list(wilson_interval(better, n)),
-            "median_diff": (float(np.quantile(diff, 0.5, method="inverted_cdf")) if n else math.nan),
-            "median_diff_ci": list(median_interval(diff))}
+            "median_diff": med, "median_diff_ci": [lo, hi]}
 
 
 def _pairs(methods: tuple) -> list[tuple[str, str]]:
@@ -298,6 +323,35 @@ def _pairs(methods: tuple) -> list[tuple[str, str]]:
             twin = [t.name for t in METHOD_TABLE if t.loop == spec.loop and t.reference == spec.reference
                     and t.inverse == "model" and t.name in methods]
             out += [(m, t) for t in twin if (m, t) not in out]
+    return out
+
+
+#: Methods whose figure columns are held at once (memory: 8 bytes per sample each).
+_GROUP = 3
+
+
+def _figure_groups(methods: tuple, pairs: list) -> list[tuple[str, tuple]]:
+    """(figure, methods read together) in order: at most :data:`_GROUP` methods at a time, each
+    paired figure's groups arranged so that every pair shares a group."""
+    out = []
+    for f in FIGURES:
+        ms = [m for m in methods if m in FEEDBACK_METHODS or f in TRACKING_COLUMNS]
+        if not ms:
+            continue
+        if f in PAIRED_FIGURES and pairs:
+            todo = list(pairs)
+            while todo:
+                group = list(todo.pop(0))
+                for a, b in list(todo):
+                    new = [x for x in (a, b) if x not in group]
+                    if len(group) + len(new) <= max(_GROUP, 2):
+                        group += new
+                        todo.remove((a, b))
+                out.append((f, tuple(group)))
+            rest = [m for m in ms if not any(m in g for ff, g in out if ff == f)]
+        else:
+            rest = ms
+        out += [(f, tuple(rest[i:i + _GROUP])) for i in range(0, len(rest), _GROUP)]
     return out
 
 
@@ -353,35 +407,36 @@ def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | N
             "quantiles": {}, "quantiles_all": {}, "quantiles_stable": {}, "n_stable": int(jointly.sum()),
             "worst_samples": {},
         }
-    for f in FIGURES:
-        ms = tuple(m for m in config.methods if m in FEEDBACK_METHODS or f in TRACKING_COLUMNS)
-        if not ms:
-            continue
+    pairs = _pairs(config.methods)
+    for f, ms in _figure_groups(config.methods, pairs):
         vals = tab.values(f, ms)
-        for m in ms:
+        for m in (x for x in ms if f not in per_method[x]["quantiles"]):
             v, s_m, entry = vals[m], st[m], per_method[m]
             ok = s_m == 0
-            entry["quantiles"][f] = _quantiles(v[ok])
-            entry["quantiles_stable"][f] = _quantiles(v[jointly])
+            entry["quantiles"][f] = _quantiles(v, ok)
+            entry["quantiles_stable"][f] = _quantiles(v, jointly)
             if f in ERROR_FIGURES:
                 entry["quantiles_all"][f] = _quantiles_all(v, s_m)
-            if f in _WORST and ok.any() and not np.all(np.isnan(v[ok])):
-                masked = np.where(ok, v, np.nan)
-                pos = int(np.nanargmin(masked) if _WORST[f] == "min" else np.nanargmax(masked))
+            if f in _WORST and entry["quantiles"][f]["n"]:
+                masked = np.where(ok, v, np.inf if _WORST[f] == "min" else -np.inf)
+                masked[np.isnan(masked)] = np.inf if _WORST[f] == "min" else -np.inf
+                pos = int(np.argmin(masked) if _WORST[f] == "min" else np.argmax(masked))
+                del masked
                 wanted.append((entry["worst_samples"], f, m, pos))
         if f in PAIRED_FIGURES:
-            for a, b in _pairs(config.methods):
-                for sample_set in ("all", "stable"):
-                    paired.append(_paired(a, b, f, vals[a], vals[b], st[a], st[b], sample_set))
+            for a, b in pairs:
+                if a in vals and b in vals and not any(q["a"] == a and q["b"] == b and q["figure"] == f
+                                                       for q in paired):
+                    for sample_set in ("all", "stable"):
+                        paired.append(_paired(a, b, f, vals[a], vals[b], st[a], st[b], sample_set))
         del vals
-    rp = None
-    for m in config.methods:
-        uns = st[m] == 1
-        if uns.any():
-            if rp is None:
-                rp = tab.values("max_real_pole")
-            pos = int(np.nanargmax(np.where(uns, rp[m], np.nan)))
+    unstable_methods = tuple(m for m in config.methods if (st[m] == 1).any())
+    for g in range(0, len(unstable_methods), _GROUP):
+        rp = tab.values("max_real_pole", unstable_methods[g:g + _GROUP])
+        for m, v in rp.items():
+            pos = int(np.nanargmax(np.where(st[m] == 1, v, np.nan)))
             wanted.append((per_method[m]["worst_samples"], "most_unstable", m, pos))
+        del rp
     for (target, key, _, _), row in zip(wanted, tab.rows([(m, pos) for _, _, m, pos in wanted])):
         target[key] = row
     out: dict[str, Any] = {
@@ -424,41 +479,47 @@ def _versus(tab: _Table, st: dict) -> dict:
 
 
 def _binned(tab: _Table, methods: tuple, st: dict, source, n_bins) -> dict:
-    out = {}
+    """Median/p95 rms error and P(unstable) per bin of each parameter (rms read a few methods at a time)."""
     names = (source.random_parameters if isinstance(source, Uncertainty) else PARAMETERS)
-    rms = None
     first = methods[0]
+    bins, out = {}, {}
     for p in names:
         values = tab.values(p, (first,))[first]  # the same tube in every method
         fin = values[np.isfinite(values)]
         if fin.size == 0 or fin.min() == fin.max():
             continue
-        if rms is None:
-            rms = tab.values("rms_error")
         if isinstance(source, Uncertainty):
             edges, scale = _bin_edges(values, getattr(source, p), n_bins)
         else:
             edges, scale = np.linspace(fin.min(), fin.max(), n_bins + 1), "linear"
-        idx = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, n_bins - 1)
-        b_m = np.where(np.isfinite(values), idx, -1)
-        keep = b_m >= 0
-        entry = {"edges": edges.tolist(), "scale": scale, "methods": {}}
-        for m in methods:
-            s_m, r_m = st[m], rms[m]
-            n_all = np.bincount(b_m[keep], minlength=n_bins)
-            n_eval = np.bincount(b_m[keep & (s_m != 2)], minlength=n_bins)
-            n_uns = np.bincount(b_m[keep & (s_m == 1)], minlength=n_bins)
-            sel = keep & (s_m == 0)
-            order = np.argsort(b_m[sel], kind="stable")
-            groups = np.split(r_m[sel][order], np.cumsum(np.bincount(b_m[sel], minlength=n_bins))[:-1])
-            entry["methods"][m] = {
-                "n": n_all.tolist(),
-                "p_unstable": [(int(k) / int(e) if e else None) for k, e in zip(n_uns, n_eval)],
-                "rms_error_median": [float(np.median(g)) if g.size else None for g in groups],
-                "rms_error_p95": [float(np.quantile(g, 0.95, method="inverted_cdf")) if g.size else None
-                                  for g in groups],
-            }
-        out[p] = entry
+        # bin index per sample in int16 (n_bins is small): two bytes per sample, no sort
+        b = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, n_bins - 1).astype(np.int16)
+        b[~np.isfinite(values)] = n_bins  # an extra bin, dropped below
+        bins[p] = b
+        out[p] = {"edges": edges.tolist(), "scale": scale, "methods": {}}
+    if not bins:
+        return out
+    for g in range(0, len(methods), _GROUP):
+        group = methods[g:g + _GROUP]
+        rms = tab.values("rms_error", group)
+        for p, b_m in bins.items():
+            for m in group:
+                s_m, r_m = st[m], rms[m]
+                n_all = np.bincount(b_m, minlength=n_bins + 1)[:n_bins]
+                n_eval = np.bincount(b_m, weights=(s_m != 2), minlength=n_bins + 1)[:n_bins].astype(int)
+                n_uns = np.bincount(b_m, weights=(s_m == 1), minlength=n_bins + 1)[:n_bins].astype(int)
+                ok_m = s_m == 0
+                groups = [r_m[ok_m & (b_m == i)] for i in range(n_bins)]
+                out[p]["methods"][m] = {
+                    "n": n_all.tolist(),
+                    "p_unstable": [(int(k) / int(e) if e else None) for k, e in zip(n_uns, n_eval)],
+                    "rms_error_median": [float(np.median(x)) if x.size else None for x in groups],
+                    "rms_error_p95": [float(np.quantile(x, 0.95, method="inverted_cdf")) if x.size else None
+                                      for x in groups],
+                }
+        del rms
+    for p in out:  # methods in table order
+        out[p]["methods"] = {m: out[p]["methods"][m] for m in methods}
     return out
 
 
