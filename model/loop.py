@@ -77,7 +77,9 @@ class LoopMetrics:
         ``20 log10(max|G_dq| / max|T_d|)`` with both maxima over the
         resonance band of :mod:`model.damping` (defined from the poles).
     damping_v2_db : the same for the sensor voltage (what Fig. 8 shows).
-    peak_open_hz, peak_closed_hz : frequencies of those two band peaks (tip).
+    peak_open_hz, peak_closed_hz : frequencies of the open-loop resonant peak
+        and of the closed-loop all-frequency peak of the tip (the latter is
+        where ``peak_gain_change_db`` is decided; 0 for the paper design).
     peak_gain_change_db : the all-frequency ratio of the tip,
         ``20 log10(max_w|G_dq| / max_w|T_d|)`` (not a damping: for the paper
         design the closed-loop maximum is the static gain rise at DC).
@@ -282,7 +284,7 @@ class ClosedLoop:
         num_dm = _add(_mul(D, p["DK"]), _mul(p["Nv"], p["NK"]), float(self.sign))
         nums = [num_d, num_S, num_dm] + ([self._rows("KS")[0]] if extended else [])
         peaks = peak_gains(nums, char, w_ref, poles=P)
-        (pk_cd, _), (pk_S, w_S), (pk_dm, w_dm) = peaks[:3]
+        (pk_cd, w_cd), (pk_S, w_S), (pk_dm, w_dm) = peaks[:3]
         e = self.tube.empirical
         res_d, res_v = resonance_damping([p["Nd"], p["Nv"]], D, [num_d, self._rows("v2")[0]], char, P,
                                          e.a1, e.a2, open_peaks=[g_dq_peak(self.tube), None])
@@ -305,7 +307,7 @@ class ClosedLoop:
             damping_db=nan_unstable(res_d.damping_db),
             damping_v2_db=nan_unstable(res_v.damping_db),
             peak_open_hz=self._out(res_d.open_w_rad_s / (2 * np.pi)),
-            peak_closed_hz=nan_unstable(res_d.closed_w_rad_s / (2 * np.pi)),
+            peak_closed_hz=nan_unstable(w_cd / (2 * np.pi)),
             dc_gain_change_db=nan_unstable(dc),
             peak_gain_change_db=nan_unstable(peak_change),
             controller_effort=effort,

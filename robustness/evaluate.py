@@ -21,6 +21,9 @@ feedthrough) and nominal drift factors -- what an FRF measured at
 installation contains. A calibration loop that is itself unstable has no
 FRF to measure: those rows are ``failed: calibration loop unstable``.
 
+Column ``inverse``: ``model`` or ``calibrated`` for shaping methods (what
+eq. (5) inverts), ``none`` for the raw ones.
+
 Tracking figures per method and sample: absolute ``rms_error`` /
 ``peak_error`` against the commanded triangle, ``gain_error = g* - 1`` (the
 static gain a recalibration would find) and ``rms_shape_error`` /
@@ -282,7 +285,8 @@ def evaluate(ev: Evaluator, pert: Perturbations) -> dict[str, np.ndarray]:
     methods = ev.config.methods
     n, n_m = len(pert), len(methods)
     out = _blank(n, n_m)
-    out["inverse"][:] = np.array([METHOD_BY_NAME[m].inverse for m in methods], dtype=object)[None, :]
+    # "none" for the raw methods (no inverse), never a null: the column is plain strings
+    out["inverse"][:] = np.array([METHOD_BY_NAME[m].inverse or "none" for m in methods], dtype=object)[None, :]
     reason = _invalid_reason(pert, ev.config.tube)
     out["status"][reason != ""] = reason[reason != ""][:, None]
     valid = reason == ""

@@ -94,14 +94,14 @@ def atomic_write(path: Path, write) -> None:
 def to_arrow(columns: dict[str, np.ndarray], methods: tuple, metadata_: dict[str, str] | None = None) -> pa.Table:
     """Sample-table columns (``method`` as indices into ``methods``) as an Arrow table.
 
-    ``method`` and ``status`` are dictionary-encoded strings (pandas reads
+    ``method``, ``status`` and ``inverse`` are dictionary-encoded strings (pandas reads
     them as categoricals: a few bytes per row instead of a Python string).
     """
     arrays, names = [], []
     for name, v in columns.items():
         if name == "method":
             arr = pa.DictionaryArray.from_arrays(pa.array(v, pa.int8()), pa.array(list(methods), pa.string()))
-        elif name == "status":
+        elif name in ("status", "inverse"):
             arr = pa.array(list(v), pa.string()).dictionary_encode()
         else:
             arr = pa.array(v)

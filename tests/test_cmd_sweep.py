@@ -38,7 +38,7 @@ def test_sweep_writes_run_directory_and_summary(tmp_path, config, capsys):
         assert word in text
     s = _strict_json(out / "summary.json")
     assert s["samples"] == 48 and set(s["per_method"]) == {"shaping", "feedback_shaping", "feedback_raw",
-                                                            "open_loop_raw"}
+                                                            "feedback_shaping_calibrated", "open_loop_raw"}
     assert s["run"]["computed_chunks"] == 3 and s["run"]["complete"]
     assert s["worst_case"]
     m = _strict_json(out / "manifest.json")

@@ -48,7 +48,11 @@ def test_paper_design_damps_the_resonant_peak_by_25_3_db_tip_and_24_76_db_v2(pap
     assert m.damping_v2_db == pytest.approx(v2, abs=1e-4)
     assert m.damping_db == pytest.approx(25.3, abs=0.05)   # Fig. 4 (tip)
     assert m.damping_v2_db == pytest.approx(24.76, abs=0.01)  # Fig. 8 (v2)
-    assert m.peak_closed_hz == pytest.approx(w_tip / (2 * np.pi), rel=1e-3)
+    lp = paper_loop
+    r = resonance_peaks(lp._rows("open_d")[0], lp._rows("open_d")[1], *lp._rows("d"), lp.poles[None, :],
+                        model.PAPER_EMPIRICAL.a1, model.PAPER_EMPIRICAL.a2)
+    assert r.closed_w_rad_s[0] == pytest.approx(w_tip, rel=1e-3)
+    assert r.damping_db[0] == pytest.approx(m.damping_db, abs=1e-9)
 
 
 def test_all_frequency_ratio_keeps_its_own_name_and_ignores_nothing(paper_loop):
@@ -69,7 +73,7 @@ def test_a_closed_loop_peak_at_dc_is_ignored_by_the_resonance_damping(paper_loop
     lo, hi = _band_from_poles(paper_loop)
     assert lo > 2 * np.pi * 400 and hi < 2 * np.pi * 1400
     assert m.damping_db > m.peak_gain_change_db + 1.5
-    assert 2 * np.pi * m.peak_closed_hz > lo
+    assert m.peak_closed_hz == 0.0  # the all-frequency peak is the DC rise
 
 
 def test_batch_against_a_dense_grid_per_sample():

@@ -39,7 +39,7 @@ def test_positive_feedback_is_stable_and_damps_about_25_db(paper_loop):
     assert m.damping_v2_db == pytest.approx(25.0, abs=1.0)
     # the tip displacement is damped as well (Fig. 4); its all-frequency maximum is the DC rise
     assert 20.0 < m.peak_gain_change_db < m.damping_db
-    assert 700.0 < m.peak_closed_hz < 1000.0
+    assert m.peak_closed_hz == 0.0
     assert m.peak_open_hz == pytest.approx(859.4, abs=0.5)
 
 

@@ -92,7 +92,7 @@ def test_explicit_perturbations_are_swept_as_given():
     run = rb.run_sweep(rb.SweepConfig(samples=1, chunk_size=16, worst_case=False), p)
     t = run.table()
     assert run.config.samples == 40
-    np.testing.assert_array_equal(t["gain_factor"].to_numpy()[::4], p.gain_factor)
+    np.testing.assert_array_equal(t["gain_factor"].to_numpy()[::len(rb.METHODS)], p.gain_factor)
     direct = rb.evaluate(rb.Evaluator(run.config), p)
     np.testing.assert_array_equal(t["rms_error"].to_numpy(), direct["rms_error"])
 

@@ -171,7 +171,9 @@ def evaluate(designs: Sequence[model.Design], plants: PlantSet, spec: TuningSpec
         i_td = np.argmax(Td, axis=1)
         mm_dense = 1.0 / np.max(Sd, axis=1)
         eff_dense = np.max(KSd, axis=1)
-    model_db = np.asarray(m.damping_db, float)
+    # the all-frequency ratio: what the NLP's epigraph bounds and the dense grid below measures
+    # (LoopMetrics.damping_db is now the resonance-band figure, model.damping)
+    model_db = np.asarray(m.peak_gain_change_db, float)
     # the peak's location: where the worse of the two estimates sits
     peak_z = np.where(dense_db < model_db, z[i_td], np.asarray(m.peak_closed_hz, float) * 2 * np.pi / w0)
     nan = ~stable.ravel()
