@@ -19,7 +19,7 @@ Sobol indices (:func:`sobol_analysis`)
     :func:`scipy.stats.sobol_indices` (Saltelli 2010 first-order, Jansen
     total-order estimators on a scrambled Sobol design of ``n`` base
     samples, ``n (d + 2)`` evaluations), with 95 % bootstrap intervals
-    (:meth:`scipy.stats._sensitivity_analysis.SobolResult.bootstrap`).
+    (percentile bootstrap over the base points, :func:`sobol`).
     Variance needs a finite output: the error of an unstable loop is set to
     :data:`UNSTABLE_ERROR` (1.0, the scan amplitude: the line is lost), so
     a method's error indices attribute its instability too; ``P(unstable)``
@@ -98,7 +98,7 @@ def sobol(func: Callable[[np.ndarray], np.ndarray], dists: list, n: int, *, seed
     seed : int
         Seed of the scrambled Sobol design and of the bootstrap.
     n_resamples : int
-        Bootstrap resamples (BCa 95 % intervals).
+        Bootstrap resamples (percentile 95 % intervals).
     """
     if not isinstance(n, int) or isinstance(n, bool) or n < 64 or n & (n - 1) or n > 2**22:
         raise ValueError(f"n = {n!r} is not allowed; it must be a power of two in [64, 2^22]")
@@ -108,12 +108,42 @@ def sobol(func: Callable[[np.ndarray], np.ndarray], dists: list, n: int, *, seed
         warnings.simplefilter("ignore", stats.DegenerateDataWarning)
         warnings.simplefilter("ignore", RuntimeWarning)
         res = stats.sobol_indices(func=func, n=n, dists=dists, rng=rng)
-        boot = res.bootstrap(confidence_level=0.95, n_resamples=n_resamples)
-    f_ci, t_ci = boot.first_order.confidence_interval, boot.total_order.confidence_interval
-    first = np.atleast_2d(res.first_order)
-    return SobolIndices(first, np.atleast_2d(res.total_order),
-                        np.stack([np.reshape(f_ci.low, first.shape), np.reshape(f_ci.high, first.shape)]),
-                        np.stack([np.reshape(t_ci.low, first.shape), np.reshape(t_ci.high, first.shape)]), n)
+        first = np.atleast_2d(res.first_order)
+        stored = [getattr(res, k, None) for k in ("_f_A", "_f_B", "_f_AB")]
+        if all(v is not None for v in stored):
+            f_ci, t_ci = _percentile_bootstrap(*stored, n_resamples, rng)
+        else:  # pragma: no cover - scipy without the stored evaluations: its BCa bootstrap (slower)
+            boot = res.bootstrap(confidence_level=0.95, n_resamples=n_resamples)
+            f_ci = np.stack([np.reshape(boot.first_order.confidence_interval.low, first.shape),
+                             np.reshape(boot.first_order.confidence_interval.high, first.shape)])
+            t_ci = np.stack([np.reshape(boot.total_order.confidence_interval.low, first.shape),
+                             np.reshape(boot.total_order.confidence_interval.high, first.shape)])
+    return SobolIndices(first, np.atleast_2d(res.total_order), f_ci, t_ci, n)
+
+
+def _percentile_bootstrap(f_A, f_B, f_AB, n_resamples: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """95 % percentile intervals of the Saltelli 2010 / Jansen estimators (those of
+    :func:`scipy.stats.sobol_indices`), resampling the ``n`` base points with replacement.
+
+    Percentile rather than scipy's BCa: BCa's jackknife re-estimates every index ``n`` times,
+    which dominates the run time at ``n = 4096``; the percentile interval needs none.
+    """
+    f_A, f_B, f_AB = (np.asarray(v, float) for v in (f_A, f_B, f_AB))  # (s, n), (s, n), (d, s, n)
+    n = f_A.shape[-1]
+    first, total = [], []
+    for lo in range(0, n_resamples, 16):
+        idx = rng.integers(0, n, size=(min(16, n_resamples - lo), n))
+        a, b, ab = f_A[:, idx], f_B[:, idx], f_AB[:, :, idx]  # (s, r, n), (d, s, r, n)
+        var = np.var(np.concatenate([a, b], axis=-1), axis=-1)  # (s, r)
+        first.append(np.mean(b * (ab - a), axis=-1) / var)  # (d, s, r)
+        total.append(0.5 * np.mean((a - ab) ** 2, axis=-1) / var)
+    out = []
+    for v in (np.concatenate(first, axis=-1), np.concatenate(total, axis=-1)):
+        lo_hi = np.nanpercentile(v, [2.5, 97.5], axis=-1)  # (2, d, s)
+        constant = ~np.all(np.isfinite(v), axis=-1)  # a constant output: no variance, no interval
+        lo_hi[:, constant] = np.nan
+        out.append(np.transpose(lo_hi, (0, 2, 1)))  # (2, s, d)
+    return out[0], out[1]
 
 
 def _medians(unc: Uncertainty) -> dict[str, float]:
