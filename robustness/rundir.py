@@ -1,0 +1,180 @@
+"""Run-directory primitives: one writer per directory, no path outside it, atomic files.
+
+One writer per run directory: :func:`run_lock` takes an advisory
+``fcntl.flock`` on ``.pmbc-lock`` in the directory for the whole run (the
+client process holds it in a Dask run); a second run on the same directory
+fails at once with :class:`DirectoryLocked`, naming the PID that holds it.
+
+Every path written or deleted is first checked to lie inside the run
+directory (:func:`inside`), so no name, symlink or ``--force`` reaches
+outside it.
+
+Every file is written to a temporary name in the same directory, flushed
+and ``fsync``-ed, then moved into place with ``os.replace`` (and the
+directory ``fsync``-ed) by :func:`atomic_write`, so a process killed at any
+instant leaves either the whole old file or the whole new one.
+
+:mod:`pmbc.robustness.store` builds the sweep's result store on these and
+re-exports them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import fcntl
+import hashlib
+import os
+import platform
+import sys
+from importlib import metadata
+from pathlib import Path
+
+__all__ = ["LOCK_NAME", "DirectoryLocked", "run_lock", "holds_lock", "inside", "remove_inside",
+           "atomic_write", "file_sha256", "package_versions", "now_iso"]
+
+#: The advisory lock file of a run directory (never deleted: deleting a lock file races).
+LOCK_NAME = ".pmbc-lock"
+_TMP_MARK = ".tmp-"
+
+
+class DirectoryLocked(ValueError):
+    """Another process is writing into this run directory."""
+
+
+def inside(root: str | os.PathLike, target: str | os.PathLike) -> Path:
+    """``target`` if it lies inside the directory ``root`` (symlinks resolved), else ValueError.
+
+    The one guard of pmbc's file output: every write and delete goes through it.
+    """
+    root_r = Path(root).resolve()
+    t = Path(target)
+    t_r = t.resolve()
+    if t_r != root_r and root_r not in t_r.parents:
+        raise ValueError(f"refusing to write or delete {str(t)!r}: it lies outside the run directory "
+                         f"{str(root)!r}")
+    return t
+
+
+def remove_inside(root: str | os.PathLike, target: str | os.PathLike) -> None:
+    """Delete the file ``target`` (if there) after checking it lies inside ``root``."""
+    t = Path(target)
+    if t.is_symlink():  # remove the link itself, never what it points to
+        inside(root, t.parent)
+        t.unlink()
+        return
+    inside(root, t).unlink(missing_ok=True)
+
+
+#: resolved directory -> [file descriptor, depth]: the locks this process holds (re-entrant).
+_HELD: dict[str, list] = {}
+
+
+def holds_lock(path: str | os.PathLike) -> bool:
+    """Does this process hold the run lock of ``path``?"""
+    return str(Path(path).resolve()) in _HELD
+
+
+@contextlib.contextmanager
+def run_lock(path: str | os.PathLike):
+    """Hold the advisory lock of the run directory ``path`` (created if missing) for the block.
+
+    Re-entrant within one process. The lock file records the holder's PID
+    for the message a second run gets.
+
+    Raises
+    ------
+    DirectoryLocked
+        If another process holds it.
+    NotADirectoryError
+        If ``path`` exists and is not a directory.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise NotADirectoryError(f"the run directory {str(path)!r} exists and is not a directory")
+    path.mkdir(parents=True, exist_ok=True)
+    key = str(path.resolve())
+    if key in _HELD:
+        _HELD[key][1] += 1
+        try:
+            yield path
+        finally:
+            _HELD[key][1] -= 1
+        return
+    lock = path / LOCK_NAME
+    inside(path, lock)
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        try:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+        finally:
+            os.close(fd)
+        raise DirectoryLocked(f"{str(path)!r} is in use by another pmbc run (PID {holder}); wait for it "
+                              "to finish or choose another --out") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    _HELD[key] = [fd, 1]
+    try:
+        yield path
+    finally:
+        del _HELD[key]
+        os.close(fd)  # releases the flock
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def now_iso() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def package_versions(extra: tuple = ()) -> dict:
+    """Versions of Python and of every package whose numbers enter a sweep (plus ``extra``)."""
+    out = {"python": platform.python_version()}
+    for dist in ("pmbc", "numpy", "scipy", "pyarrow", "pandas", "joblib", "control", "dask", "distributed", *extra):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
+def _fsync_dir(path: Path) -> None:
+    if sys.platform.startswith("win"):  # pragma: no cover - no directory fds on Windows
+        return
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: Path, write, *, root: str | os.PathLike) -> None:
+    """Write ``path`` through ``write(fileobj)`` via temp file, fsync and os.replace.
+
+    The one atomic writer of pmbc (the reports floor writes through it too);
+    ``path`` must lie inside the directory ``root`` (:func:`inside`).
+    """
+    path = Path(path)
+    if path.is_symlink():  # os.replace swaps the link for the file, but refuse to look as if we follow it
+        raise ValueError(f"refusing to write {str(path)!r}: it is a symbolic link")
+    inside(root, path.parent)
+    tmp = path.with_name(f"{path.name}{_TMP_MARK}{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
