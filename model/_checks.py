@@ -198,6 +198,16 @@ def common_batch(**arrays: Any) -> int | None:
 def check_keys(section: str, given: Mapping[str, Any], allowed: Iterable[str]) -> None:
     """Reject unknown keys of a configuration table with a did-you-mean hint.
 
+    Parameters
+    ----------
+    section : str
+        Dotted name of the table (e.g. ``"tuning.spec"``), used in the
+        message and the error's ``key``; empty for the top level.
+    given : Mapping
+        The table as read from the configuration file.
+    allowed : iterable of str
+        The keys the table may have.
+
     Raises
     ------
     ConfigError

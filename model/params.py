@@ -107,6 +107,7 @@ class EmpiricalFit:
         return PhysicalParams(k=k, k0=k - self.d, m=m, r=m * self.a1)
 
     def to_dict(self) -> dict:
+        """``K, a1, a2, d`` as JSON-safe values (arrays as lists, NaN -> None, inf -> "inf")."""
         return _to_dict(self)
 
 
@@ -141,6 +142,7 @@ class PhysicalParams:
         return EmpiricalFit(K=self.k * self.k / self.m, a1=self.r / self.m, a2=self.k / self.m, d=self.k - self.k0)
 
     def to_dict(self) -> dict:
+        """``k, k0, m, r`` as JSON-safe values (arrays as lists, NaN -> None, inf -> "inf")."""
         return _to_dict(self)
 
 
@@ -189,7 +191,28 @@ class Tube:
     @classmethod
     def from_empirical(cls, fit: EmpiricalFit, piston_pole: Scalar | None = None,
                        displacement_gain: Scalar = 1.0) -> Tube:
-        """Tube of an eq. (4) fit, with an optional true piston pole."""
+        """Tube of an eq. (4) fit, with an optional true piston pole.
+
+        Parameters
+        ----------
+        fit : EmpiricalFit
+            ``K, a1, a2, d`` of eq. (4), converted to Table 2 by
+            :meth:`EmpiricalFit.to_physical`.
+        piston_pole : float, array or None
+            True piston-mode pole ``alpha`` (rad/s) of eq. (3); None for the
+            plant of eq. (4) without the piston term.
+        displacement_gain : float or array
+            Static tip displacement per coulomb (m/C) of the sensor output.
+
+        Returns
+        -------
+        Tube
+
+        Raises
+        ------
+        ValueError
+            If ``fit`` is not an :class:`EmpiricalFit` or a field is out of range.
+        """
         if not isinstance(fit, EmpiricalFit):
             raise ValueError(f"fit must be an EmpiricalFit(K, a1, a2, d) (eq. 4), got {type(fit).__name__} "
                              f"{fit!r}")
@@ -197,6 +220,7 @@ class Tube:
 
     @property
     def empirical(self) -> EmpiricalFit:
+        """The eq. (4) fit of the bending mode (Table 1 from Table 2); the piston pole is not part of it."""
         return self.params.to_empirical()
 
     @property
@@ -208,6 +232,7 @@ class Tube:
 
     @property
     def resonance_rad_s(self) -> Scalar:
+        """Undamped bending-mode frequency ``sqrt(k/m)`` in rad/s (equal to ``sqrt(a2)`` of eq. 4)."""
         return np.sqrt(self.params.k / self.params.m)
 
     def sample(self, i: int) -> Tube:
@@ -269,6 +294,7 @@ class Tube:
                                    displacement_gain=gam * self.displacement_gain)
 
     def to_dict(self) -> dict:
+        """Physical and empirical parameters, piston pole and displacement gain, JSON-safe."""
         return {
             "physical": self.params.to_dict(),
             "empirical": self.empirical.to_dict(),

@@ -133,6 +133,7 @@ def file_sha256(path: str | os.PathLike) -> str:
 
 
 def now_iso() -> str:
+    """The current UTC time as ISO 8601 to the second (``2026-01-31T12:00:00+00:00``)."""
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 

@@ -13,6 +13,21 @@ def to_arrow(columns: dict[str, np.ndarray], methods: tuple, metadata_: dict[str
 
     ``method`` and ``status`` are dictionary-encoded strings (pandas reads
     them as categoricals: a few bytes per row instead of a Python string).
+
+    Parameters
+    ----------
+    columns : dict of str to ndarray
+        The sample-table columns, all of one length; ``method`` holds
+        indices into ``methods``, ``status`` strings.
+    methods : tuple of str
+        The method names the ``method`` indices refer to.
+    metadata_ : dict of str to str, optional
+        Key-value metadata of the table's schema (config hash, chunk index,
+        sample range); values are stored as strings.
+
+    Returns
+    -------
+    pyarrow.Table
     """
     arrays, names = [], []
     for name, v in columns.items():

@@ -6,15 +6,13 @@ Layout of a run directory::
     chunks/chunk_000000.parquet, chunk_000001.parquet, ...   one per finished chunk
     summary.json           written by the front end after the sweep (optional)
 
-Every file goes through :func:`~pmbc.robustness.rundir.atomic_write`, so a
-sweep killed at any instant leaves only whole chunks behind: a chunk file
-either holds all its rows or does not exist. Leftover temporary files are
-removed on the next open, by the lock holder only. One writer per run
-directory (:func:`~pmbc.robustness.rundir.run_lock`), and no path written or
-deleted lies outside it (:func:`~pmbc.robustness.rundir.inside`); those
-primitives live in :mod:`pmbc.robustness.rundir`, the Arrow conversion of
-the sample table in :mod:`pmbc.robustness.sample_table`, and both are
-re-exported here.
+Every file goes through :func:`.rundir.atomic_write`, so a sweep killed at
+any instant leaves only whole chunks behind: a chunk file either holds all
+its rows or does not exist. Leftover temporary files are removed on the next
+open, by the lock holder only. One writer per run directory
+(:func:`.rundir.run_lock`), no path written or deleted outside it
+(:func:`.rundir.inside`); :mod:`.rundir` and :mod:`.sample_table` (Arrow
+conversion) are re-exported here.
 
 A chunk counts as finished only if its manifest record (sample range, row
 count, SHA-256 of the file) matches the file and the config, and the file
@@ -25,9 +23,8 @@ without a record (a lost manifest, or a kill between the chunk and the
 manifest update) is adopted when all of this but the hash holds, and its
 hash is recorded then. Anything else (missing, truncated, rewritten, from
 another config) is recomputed on ``resume``; :meth:`RunStore.check_complete`
-refuses to hand out an incomplete or damaged table.
-
-This module and :mod:`.rundir` are the only ones below ``reports`` that write files.
+refuses to hand out an incomplete or damaged table. This module and
+:mod:`.rundir` are the only ones below ``reports`` that write files.
 """
 
 from __future__ import annotations
@@ -47,19 +44,8 @@ import pyarrow.parquet as pq
 
 from pmbc.model import json_safe
 
-from .rundir import (
-    _TMP_MARK,
-    LOCK_NAME,
-    DirectoryLocked,
-    atomic_write,
-    file_sha256,
-    holds_lock,
-    inside,
-    now_iso,
-    package_versions,
-    remove_inside,
-    run_lock,
-)
+from .rundir import (_TMP_MARK, LOCK_NAME, DirectoryLocked, atomic_write, file_sha256, holds_lock, inside,
+                     now_iso, package_versions, remove_inside, run_lock)
 from .sample_table import arrow_to_columns, to_arrow
 
 __all__ = ["FORMAT", "LOCK_NAME", "RunStore", "DirectoryLocked", "IncompleteRun", "run_lock", "holds_lock",
@@ -91,6 +77,25 @@ class RunStore:
         The caller must hold :func:`run_lock` on ``path``. With ``resume``
         an unreadable or lost manifest is rebuilt (its chunks are then
         verified against their embedded metadata by :meth:`finished_chunks`).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The run directory (created if missing).
+        config : dict
+            The sweep's config, stored JSON-safe in the manifest.
+        config_hash : str
+            SHA-256 (hex) of the config; a resumed directory must hold the same.
+        n_chunks : int
+            Number of chunks the config implies.
+        resume, force : bool
+            Reopen a directory that holds a sweep of the same config; or
+            discard what a sweep wrote there and start afresh.
+
+        Returns
+        -------
+        RunStore
+            With its manifest written (status ``running``).
 
         Raises
         ------
@@ -201,12 +206,15 @@ class RunStore:
     # ----------------------------------------------------------------- files
     @property
     def config_hash(self) -> str:
+        """SHA-256 (hex) of the config this run directory belongs to."""
         return self.manifest["config_hash"]
 
     def chunk_path(self, chunk: int) -> Path:
+        """Path of chunk ``chunk``'s Parquet file (whether or not it exists)."""
         return self.path / _CHUNKS / f"chunk_{chunk:06d}.parquet"
 
     def write_manifest(self) -> None:
+        """Write the manifest atomically (NaN as null, inf as "inf")."""
         blob = json.dumps(json_safe(self.manifest), indent=2, allow_nan=False).encode()
         atomic_write(self.path / _MANIFEST, lambda f: f.write(blob), root=self.path)
 
@@ -221,7 +229,22 @@ class RunStore:
 
     def write_chunk(self, chunk: int, columns: dict[str, np.ndarray], methods: tuple) -> Path:
         """Write one finished chunk atomically, tagged with the config hash, index and sample range,
-        and record its range, rows and SHA-256 in the manifest."""
+        and record its range, rows and SHA-256 in the manifest.
+
+        Parameters
+        ----------
+        chunk : int
+            The chunk's index.
+        columns : dict of str to ndarray
+            Its sample-table columns (``method`` as indices into ``methods``).
+        methods : tuple of str
+            The method names.
+
+        Returns
+        -------
+        Path
+            The chunk file written.
+        """
         n_rows = len(columns["sample"])
         sample = np.asarray(columns["sample"])
         start, stop = (int(sample.min()), int(sample.max()) + 1) if n_rows else (0, 0)
@@ -354,6 +377,7 @@ class RunStore:
                                 "--resume to recompute exactly those")
 
     def chunk_files(self) -> list[Path]:
+        """Paths of the chunk files that exist, in chunk order (not verified; see :meth:`check_complete`)."""
         return [self.chunk_path(i) for i in range(int(self.manifest["n_chunks"]))
                 if self.chunk_path(i).is_file()]
 

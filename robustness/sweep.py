@@ -89,6 +89,7 @@ class ChunkResult:
 
     @property
     def n_samples(self) -> int:
+        """Number of distinct tube samples in the chunk (each has one row per method)."""
         return int(np.unique(self.columns["sample"]).size)
 
 
@@ -105,6 +106,23 @@ def compute_chunk(config: SweepConfig, source: Uncertainty | Perturbations, chun
     BLAS runs single-threaded here: the matrices are tiny (companion matrices,
     a few harmonics), so BLAS threads only spin, and the parallelism is over
     chunks (measured: 2.5x less CPU per sample for the tracking figures).
+
+    Parameters
+    ----------
+    config : SweepConfig
+        What to evaluate: design, scan, methods, sample count, chunk size,
+        seed and sampler.
+    source : Uncertainty or Perturbations
+        Where the samples come from: drawn for this chunk from the
+        distribution (seeded per chunk), or the chunk's slice of explicit
+        perturbations.
+    chunk : int
+        Index of the chunk, ``0 <= chunk < config.n_chunks``.
+
+    Returns
+    -------
+    ChunkResult
+        The chunk's sample-table columns and the seconds it took.
     """
     t0 = time.perf_counter()
     with threadpool_limits(limits=1, user_api="blas"):
@@ -143,11 +161,13 @@ class SweepRun:
 
     @property
     def complete(self) -> bool:
+        """Every chunk of the config is finished (computed now or found on disk)."""
         done = set(self.computed) | set(self.skipped)
         return done == set(range(self.config.n_chunks))
 
     @property
     def samples_per_second(self) -> float:
+        """Samples of the chunks computed in this call per second of wall time (NaN for zero time)."""
         n = sum(_chunk_len(self.config, c) for c in self.computed)
         return n / self.seconds if self.seconds > 0 else float("nan")
 

@@ -69,6 +69,7 @@ class WorstCase:
     monte_carlo: Any = None
 
     def to_dict(self) -> dict:
+        """All fields plus the search used, as JSON-safe values (NaN -> None, inf -> "inf")."""
         return json_safe({"method": self.method, "figure": self.figure, "sense": self.sense,
                           "value": self.value, "status": self.status, "point": self.point,
                           "evaluations": self.evaluations, "monte_carlo": self.monte_carlo,

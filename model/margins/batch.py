@@ -82,6 +82,27 @@ def loop_margins(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray, stable
     ``peak_S_half`` is ``max |(1 - L)/(1 + L)| = 2 max |S - 1/2|`` (from
     :func:`peak_gains` over the closed-loop characteristic polynomial), at
     the frequencies ``w_S`` and ``w_S_half`` (rad/s).
+
+    Parameters
+    ----------
+    num_L, den_L : ndarray (n, deg + 1)
+        Stacked numerator and denominator coefficients of ``L``, highest
+        power first.
+    w_ref : ndarray (n,)
+        Frequency scale (rad/s) of each row (the tube's bending mode).
+    stable : ndarray (n,), bool
+        Closed-loop verdict from the closed-loop poles; every margin of an
+        unstable row is NaN.
+    peak_S, w_S : ndarray (n,)
+        ``max |S|`` and its frequency (rad/s).
+    peak_S_half, w_S_half : ndarray (n,)
+        ``max |(1 - L)/(1 + L)|`` and its frequency (rad/s); the balanced
+        disk margin is ``2 / peak_S_half``.
+
+    Returns
+    -------
+    Margins
+        Frequencies in Hz, phases in degrees, gain margins as ratio and dB.
     """
     x = _crossover_figures(num_L, den_L, w_ref)
     disk = 2.0 / peak_S_half

@@ -91,6 +91,22 @@ def gain_crossovers(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
     numerator and denominator have leading coefficients of equal size) the
     top coefficient cancels: that root is at infinity and is dropped, the
     finite crossovers are kept (see :func:`infinite_gain_crossover`).
+
+    Parameters
+    ----------
+    num_L, den_L : ndarray (n, deg + 1)
+        Stacked numerator and denominator coefficients of ``L``, highest
+        power first.
+    w_ref : ndarray (n,)
+        Frequency scale (rad/s) of each row; the crossover polynomials are
+        formed in ``y = (w/w_ref)^2``.
+
+    Returns
+    -------
+    w : ndarray (n, k)
+        Gain-crossover frequencies in rad/s, NaN-padded, in no set order.
+    L : ndarray (n, k), complex
+        ``L(j w)`` at each of them (NaN where ``w`` is NaN).
     """
     nz, dz = _loop_polys(num_L, den_L, w_ref)
     n = num_L.shape[0]
@@ -110,6 +126,20 @@ def infinite_gain_crossover(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndar
     Such a loop "crosses" unit gain at infinity. pmbc reports it as this
     flag, not as a crossover: a phase or delay margin at an infinite
     frequency is not defined (python-control ignores it as well).
+
+    Parameters
+    ----------
+    num_L, den_L : ndarray (n, deg + 1)
+        Stacked numerator and denominator coefficients of ``L``, highest
+        power first.
+    w_ref : ndarray (n,)
+        Frequency scale (rad/s) of each row; the crossover polynomials are
+        formed in ``y = (w/w_ref)^2``.
+
+    Returns
+    -------
+    ndarray (n,), bool
+        True where ``|L(jw)| -> 1`` (to 1e-9) as ``w -> inf``.
     """
     nz, dz = _loop_polys(num_L, den_L, w_ref)
     n = num_L.shape[0]
@@ -125,6 +155,24 @@ def phase_crossovers(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
     numerator or denominator with leading zero coefficients, or a cancelled
     top coefficient of ``Im N(jw) D(-jw)``, lowers the degree of the
     crossover polynomial without losing its other roots.
+
+    Parameters
+    ----------
+    num_L, den_L : ndarray (n, deg + 1)
+        Stacked numerator and denominator coefficients of ``L``, highest
+        power first.
+    w_ref : ndarray (n,)
+        Frequency scale (rad/s) of each row; the crossover polynomials are
+        formed in ``y = (w/w_ref)^2``.
+
+    Returns
+    -------
+    w : ndarray (n, k + 2)
+        Phase-crossover frequencies in rad/s, NaN-padded: first column DC
+        (0), last column the high-frequency limit (``inf``), finite
+        crossovers between, in no set order.
+    L : ndarray (n, k + 2)
+        The real, negative value of ``L`` at each of them.
     """
     nz, dz = _loop_polys(num_L, den_L, w_ref)
     n = num_L.shape[0]

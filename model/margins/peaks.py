@@ -133,7 +133,24 @@ def peak_gains(nums: list[np.ndarray], den: np.ndarray, w_ref: np.ndarray,
 
 def peak_gain(num: np.ndarray, den: np.ndarray, w_ref: np.ndarray,
               poles: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Peak of one ``num/den`` per row; see :func:`peak_gains`."""
+    """Peak of one ``num/den`` per row; see :func:`peak_gains`.
+
+    Parameters
+    ----------
+    num, den : ndarray (n, deg + 1)
+        Stacked numerator and denominator coefficients, highest power first.
+    w_ref : ndarray (n,)
+        Frequency scale (rad/s) of each row.
+    poles : ndarray (n, p), complex, optional
+        Roots of ``den`` if known (saves an eigenvalue call).
+
+    Returns
+    -------
+    peak, w_peak : ndarray (n,)
+        The largest gain (``inf`` for a root of ``den`` on the imaginary
+        axis) and its frequency in rad/s (0 for DC, ``inf`` for the
+        high-frequency limit).
+    """
     return peak_gains([num], den, w_ref, poles)[0]
 
 
