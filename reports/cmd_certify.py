@@ -31,7 +31,8 @@ from pmbc.model._checks import config_call
 from pmbc.robustness.certify import certify
 
 from .config import load_config
-from .store import write_json
+from .cli import out_dir
+from .store import check_writable_dir, write_json
 from .study import build_plant, scenarios_for
 from .tomlfile import located, read_toml
 
@@ -64,7 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--design", default="paper", metavar="NAME|FILE",
                         help="paper, nominal, robust or a design file (default paper)")
     parser.add_argument("--tol", type=float, default=0.01, help="relative gap of the bounds (default 0.01)")
-    parser.add_argument("--out", default="out/certify", metavar="DIR", help="output directory (default out/certify)")
+    parser.add_argument("--out", type=out_dir, default=Path("out/certify"), metavar="DIR",
+                        help="output directory (default out/certify)")
     parser.add_argument("--quiet", action="store_true", help="print only the path of certificate.json")
 
 
@@ -141,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
     if not (isinstance(args.tol, float) and 0 < args.tol <= 0.5):
         raise ConfigError(f"--tol = {args.tol!r} is not allowed; give a relative gap in (0, 0.5], e.g. 0.01")
     config = load_config(args.config)
+    out = check_writable_dir(args.out)  # before the work, not after it
     tube = build_plant(config.plant)[0]
     try:
         name, design = _design(args.design, config, tube)
@@ -150,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
     cert = certify(design, config.uncertainty, name=name, tube=tube, sign=config.designs.feedback_sign,
                    tol=args.tol)
     doc = cert.to_dict()
-    path = write_json(Path(args.out) / "certificate.json", doc)
+    path = write_json(out / "certificate.json", doc, root=out)
     if not args.quiet:
         print(format_certificate(doc))
     print(f"wrote {path}")

@@ -49,7 +49,8 @@ from pmbc.tuning import DEFAULT_BOX, ScenarioBox
 from pmbc.tuning.shaping import ShapingError, ShapingSpec, design_shaping, verify_shaping
 
 from .cmd_tune import plant_from_dict
-from .store import read_json, write_json
+from .cli import out_dir
+from .store import check_writable_dir, read_json, write_json
 from .tomlfile import located, read_toml
 
 HELP = "design a robust shaped input over a drifting tube family (cvxpy) and compare it with eq. (5)"
@@ -75,7 +76,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--train", type=int, default=None, help="Monte-Carlo training tubes (default 200)")
     parser.add_argument("--fresh", type=int, default=None, help="fresh verification tubes (default 2000)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the draws (default 0)")
-    parser.add_argument("--out", type=Path, default=Path("out/shape"),
+    parser.add_argument("--out", type=out_dir, default=Path("out/shape"),
                         help="output directory for shaping.json (default: %(default)s)")
     parser.add_argument("--quiet", action="store_true", help="do not print the comparison")
     parser.epilog = (
@@ -205,6 +206,7 @@ def shaping_document(tube: model.Tube, scan: model.Scan, spec: ShapingSpec, *, d
 
 def run(args: argparse.Namespace) -> int:
     cfg, locate = _load(args.config)
+    out = check_writable_dir(args.out)  # before the solves, not after them
     table = dict(cfg.get("shaping", {}))
     try:
         check_keys("shaping", table, [f.name for f in fields(ShapingSpec)] + list(RUN_KEYS))
@@ -247,7 +249,7 @@ def run(args: argparse.Namespace) -> int:
     except ShapingError as exc:
         print(f"pmbc shape: error: {exc} (status {exc.status})", file=sys.stderr)
         return EXIT_NO_DESIGN
-    path = write_json(Path(args.out) / "shaping.json", data)
+    path = write_json(out / "shaping.json", data, root=out)
     if not args.quiet:
         for line in _lines(data):
             print(line)
