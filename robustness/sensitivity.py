@@ -108,7 +108,9 @@ def sobol(func: Callable[[np.ndarray], np.ndarray], dists: list, n: int, *, seed
         warnings.simplefilter("ignore", stats.DegenerateDataWarning)
         warnings.simplefilter("ignore", RuntimeWarning)
         res = stats.sobol_indices(func=func, n=n, dists=dists, rng=rng)
-        first = np.atleast_2d(res.first_order)
+        # (outputs, parameters); scipy drops the parameter axis when there is only one
+        d = len(dists)
+        first = np.reshape(res.first_order, (-1, d))
         stored = [getattr(res, k, None) for k in ("_f_A", "_f_B", "_f_AB")]
         if all(v is not None for v in stored):
             f_ci, t_ci = _percentile_bootstrap(*stored, n_resamples, rng)
@@ -118,7 +120,8 @@ def sobol(func: Callable[[np.ndarray], np.ndarray], dists: list, n: int, *, seed
                              np.reshape(boot.first_order.confidence_interval.high, first.shape)])
             t_ci = np.stack([np.reshape(boot.total_order.confidence_interval.low, first.shape),
                              np.reshape(boot.total_order.confidence_interval.high, first.shape)])
-    return SobolIndices(first, np.atleast_2d(res.total_order), f_ci, t_ci, n)
+    return SobolIndices(first, np.reshape(res.total_order, (-1, d)), np.reshape(f_ci, (2,) + first.shape),
+                        np.reshape(t_ci, (2,) + first.shape), n)
 
 
 def _percentile_bootstrap(f_A, f_B, f_AB, n_resamples: int, rng) -> tuple[np.ndarray, np.ndarray]:

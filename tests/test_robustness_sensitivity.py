@@ -115,3 +115,11 @@ def test_one_at_a_time_gain_alone_is_a_pure_gain_error_for_shaping():
 def test_one_at_a_time_points_are_validated():
     with pytest.raises(ValueError, match="n_points"):
         one_at_a_time(rb.SweepConfig(methods=("shaping",)), rb.DEFAULT_UNCERTAINTY, n_points=1)
+
+
+def test_one_random_parameter_keeps_the_parameter_axis():
+    """Regression: scipy drops the parameter axis for d = 1; all variance is then that parameter's."""
+    res = sobol(lambda x: np.vstack([3.0 * x[0], x[0] ** 2, np.exp(x[0])]), [stats.uniform(0, 1)], 256, seed=1)
+    assert res.first.shape == (3, 1) and res.total.shape == (3, 1)
+    np.testing.assert_allclose(res.first[:, 0], 1.0, atol=0.05)
+    np.testing.assert_allclose(res.total[:, 0], 1.0, atol=0.05)
