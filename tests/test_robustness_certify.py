@@ -23,7 +23,10 @@ import pytest
 
 from pmbc import model
 from pmbc import robustness as rb
+from pmbc.model.poly import stack
 from pmbc.robustness import certify as C
+from pmbc.robustness.certify.multilinear import _Cells, _evaluate_cells, _Loop, _Multilinear
+from pmbc.robustness.certify.worst import _cell_bound
 
 PAPER = model.PAPER_DESIGN
 GAIN_ONLY = rb.Uncertainty(resonance_factor=rb.Fixed(1.0), damping_factor=rb.Fixed(1.0), piston_pole=None)
@@ -161,7 +164,7 @@ def test_no_monte_carlo_tube_inside_the_certified_box_is_unstable(paper_default)
     # and just beyond the upper bound, along the destabilising tube's ray, the loop is unstable
     u = np.array([box.parameters[i].coordinate(paper_default.destabilising[p.name])
                   for i, p in enumerate(box.parameters)])
-    _, stable = C._Loop(model.PAPER_TUBE, model.controller(PAPER, model.PAPER_PHYSICAL), 1, box).max_real_pole(
+    _, stable = _Loop(model.PAPER_TUBE, model.controller(PAPER, model.PAPER_PHYSICAL), 1, box).max_real_pole(
         u[None] * 1.001)
     assert not stable[0]
 
@@ -211,12 +214,12 @@ def test_budget_status_keeps_valid_bounds():
 
 
 def test_structure_check_rejects_a_loop_that_is_not_multilinear(monkeypatch):
-    orig = C._Loop.char_at_z
+    orig = _Loop.char_at_z
 
     def bent(self, Z, which="char"):
         Cz = orig(self, Z, which)
         return Cz * (Z[:, 3:4] ** 2)  # gain factor squared: not multilinear
-    monkeypatch.setattr(C._Loop, "char_at_z", bent)
+    monkeypatch.setattr(_Loop, "char_at_z", bent)
     with pytest.raises(C.CertificationError, match="not multilinear"):
         C.stability_margin(PAPER, GAIN_ONLY)
 
@@ -309,10 +312,10 @@ def test_certificate_contract(paper_default):
 @pytest.fixture(scope="module")
 def engine():
     box = C.CertificationBox.from_uncertainty(rb.Uncertainty())
-    loop = C._Loop(model.PAPER_TUBE, model.controller(PAPER, model.PAPER_PHYSICAL), 1, box)
+    loop = _Loop(model.PAPER_TUBE, model.controller(PAPER, model.PAPER_PHYSICAL), 1, box)
     d = len(box.parameters)
     zl, zh = loop.z_box(-np.ones((1, d)), np.ones((1, d)))
-    return box, loop, C._Multilinear(loop, zl[0], zh[0], 0)
+    return box, loop, _Multilinear(loop, zl[0], zh[0], 0)
 
 
 def test_cell_bound_is_below_every_sampled_value(engine):
@@ -324,8 +327,8 @@ def test_cell_bound_is_below_every_sampled_value(engine):
     U_lo, U_hi = np.clip(centre - half, -1, 1), np.clip(centre + half, -1, 1)
     nu_c = np.exp(rng.uniform(np.log(1e-4), np.log(3.0), N))
     h = nu_c * np.exp(rng.uniform(np.log(1e-3), np.log(0.9), N))
-    cells = C._Cells(U_lo, U_hi, np.maximum(nu_c - h, 0.0), nu_c + h)
-    value, _ = C._evaluate_cells(ml, loop, cells)
+    cells = _Cells(U_lo, U_hi, np.maximum(nu_c - h, 0.0), nu_c + h)
+    value, _ = _evaluate_cells(ml, loop, cells)
     excluded = value > 0
     assert 0.2 < np.mean(excluded) < 0.95  # the test has teeth both ways
     # random points of every cell, the true |char(j nu)| from the model's own loop
@@ -334,7 +337,7 @@ def test_cell_bound_is_below_every_sampled_value(engine):
     r = rng.random((N, per))
     r[:, :2] = [0.0, 1.0]  # the frequency ends of the cell too
     nu = (cells.nu_lo[:, None] + r * (cells.nu_hi - cells.nu_lo)[:, None]).reshape(-1)
-    Cs = C.stack(loop.at_u(U).transfer("S").den, U.shape[0])
+    Cs = stack(loop.at_u(U).transfer("S").den, U.shape[0])
     n = Cs.shape[1] - 1
     Cn = Cs * loop.w_ref ** (n - np.arange(n + 1))
     val = np.abs(np.sum(Cn * (1j * nu[:, None]) ** (n - np.arange(n + 1)), axis=1)).reshape(N, per)
@@ -352,11 +355,11 @@ def test_root_bound_covers_every_closed_loop_pole(engine):
 @pytest.mark.parametrize("figure", ["modulus_margin", "damping_db"])
 def test_worst_case_cell_bound_is_below_every_sampled_value(figure):
     box = C.CertificationBox.from_uncertainty(STABLE_BOX)
-    loop = C._Loop(model.PAPER_TUBE, model.controller(PAPER, model.PAPER_PHYSICAL), 1, box)
+    loop = _Loop(model.PAPER_TUBE, model.controller(PAPER, model.PAPER_PHYSICAL), 1, box)
     d = len(box.parameters)
     zl, zh = loop.z_box(-np.ones((1, d)), np.ones((1, d)))
-    ml_c = C._Multilinear(loop, zl[0], zh[0], 0, "char")
-    ml_n = C._Multilinear(loop, zl[0], zh[0], 0, "DDK" if figure == "modulus_margin" else "NdDK")
+    ml_c = _Multilinear(loop, zl[0], zh[0], 0, "char")
+    ml_n = _Multilinear(loop, zl[0], zh[0], 0, "DDK" if figure == "modulus_margin" else "NdDK")
     rng = np.random.default_rng(11)
     N, per = 2000, 6
     centre = rng.uniform(-1, 1, (N, d))
@@ -364,8 +367,8 @@ def test_worst_case_cell_bound_is_below_every_sampled_value(figure):
     U_lo, U_hi = np.clip(centre - half, -1, 1), np.clip(centre + half, -1, 1)
     nu_c = np.exp(rng.uniform(np.log(0.3), np.log(2.0), N))  # around the resonance, where both figures are set
     h = nu_c * np.exp(rng.uniform(np.log(1e-4), np.log(0.05), N))
-    cells = C._Cells(U_lo, U_hi, nu_c - h, nu_c + h)
-    bound, _ = C._cell_bound(ml_c, ml_n, loop, cells, figure)
+    cells = _Cells(U_lo, U_hi, nu_c - h, nu_c + h)
+    bound, _ = _cell_bound(ml_c, ml_n, loop, cells, figure)
     t = rng.random((N, per, d))
     U = (U_lo[:, None] + t * (U_hi - U_lo)[:, None]).reshape(-1, d)
     r = rng.random((N, per))

@@ -1,0 +1,117 @@
+"""The certificate of one design (``certificate.json``) and the small margin summary for tables."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+from pmbc import model
+from pmbc.model import json_safe
+
+from ..uncertainty import Uncertainty
+from .box import CertificationBox
+from .margin import StabilityMargin, _box_of, stability_margin
+from .worst import WorstCaseBound, worst_case_margins
+
+
+# --------------------------------------------------------------------------
+# the certificate
+# --------------------------------------------------------------------------
+
+METHOD = ("zero exclusion (s = 0 and s = jw) over multilinear vertex hulls of the closed-loop characteristic "
+          "polynomial, branch and bound over parameter boxes x frequency intervals with second-order Taylor "
+          "allowances and a Fujiwara root bound; upper bounds verified by closed-loop poles "
+          "(pmbc.robustness.certify)")
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """Guaranteed robustness of one design over one uncertainty box (``certificate.json``).
+
+    Attributes
+    ----------
+    design : str
+        The design's name (data, e.g. ``"paper"``).
+    design_params : dict
+        Its knobs (:meth:`model.Design.to_dict`), or None for a bare controller.
+    box : CertificationBox
+    stability_margin : StabilityMargin
+    worst_case : dict of WorstCaseBound
+        ``modulus_margin`` and ``damping_db`` over the unscaled box.
+    seconds : float
+    """
+
+    design: str
+    design_params: dict | None
+    box: CertificationBox
+    stability_margin: StabilityMargin
+    worst_case: dict = field(default_factory=dict)
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict:
+        """The contract of issue 14 (``design`` carries the name and the knobs)."""
+        nominal = self.box.nominal()
+        return json_safe({
+            "design": {"name": self.design, **(self.design_params or {})},
+            "box": self.box.scaled(1.0),
+            "nominal": nominal,
+            "stability_margin": self.stability_margin.to_dict(),
+            "worst_case": {k: v.to_dict() for k, v in self.worst_case.items()},
+            "method": METHOD,
+            "seconds": self.seconds,
+        })
+
+
+def certify(design, uncertainty: Uncertainty | CertificationBox = None, *, name: str = "design",
+            tube: model.Tube = model.PAPER_TUBE, sign: int = 1, tol: float = 0.01,
+            max_seconds: float = 120.0, seed: int = 0) -> Certificate:
+    """Stability margin and worst-case margins of one design: the whole certificate.
+
+    Parameters
+    ----------
+    design : model.Design or model.Rational
+    uncertainty : Uncertainty or CertificationBox
+        Default: :data:`~robustness.uncertainty.DEFAULT_UNCERTAINTY`.
+    name : str
+        The design's name in the certificate.
+    tube, sign, tol, max_seconds, seed : see :func:`stability_margin`.
+
+    Returns
+    -------
+    Certificate
+    """
+    if not isinstance(name, str) or not name.strip():
+        raise ValueError(f"name must be a non-empty string, got {name!r}")
+    t0 = time.perf_counter()
+    box = _box_of(Uncertainty() if uncertainty is None else uncertainty, tube)
+    stab = stability_margin(design, box, tube=tube, sign=sign, tol=tol, max_seconds=max_seconds, seed=seed)
+    if stab.status == "nominal_unstable":
+        at = stab.destabilising
+        wc = {"modulus_margin": WorstCaseBound("modulus_margin", 0.0, 0.0, at, "unstable_in_box", 0),
+              "damping_db": WorstCaseBound("damping_db", -math.inf, -math.inf, at, "unstable_in_box", 0)}
+    elif stab.lower < 1.0 and (stab.upper is None or stab.upper > 1.0):
+        # the budget ran out before the box was decided: only the trivial bounds hold
+        wc = {"modulus_margin": WorstCaseBound("modulus_margin", 0.0, math.nan, None, "undecided", 0),
+              "damping_db": WorstCaseBound("damping_db", -math.inf, math.nan, None, "undecided", 0)}
+    else:
+        wc = worst_case_margins(design, box, tube=tube, sign=sign, tol=tol, stability=stab,
+                                max_seconds=max_seconds, seed=seed)
+    params = design.to_dict() if isinstance(design, model.Design) else None
+    return Certificate(name, params, box, stab, wc, time.perf_counter() - t0)
+
+
+def margin_summary(design, uncertainty: Uncertainty, *, tube: model.Tube = model.PAPER_TUBE, sign: int = 1,
+                   tol: float = 0.01, extent: float = 2.0) -> dict:
+    """The certified stability margin as a small JSON-safe dict, for tables beside P(unstable).
+
+    Returns ``{"lower", "upper", "status", "gap", "destabilising"}``: every
+    tube in the box scaled by less than ``lower`` is stable; ``upper`` is the
+    scaling of a verified destabilising tube (None if none up to the extent);
+    the unscaled box is certified when ``lower > 1``. The search stops at
+    ``extent`` (default 2: "stable over twice the box" is all a table needs,
+    and proving it is fast), where the status is ``certified_to_extent``.
+    """
+    m = stability_margin(design, uncertainty, tube=tube, sign=sign, tol=tol, extent=extent)
+    return json_safe({"lower": m.lower, "upper": m.upper, "status": m.status, "gap": m.gap,
+                      "destabilising": m.destabilising})
