@@ -76,6 +76,13 @@ class ResonancePeak:
     closed_w_rad_s: Any
 
     def to_dict(self) -> dict:
+        """Every field, JSON-safe (arrays as lists, non-finite values as None).
+
+        Returns
+        -------
+        dict
+            Field name -> value, as written to a run's results.
+        """
         return {f.name: json_safe(getattr(self, f.name)) for f in fields(self)}
 
 
@@ -289,5 +296,23 @@ def resonance_damping(open_nums: list, open_den: np.ndarray, closed_nums: list, 
 def resonance_peaks(open_num: np.ndarray, open_den: np.ndarray, closed_num: np.ndarray,
                     closed_den: np.ndarray, closed_poles: np.ndarray, a1: np.ndarray,
                     a2: np.ndarray) -> ResonancePeak:
-    """Resonant-peak reduction of one output; see :func:`resonance_damping`."""
+    """Resonant-peak reduction of one output (Figs. 4 and 8); see :func:`resonance_damping`.
+
+    Parameters
+    ----------
+    open_num, open_den : ndarray (n, .)
+        The tube alone (e.g. ``G_dq``, eqs. 3-4) as numerator over denominator.
+    closed_num, closed_den : ndarray (n, .)
+        The same output in closed loop (eq. 11); ``closed_den`` is the
+        characteristic polynomial whose roots are ``closed_poles``.
+    closed_poles : ndarray (n, p), complex
+        Closed-loop poles (rad/s).
+    a1, a2 : ndarray (n,)
+        Bending-mode coefficients of eq. (4), ``s^2 + a1 s + a2``.
+
+    Returns
+    -------
+    ResonancePeak
+        Both peaks over the resonance band and their ratio in dB.
+    """
     return resonance_damping([open_num], open_den, [closed_num], closed_den, closed_poles, a1, a2)[0]

@@ -159,7 +159,23 @@ class Feedforward:
         return self.coefficients * _responses(H, self.scan)
 
     def tracking(self, H_out: Any, H_charge: Any = None, valid: Any = True) -> Tracking:
-        """:func:`evaluate_feedforward` of this signal."""
+        """Tracking figures of this signal on a batch of systems (:func:`evaluate_feedforward`).
+
+        Parameters
+        ----------
+        H_out : Rational or complex array (n_h,) / (n, n_h)
+            Reference -> tip displacement of the actual systems (``G_dq`` for
+            open loop, ``T_d`` of :class:`model.ClosedLoop` for a loop).
+        H_charge : Rational, complex array or None
+            Reference -> tube charge (the loop's ``S``); None for open loop.
+        valid : bool or bool array (n,)
+            Samples to evaluate (the stable loops); others get NaN.
+
+        Returns
+        -------
+        Tracking
+            The same figures as every other scan method (:func:`model.tracking_metrics`).
+        """
         return evaluate_feedforward(self, H_out, H_charge, valid)
 
     def to_dict(self) -> dict:

@@ -291,6 +291,14 @@ class ClosedLoop:
     # ------------------------------------------------------------------ shape
     @property
     def batch_size(self) -> int | None:
+        """Number of loops in the batch, or None for a single (unbatched) loop.
+
+        Returns
+        -------
+        int or None
+            ``n`` when the tube or controller was given as a batch (every
+            per-loop result is then an ``(n, ...)`` array), else None.
+        """
         return self._p["n"] if self._p["batched"] else None
 
     def _out(self, v):

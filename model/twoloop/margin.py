@@ -39,8 +39,27 @@ def multiloop_disk_margin(loop: TwoLoop, poles: np.ndarray | None = None,
                           iterations: int = 30) -> tuple[np.ndarray, np.ndarray]:
     """Symmetric multi-loop disk margin ``1 / max_w mu(S - I/2)`` per row, and where ``mu`` peaks (rad/s).
 
-    See the module notes for the definition. Rows are not checked for
-    stability here (:meth:`TwoLoop.metrics` masks unstable ones).
+    Seiler, Packard & Gahinet (2020), symmetric disk (``sigma = 0``), both
+    sensor outputs perturbed at once; see the notes of :mod:`pmbc.model.twoloop`.
+    Rows are not checked for stability here (:meth:`TwoLoop.metrics` masks
+    unstable ones).
+
+    Parameters
+    ----------
+    loop : TwoLoop
+        The two-loop structure (one or a batch of ``n`` rows).
+    poles : ndarray (n, p), optional
+        Its closed-loop poles (rad/s), when already computed; their
+        frequencies are added to the search grid.
+    iterations : int
+        Golden-section refinement steps around the grid maximum.
+
+    Returns
+    -------
+    margin : ndarray (n,)
+        ``1 / max_w mu(S - I/2)`` (errs high: the peak can only be missed).
+    w_peak : ndarray (n,)
+        Frequency (rad/s) where ``mu`` peaks (0 or inf at the ends of the range).
     """
     p = loop._p
     w_ref = p["w_ref"]

@@ -23,6 +23,27 @@ def outer_polys(family: str, k_i: Any = 0.0, k_p: Any = 0.0, rolloff_rad_s: Any 
 
     ``none``: ``0/1``; ``integral``: ``k_i/s``; ``pi``:
     ``(k_p s + k_i) w_r / (s^2 + w_r s)``.
+
+    Parameters
+    ----------
+    family : str
+        One of :data:`FAMILIES`.
+    k_i : scalar
+        Integral gain (charge per unit of tip error per second); unused by ``none``.
+    k_p : scalar
+        Proportional gain; used by ``pi`` only.
+    rolloff_rad_s : scalar
+        Roll-off frequency ``w_r`` (rad/s) of ``pi``.
+
+    Returns
+    -------
+    Nc, Dc : list
+        Coefficients of ``C(s) = Nc/Dc``, highest power first.
+
+    Raises
+    ------
+    ValueError
+        ``family`` is not one of :data:`FAMILIES`.
     """
     check_choice("family", family, FAMILIES)
     if family == "none":
@@ -94,12 +115,30 @@ class OuterLoop:
 
 
 def two_loop_polys(D, Nv, Nd, NK, DK, Nc, Dc, sign) -> dict[str, list]:
-    """Every polynomial of the two-loop structure (module notes), over any scalar.
+    """Every polynomial of the two-loop structure (notes of :mod:`pmbc.model.twoloop`), over any scalar.
 
-    Returns a dict of coefficient lists: ``char_i``, ``char``, ``d_ff``
-    (``u -> d`` numerator), ``d_c`` (``f_d -> d`` through ``C``), ``q_ff``,
-    ``q_c``, ``noise_v_q``, ``noise_d_q``, ``L_outer`` / ``L_outer_den`` and
-    ``L_inner`` / ``L_inner_den``.
+    Coefficient lists are highest power first; entries may be floats,
+    numpy batches or CasADi symbols (only ``+ - *`` is used).
+
+    Parameters
+    ----------
+    D, Nv, Nd : list
+        Tube: common denominator and the numerators of ``G_v = Nv/D`` (v2)
+        and ``G_d = Nd/D`` (tip displacement).
+    NK, DK : list
+        Inner (PMBC damping) controller ``K = NK/DK``.
+    Nc, Dc : list
+        Outer (tracking) controller ``C = Nc/Dc`` (:func:`outer_polys`).
+    sign : int
+        Feedback sign of the inner loop, ``q = u + sign K v2`` (+1 or -1).
+
+    Returns
+    -------
+    dict of list
+        ``char_i``, ``char``, ``d_ff`` (``u -> d`` numerator), ``d_c``
+        (``f_d -> d`` through ``C``), ``q_ff``, ``q_c``, ``noise_v_q``,
+        ``noise_d_q``, ``L_outer`` / ``L_outer_den`` and ``L_inner`` /
+        ``L_inner_den``; every numerator is over ``char``.
     """
     sg = float(sign)
     NdDK = pmul(Nd, DK)

@@ -57,10 +57,37 @@ def tracking_samples(design: TrackingDesign, nominal: Tube, tubes: Tube, scan: S
                      margins: bool = True) -> dict[str, np.ndarray]:
     """Per-sample figures of the two-loop method on a batch of tubes (one numpy pass).
 
-    Returns ``(n,)`` arrays: ``stable``, ``max_real_pole``, ``damping_db`` (inner
-    loop), the :class:`model.Tracking` fields (NaN where unstable), and with
-    ``margins`` the inner/outer margins (``inner_<field>``, ``outer_<field>``)
-    and ``disk_margin_multiloop``.
+    The feedforward is the nominal inverse ``F_k = 1/T_inner,nom(j w_k)``
+    built on ``nominal``; the tracking error of each tube is its exact
+    periodic steady state (Parseval, :func:`model.tracking_metrics`).
+
+    Parameters
+    ----------
+    design : TrackingDesign
+        Inner PMBC knobs, outer controller and sign.
+    nominal : Tube
+        The designer's model (one tube): the inner controller's physical
+        parameters and the feedforward come from it.
+    tubes : Tube
+        The actual tubes, a batch of ``n`` (or one).
+    scan : Scan
+        The triangular scan the tracking figures are computed for.
+    margins : bool
+        Also compute the inner/outer loop margins and the multi-loop disk
+        margin (:meth:`TwoLoop.metrics`).
+
+    Returns
+    -------
+    dict of ndarray (n,)
+        ``stable`` and ``max_real_pole`` (rad/s, from the closed-loop poles),
+        the :class:`model.Tracking` fields (NaN where unstable), and with
+        ``margins`` also ``damping_db`` (inner loop), ``inner_<field>`` and
+        ``outer_<field>`` of :class:`model.Margins` and ``disk_margin_multiloop``.
+
+    Raises
+    ------
+    ValueError
+        ``design`` is not a TrackingDesign or ``nominal`` is a batch.
     """
     if not isinstance(design, TrackingDesign):
         raise ValueError(f"design must be a TrackingDesign, got {type(design).__name__}")

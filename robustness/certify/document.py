@@ -105,12 +105,30 @@ def margin_summary(design, uncertainty: Uncertainty, *, tube: model.Tube = model
                    tol: float = 0.01, extent: float = 2.0) -> dict:
     """The certified stability margin as a small JSON-safe dict, for tables beside P(unstable).
 
-    Returns ``{"lower", "upper", "status", "gap", "destabilising"}``: every
-    tube in the box scaled by less than ``lower`` is stable; ``upper`` is the
-    scaling of a verified destabilising tube (None if none up to the extent);
-    the unscaled box is certified when ``lower > 1``. The search stops at
-    ``extent`` (default 2: "stable over twice the box" is all a table needs,
-    and proving it is fast), where the status is ``certified_to_extent``.
+    Parameters
+    ----------
+    design : model.Design or model.Rational
+        The PMBC design (or a bare controller).
+    uncertainty : Uncertainty or CertificationBox
+        The box the margin scales.
+    tube : model.Tube
+        The nominal tube.
+    sign : int
+        Feedback sign of the loop (+1 or -1).
+    tol : float
+        Requested relative gap between the bounds.
+    extent : float
+        Largest scaling searched (default 2: "stable over twice the box" is
+        all a table needs, and proving it is fast); the status is then
+        ``certified_to_extent``.
+
+    Returns
+    -------
+    dict
+        ``{"lower", "upper", "status", "gap", "destabilising"}``: every tube
+        in the box scaled by less than ``lower`` is stable; ``upper`` is the
+        scaling of a tube verified unstable by its closed-loop poles (None if
+        none up to the extent); the unscaled box is certified when ``lower > 1``.
     """
     m = stability_margin(design, uncertainty, tube=tube, sign=sign, tol=tol, extent=extent)
     return json_safe({"lower": m.lower, "upper": m.upper, "status": m.status, "gap": m.gap,
