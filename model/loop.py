@@ -263,7 +263,7 @@ class ClosedLoop:
         n_t = self.tube.batch_size
         try:
             NK0 = stack(self.controller.num)
-            DK0 = stack(self.controller.den)
+            stack(self.controller.den)  # only to reject a non-numeric denominator here
         except ValueError as exc:
             raise ValueError(f"controller coefficients are not numeric: {exc}") from None
         n_k = NK0.shape[0] if NK0.ndim == 2 else None

@@ -120,10 +120,10 @@ MUTANTS: tuple[Mutant, ...] = (
            "return triangle_harmonics(scan) / Hk", "return triangle_harmonics(scan) * Hk",
            ("tests/test_scan.py",), "eq. (5) multiplies by the model instead of inverting it"),
     # ------------------------------------------------------------------ tuning
-    Mutant("nlp_modulus_backoff_loosens", "tuning/nlp.py",
+    Mutant("nlp_modulus_backoff_loosens", "tuning/nlp_rows.py",
            "spec.min_modulus_margin * (1.0 + backoff)", "spec.min_modulus_margin * (1.0 - backoff)",
            ("tests/test_tuning_nlp.py",), "the modulus bound loosened instead of tightened"),
-    Mutant("nlp_effort_sign", "tuning/nlp.py",
+    Mutant("nlp_effort_sign", "tuning/nlp_rows.py",
            "ft[2] - 2.0 * math.log(spec.max_controller_effort", "ft[2] + 2.0 * math.log(spec.max_controller_effort",
            ("tests/test_tuning_nlp.py", "tests/test_tuning_optimise.py"), "effort bound with the wrong sign"),
     Mutant("gain_family_reciprocal", "tuning/formulas.py",
