@@ -51,6 +51,12 @@ class DesignRow:
     worst: dict | None
 
     def to_dict(self) -> dict:
+        """The row as a flat JSON-safe dict (the design's knobs inlined).
+
+        Returns
+        -------
+        dict
+        """
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "design"}
         d.update(self.design.to_dict())
         d["violations"] = list(self.violations)

@@ -495,8 +495,22 @@ def _design_of(x: np.ndarray, spec: CotuneSpec, c_t: float) -> TrackingDesign:
 def verify(design: TrackingDesign, scen: ScenarioSet, spec: CotuneSpec, scan: model.Scan) -> dict:
     """Exact figures of ``design`` on every scenario tube (model core only) and the spec's verdict.
 
-    Returns a dict with ``verified`` (bool), ``reason`` (str, '' when verified),
-    the worst-case figures and the per-loop summary.
+    Parameters
+    ----------
+    design : TrackingDesign
+        The two-loop design to check.
+    scen : ScenarioSet
+        The tubes (and nominal model) to check it on.
+    spec : CotuneSpec
+        The constraints the design must meet.
+    scan : model.Scan
+        The raster scan the tracking figures are computed for.
+
+    Returns
+    -------
+    dict
+        ``verified`` (bool), ``reason`` (str, '' when verified), the worst-case
+        figures and the per-loop summary.
     """
     out = tracking_samples(design, scen.nominal, scen.tubes, scan, margins=True)
     stable = bool(np.all(out["stable"]))

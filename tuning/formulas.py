@@ -126,6 +126,20 @@ def controller_polys(u: Sequence[Any], nominal: model.PhysicalParams, c_t: float
 
     ``nominal`` is the designer's model (Table 2): the controller is always
     built from it, whatever tube it then acts on.
+
+    Parameters
+    ----------
+    u : sequence
+        ``(ln g, ln r_c/r, ln alpha)``, numbers or CasADi symbols.
+    nominal : model.PhysicalParams
+        The designer's model (scalar parameters).
+    c_t : float
+        The tube capacitance of eq. (10) (F).
+
+    Returns
+    -------
+    tuple of list
+        ``(NK, DK)``: coefficient lists of ``K(s)``, highest power first.
     """
     g, rcr, alpha = knobs(u)
     K = model.controller_chain(nominal.k, nominal.k0, nominal.m, nominal.r, g, rcr, alpha, c_t)["K"]
@@ -149,6 +163,23 @@ def loop_polys(NK: Sequence[Any], DK: Sequence[Any], D: Sequence[Any], Nv: Seque
     All are taken from :func:`model.loop.loop_polys` and divided by
     ``w0**n`` with ``n = deg A``: ratios of them are unchanged and
     ``char = A - B`` is monic with O(1) coefficients.
+
+    Parameters
+    ----------
+    NK, DK : sequence
+        Controller numerator and denominator (:func:`controller_polys`).
+    D, Nv, Nd : sequence
+        The tube's common denominator and its sensor-voltage and
+        displacement numerators (:func:`model.tube_tf`).
+    sign : float
+        Feedback sign of the loop (+1 or -1, eq. 11).
+    w0 : float
+        Frequency scale (rad/s).
+
+    Returns
+    -------
+    ZLoop
+        The five polynomials in ``z``, highest power first.
     """
     lp = _model_loop(D, Nv, Nd, NK, DK, float(sign))
     n = len(lp.A) - 1
@@ -166,13 +197,40 @@ def _abs2(p: Sequence[Any], z: Any) -> Any:
 
 
 def frequency_terms(char, A, Td, KS, z) -> tuple[Any, Any, Any]:
-    """``ln|T_d|^2, ln|S|^2, ln|K S|^2`` at ``s = j w0 z`` (ratio forms over ``char``)."""
+    """``ln|T_d|^2, ln|S|^2, ln|K S|^2`` at ``s = j w0 z`` (ratio forms over ``char``).
+
+    Parameters
+    ----------
+    char, A, Td, KS : sequence
+        Coefficients (in ``z``) of the characteristic polynomial, the loop's
+        ``A`` and the numerators of ``T_d`` and ``K S`` (:func:`loop_polys`).
+    z : scalar or array
+        Normalised frequency ``w / w0``.
+
+    Returns
+    -------
+    tuple
+        ``(ln|T_d|^2, ln|S|^2, ln|K S|^2)``, each shaped like ``z`` (broadcast).
+    """
     Q = _abs2(char, z)
     return _log(_abs2(Td, z) / Q), _log(_abs2(A, z) / Q), _log(_abs2(KS, z) / Q)
 
 
 def hf_gain_term(NK: Sequence[Any], DK: Sequence[Any], w: float) -> Any:
-    """``ln|K(j w)|^2`` (roll-off of the controller at ``w`` rad/s)."""
+    """``ln|K(j w)|^2`` (roll-off of the controller at ``w`` rad/s).
+
+    Parameters
+    ----------
+    NK, DK : sequence
+        Numerator and denominator coefficients of ``K(s)`` (:func:`controller_polys`).
+    w : float
+        Frequency (rad/s).
+
+    Returns
+    -------
+    scalar
+        ``ln |NK(j w)|^2 - ln |DK(j w)|^2``.
+    """
     return _log(_abs2(NK, float(w)) / _abs2(DK, float(w)))
 
 
@@ -248,6 +306,20 @@ def decay_terms(y: Sequence[Any], sigma: Any, n: int) -> list:
 
     ``(z - sigma)^2 + b (z - sigma) + c`` is Hurwitz iff ``b - 2 sigma > 0`` and
     ``c - sigma b + sigma^2 > 0``; the linear factor needs ``r - sigma > 0``.
+
+    Parameters
+    ----------
+    y : sequence
+        Factor coefficients ``(b_1, c_1, ..., [r])`` of the characteristic polynomial.
+    sigma : scalar
+        Required decay rate in ``z`` units (``sigma / w0``).
+    n : int
+        Degree of the characteristic polynomial.
+
+    Returns
+    -------
+    list
+        One condition per factor coefficient (``2 (n // 2) + n % 2`` of them), each ``>= 0``.
     """
     out = []
     for i in range(n // 2):

@@ -95,7 +95,26 @@ def _nlp_key(spec: TuningSpec) -> tuple:
 
 def get_problem(plants: PlantSet, spec: TuningSpec, z: np.ndarray, k: np.ndarray,
                 theta: np.ndarray, n_tube_slots: int = 1) -> Problem:
-    """The cached :class:`Problem` for this tube structure, nominal model, spec and grids."""
+    """The cached :class:`Problem` for this tube structure, nominal model, spec and grids.
+
+    Parameters
+    ----------
+    plants : PlantSet
+        Supplies the polynomial sizes, the nominal model and ``w0``.
+    spec : TuningSpec
+        Objective and constraints (fields in :data:`PER_SOLVE_FIELDS` are not part of the key).
+    z : ndarray
+        Normalised base frequency grid (``w / w0``).
+    k, theta : ndarray
+        Base gain factors and phase shifts (rad) of the margin families.
+    n_tube_slots : int
+        How many tubes the NLP holds at once.
+
+    Returns
+    -------
+    Problem
+        Built on first use, then reused (least recently used of :data:`_CACHE_SIZE` dropped).
+    """
     nom = plants.nominal
     key = (plants.sizes, (nom.k, nom.k0, nom.m, nom.r), _nlp_key(spec), int(n_tube_slots),
            tuple(np.asarray(z, float)), tuple(np.asarray(k, float)), tuple(np.asarray(theta, float)))

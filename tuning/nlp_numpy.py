@@ -50,9 +50,21 @@ class ProblemNumpy:
     def groups_numpy(self, X: np.ndarray, D, Nv, Nd, lnP2, z, k, theta) -> dict[str, np.ndarray]:
         """Every constraint group for many points in numpy (same formulas, other scalar type).
 
-        ``X (n_x, self.n_x)`` holds full NLP vectors for ``D.shape[0]`` tubes
-        (the tube slots). Returns ``{group: array}`` in the NLP's order when
-        flattened per point.
+        Parameters
+        ----------
+        X : ndarray (n_x, self.n_x)
+            Full NLP vectors, for ``D.shape[0]`` tubes (the tube slots).
+        D, Nv, Nd : ndarray (n_tube, deg + 1)
+            The tubes' denominator, sensor-voltage and displacement numerators.
+        lnP2 : ndarray (n_tube,)
+            ``ln`` of each tube's squared open-loop peak.
+        z, k, theta : ndarray
+            Frequency grid (``w / w0``), gain factors and phase shifts, exchange points included.
+
+        Returns
+        -------
+        dict
+            ``{group: array}`` in the NLP's order when flattened per point.
         """
         X = np.atleast_2d(np.asarray(X, float))
         spec, n, nx, nt = self.spec, self.degree, X.shape[0], D.shape[0]
@@ -111,6 +123,19 @@ class ProblemNumpy:
         per failing polynomial; grid
         constraints (modulus, effort, roll-off) add their largest violation.
         0 means every constraint but the objective holds on the base grids.
+
+        Parameters
+        ----------
+        U : ndarray (n, 3)
+            Knob points ``(ln g, ln r_c/r, ln alpha)``.
+        plants : PlantSet
+        tubes : array of int
+            Indices of the tubes of ``plants``.
+
+        Returns
+        -------
+        ndarray (n,)
+            The violation measure, 0 where the point is feasible.
         """
         U = np.atleast_2d(U)
         idx = np.asarray(tubes, int)
@@ -143,7 +168,24 @@ class ProblemNumpy:
         return worst
 
     def initial_t(self, U: np.ndarray, plants: PlantSet, tubes, z_extra=()) -> np.ndarray:
-        """A feasible epigraph value (or a safe phi) for each ``U (n, 3)`` over the listed tubes."""
+        """A feasible epigraph value (or a safe phi) for each ``U (n, 3)`` over the listed tubes.
+
+        Parameters
+        ----------
+        U : ndarray (n, 3)
+            Knob points ``(ln g, ln r_c/r, ln alpha)``.
+        plants : PlantSet
+        tubes : array of int
+            Indices of the tubes of ``plants`` to take the worst case over.
+        z_extra : array, optional
+            Exchange frequencies (``w / w0``) added to the base grid.
+
+        Returns
+        -------
+        ndarray (n,)
+            ``t`` slightly above the worst grid value (``damping_db``) or ``phi``
+            slightly below the least damping ratio's angle (``damping_ratio``).
+        """
         U = np.atleast_2d(U)
         idx = np.asarray(tubes, int)
         if self.spec.objective == "damping_db":
@@ -160,7 +202,21 @@ class ProblemNumpy:
         return roots_rows(C.reshape(-1, C.shape[-1])).reshape(C.shape[:-1] + (C.shape[-1] - 1,))
 
     def min_damping_ratio(self, U: np.ndarray, plants: PlantSet, tubes) -> np.ndarray:
-        """Least closed-loop damping ratio over the listed tubes per point (NaN if any is unstable)."""
+        """Least closed-loop damping ratio over the listed tubes per point (NaN if any is unstable).
+
+        Parameters
+        ----------
+        U : ndarray (n, 3)
+            Knob points ``(ln g, ln r_c/r, ln alpha)``.
+        plants : PlantSet
+        tubes : array of int
+            Indices of the tubes of ``plants``.
+
+        Returns
+        -------
+        ndarray (n,)
+            ``min -Re(p) / |p|`` over the closed-loop poles of every listed tube.
+        """
         U = np.atleast_2d(U)
         idx = np.asarray(tubes, int)
         _, L = self._loop_numpy(U, plants.D[idx], plants.Nv[idx], plants.Nd[idx])
@@ -176,6 +232,22 @@ class ProblemNumpy:
         The factors come from the roots of each polynomial at the start (each
         complex pair a quadratic, real roots paired in order, for odd degree
         the last real root linear); empty tube slots copy the first tube.
+
+        Parameters
+        ----------
+        U : ndarray (n_points, 3)
+            Knob points ``(ln g, ln r_c/r, ln alpha)``.
+        T : array (n_points,)
+            Epigraph values or ``phi`` (:meth:`initial_t`).
+        plants : PlantSet
+        tubes : array of int
+            Indices of the tubes in the tube slots.
+        p : ndarray
+            Parameter vector (:meth:`tuning.nlp.Problem.params`), for the exchange points.
+
+        Returns
+        -------
+        ndarray (n_points, n_x)
         """
         U = np.atleast_2d(U)
         nu = U.shape[0]

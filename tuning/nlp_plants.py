@@ -46,6 +46,24 @@ class PlantSet:
 
     @classmethod
     def build(cls, tubes: model.Tube, nominal: model.PhysicalParams) -> PlantSet:
+        """The coefficients, open-loop peaks and features of ``tubes``.
+
+        Parameters
+        ----------
+        tubes : model.Tube
+            One tube or a batch.
+        nominal : model.PhysicalParams
+            The designer's model (scalar parameters).
+
+        Returns
+        -------
+        PlantSet
+
+        Raises
+        ------
+        ValueError
+            On wrong types, a batched ``nominal`` or a tube with an undamped resonance.
+        """
         if not isinstance(tubes, model.Tube):
             raise ValueError(f"tubes must be a model.Tube (single or batched), got {type(tubes).__name__}")
         if not isinstance(nominal, model.PhysicalParams):
@@ -69,10 +87,12 @@ class PlantSet:
 
     @property
     def n(self) -> int:
+        """Number of tubes in the set."""
         return self.D.shape[0]
 
     @property
     def sizes(self) -> tuple[int, int, int]:
+        """Coefficient counts of ``(D, Nv, Nd)``: the tube structure the NLP is built for."""
         return self.D.shape[1], self.Nv.shape[1], self.Nd.shape[1]
 
     def spread_order(self) -> np.ndarray:
@@ -112,8 +132,10 @@ class SolveOutcome:
 
     @property
     def u(self) -> np.ndarray:
+        """The knobs ``(ln g, ln r_c/r, ln alpha)`` of the final point."""
         return self.x[:3]
 
     @property
     def t(self) -> float:
+        """The epigraph variable (``damping_db``) or ``phi`` (``damping_ratio``) at the final point."""
         return float(self.x[3])

@@ -84,14 +84,17 @@ class Problem(ProblemNumpy):
 
     @property
     def n_z_all(self) -> int:
+        """Frequencies per tube: the base grid plus the exchange slots."""
         return self.z.size + self.n_zs
 
     @property
     def n_k_all(self) -> int:
+        """Gain factors per tube: the base gains plus the exchange slots."""
         return self.k.size + self.n_ks
 
     @property
     def n_t_all(self) -> int:
+        """Phase shifts per tube: the base phases plus the exchange slots."""
         return self.theta.size + self.n_ts
 
     def _split_plant(self, col):
@@ -296,6 +299,25 @@ class Problem(ProblemNumpy):
 
         Unused slots hold harmless copies (the first tube, z = 1, ...); their
         constraints are switched off by :meth:`g_bounds`.
+
+        Parameters
+        ----------
+        plants : PlantSet
+            Must have the problem's polynomial sizes.
+        tubes : array of int
+            Indices of the tubes of ``plants`` to place in the tube slots (1 to ``n_slots``).
+        z_extra, k_extra, theta_extra : array, optional
+            Exchange frequencies (``w / w0``), gain factors and phase shifts (rad).
+
+        Returns
+        -------
+        tuple
+            ``(p, used)``: the parameter vector and ``(n_tubes, n_z, n_k, n_theta)`` slots in use.
+
+        Raises
+        ------
+        ValueError
+            When the tubes or exchange points do not fit the slots, or the sizes differ.
         """
         tubes = np.asarray(tubes, int).ravel()
         z_extra, k_extra, theta_extra = (np.asarray(v, float).ravel() for v in (z_extra, k_extra, theta_extra))
@@ -327,7 +349,23 @@ class Problem(ProblemNumpy):
               warm: bool = False) -> SolveOutcome:
         """Run IPOPT from ``x0`` (see :meth:`start_x`) in the knob box ``log_bounds``.
 
-        ``warm`` for a re-solve near an optimum.
+        Parameters
+        ----------
+        x0 : ndarray (n_x,)
+            Starting point (clipped into the bounds).
+        p : ndarray
+            Parameter vector from :meth:`params`.
+        used : tuple
+            Slots in use, as returned by :meth:`params`.
+        log_bounds : tuple
+            Knob box ``(lo, hi)`` of ``(ln g, ln r_c/r, ln alpha)``.
+        warm : bool
+            For a re-solve near an optimum (small initial barrier parameter).
+
+        Returns
+        -------
+        SolveOutcome
+            Final point, IPOPT status and cost; ``success`` only for :data:`SUCCESS_STATUSES`.
         """
         x0 = np.asarray(x0, float)
         lbx, ubx = self.x_bounds(log_bounds, x0, used)

@@ -71,6 +71,13 @@ class SolverStats:
     evaluations: int = 0
 
     def to_dict(self) -> dict:
+        """The solver statistics as a JSON-safe dict.
+
+        Returns
+        -------
+        dict
+            One entry per field (numpy values as plain numbers and lists, NaN/inf as strings).
+        """
         return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
 
 
@@ -92,6 +99,13 @@ class StartOutcome:
     reason: str
 
     def to_dict(self) -> dict:
+        """The outcome of this start as a JSON-safe dict.
+
+        Returns
+        -------
+        dict
+            One entry per field (numpy values as plain numbers and lists, NaN/inf as strings).
+        """
         return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
 
 
@@ -107,6 +121,13 @@ class OptimaSpread:
     n_at_best: int
 
     def to_dict(self) -> dict:
+        """The spread of the local optima as a JSON-safe dict.
+
+        Returns
+        -------
+        dict
+            One entry per field (numpy values as plain numbers and lists, NaN/inf as strings).
+        """
         return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
 
 
@@ -163,15 +184,39 @@ class TuningResult:
 
     @property
     def damping_db(self) -> float:
+        """Worst-case closed-loop damping (dB) of the verified design."""
         return self.worst_case["damping_db"]
 
     def constraint(self, name: str) -> ConstraintCheck:
+        """The verification of one constraint by its name.
+
+        Parameters
+        ----------
+        name : str
+            A constraint name of the spec (e.g. ``"modulus_margin"``).
+
+        Returns
+        -------
+        ConstraintCheck
+
+        Raises
+        ------
+        KeyError
+            Naming the constraints the spec has.
+        """
         for c in self.constraints:
             if c.name == name:
                 return c
         raise KeyError(f"no constraint {name!r}; the spec has {[c.name for c in self.constraints]}")
 
     def to_dict(self) -> dict:
+        """The result as a JSON-safe dict (design, verification, solver, starts, spec).
+
+        Returns
+        -------
+        dict
+            Nested plain values; :meth:`TuningSpec.from_dict` reads its ``"spec"`` entry back.
+        """
         return json_safe({
             "design": self.design.to_dict(),
             "objective": self.objective,

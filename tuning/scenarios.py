@@ -97,6 +97,13 @@ class ScenarioBox:
                            piston_pole=pp if pp is not None else nominal.piston_pole, box=self)
 
     def to_dict(self) -> dict:
+        """The box (its factor ranges and grid size) as a JSON-safe dict.
+
+        Returns
+        -------
+        dict
+            One entry per field (numpy values as plain numbers and lists, NaN/inf as strings).
+        """
         return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
 
     @classmethod
@@ -137,9 +144,16 @@ class ScenarioSet:
 
     @property
     def size(self) -> int:
+        """Number of scenario tubes."""
         return self.tubes.batch_size or 1
 
     def to_dict(self) -> dict:
+        """The set as a JSON-safe dict: its size, the box it came from and each tube's factors.
+
+        Returns
+        -------
+        dict
+        """
         return json_safe({
             "n_tubes": self.size,
             "box": None if self.box is None else self.box.to_dict(),
@@ -155,5 +169,21 @@ def scenario_box(nominal: model.Tube, resonance_factor=(0.95, 1.05), gain_factor
 
     ``points_per_axis = 4`` with the three default ranges gives 64 tubes.
     See :class:`ScenarioBox` for the meaning of each range.
+
+    Parameters
+    ----------
+    nominal : model.Tube
+        The tube the box is centred on.
+    resonance_factor, gain_factor : tuple of float
+        ``(low, high)`` factors on the bending resonance and on the gains.
+    piston_pole : tuple of float
+        ``(low, high)`` piston pole factors.
+    points_per_axis : int
+        Grid points per range, both ends included.
+
+    Returns
+    -------
+    ScenarioSet
+        ``points_per_axis ** 3`` tubes.
     """
     return ScenarioBox(resonance_factor, gain_factor, piston_pole, points_per_axis).build(nominal)

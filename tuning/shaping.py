@@ -220,9 +220,23 @@ def loop_responses(tubes: model.Tube, scan: model.Scan, controller: model.Ration
                    sign: int = 1) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Reference -> tip (and -> charge) responses of a tube batch at the scan harmonics.
 
-    Returns ``(H_d, H_S, stable)``: ``(n, n_h)`` complex arrays (``H_S`` None
-    in open loop) and the stability verdict of each loop from its poles (the
-    tube's own poles in open loop).
+    Parameters
+    ----------
+    tubes : model.Tube
+        One tube or a batch.
+    scan : model.Scan
+        Supplies the harmonic frequencies.
+    controller : model.Rational, optional
+        The feedback controller; None for open loop.
+    sign : int
+        Feedback sign of the loop (+1 or -1).
+
+    Returns
+    -------
+    tuple
+        ``(H_d, H_S, stable)``: ``(n, n_h)`` complex arrays (``H_S`` None
+        in open loop) and the stability verdict of each loop from its poles (the
+        tube's own poles in open loop).
     """
     if not isinstance(tubes, model.Tube):
         raise ValueError(f"tubes must be a model.Tube (batched or single), got {type(tubes).__name__}")
@@ -607,8 +621,26 @@ def verify_shaping(result: ShapingResult, tubes: model.Tube | Sequence[model.Tub
                    controller: model.Rational | None = None, sign: int = 1) -> ShapingVerification:
     """Evaluate the design and eq. (5) on fresh tubes with :func:`model.tracking_metrics`.
 
-    ``controller``/``sign`` must be the loop the design was made for (None
-    for open loop); ``tubes`` should not be the training set.
+    Parameters
+    ----------
+    result : ShapingResult
+        The design to check.
+    tubes : model.Tube or sequence of model.Tube
+        Fresh tubes (not the training set), one batch or several.
+    controller : model.Rational, optional
+        The loop the design was made for (None for open loop).
+    sign : int
+        Feedback sign of that loop.
+
+    Returns
+    -------
+    ShapingVerification
+        The design's and eq. (5)'s figures on the fresh tubes, each with its stability verdict.
+
+    Raises
+    ------
+    ValueError
+        When the loop is not the one the design was made for.
     """
     if (controller is not None) != result.closed_loop:
         raise ValueError("the loop must be the one the design was made for: "

@@ -42,7 +42,27 @@ BAND = (0.25, 4.0)
 
 
 def check_range(name: str, value: Any, strict: bool = True) -> tuple[float, float]:
-    """Validate a ``(low, high)`` pair of positive finite numbers, ``low < high`` (``<=`` if not strict)."""
+    """Validate a ``(low, high)`` pair of positive finite numbers, ``low < high`` (``<=`` if not strict).
+
+    Parameters
+    ----------
+    name : str
+        The field name, for the error message.
+    value : pair
+        The ``(low, high)`` pair to check.
+    strict : bool
+        Whether ``low == high`` is rejected.
+
+    Returns
+    -------
+    tuple of float
+        ``(low, high)`` as floats.
+
+    Raises
+    ------
+    ValueError
+        Naming the field, the value and what is allowed.
+    """
     if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
         raise ValueError(f"{name} must be a pair (low, high) of positive numbers, got {value!r}")
     lo = check_real(f"{name}[0]", value[0], lo=0.0)
@@ -203,6 +223,13 @@ class TuningSpec:
         return TuningSpec(**d)
 
     def to_dict(self) -> dict:
+        """The spec (every field; :meth:`from_dict` reads it back) as a JSON-safe dict.
+
+        Returns
+        -------
+        dict
+            One entry per field (numpy values as plain numbers and lists, NaN/inf as strings).
+        """
         return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
 
     @classmethod

@@ -241,6 +241,13 @@ class ConstraintCheck:
     unit: str = ""
 
     def to_dict(self) -> dict:
+        """The check (name, value, bound, slack, verdict) as a JSON-safe dict.
+
+        Returns
+        -------
+        dict
+            One entry per field (numpy values as plain numbers and lists, NaN/inf as strings).
+        """
         return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
 
 
@@ -323,6 +330,12 @@ class Verification:
         return max([0.0] + [-c.relative_slack for c in self.checks if not c.satisfied])
 
     def to_dict(self) -> dict:
+        """The verification as a JSON-safe dict (verdict, every check, the most violated one).
+
+        Returns
+        -------
+        dict
+        """
         mv = self.most_violated
         return json_safe({
             "verified": self.verified,
@@ -338,7 +351,22 @@ class Verification:
 
 
 def objective_value(ev: Evaluation, i: int, spec: TuningSpec) -> float:
-    """Verified objective of design ``i``: worst case over the tubes (NaN if any tube is unstable)."""
+    """Verified objective of design ``i``: worst case over the tubes (NaN if any tube is unstable).
+
+    Parameters
+    ----------
+    ev : Evaluation
+        Exact figures of the designs on the tubes (:func:`evaluate`).
+    i : int
+        Index of the design in ``ev``.
+    spec : TuningSpec
+        Chooses the objective (``damping_db`` or ``damping_ratio``).
+
+    Returns
+    -------
+    float
+        The least value over the tubes, NaN when a tube's closed loop is unstable.
+    """
     v = ev.damping_db[i] if spec.objective == "damping_db" else ev.damping_ratio[i]
     return float(np.min(v)) if np.all(ev.stable[i]) else math.nan
 
