@@ -142,3 +142,39 @@ def test_tracking_aware_damping_loop_meets_a_sensitivity_bound(small_set):
     assert np.max(S_rob) > 1.2
     assert r.damping_db < verify(TrackingDesign(ROBUST, OuterLoop("none")), small_set, spec,
                                  model.PAPER_SCAN)["worst_case"]["damping_db"]
+
+
+def _slowest_pole_control(design, scen):
+    """Largest real part of the closed two-loop poles over the scenario tubes, from python-control:
+    the damping loop ``G_d / (1 - sign K G_v)`` inside the unity outer loop ``C``."""
+    K = model.controller(design.inner, NOM.params)
+    Kc = control.tf(np.array(K.num, float), np.array(K.den, float))
+    C = control.tf(np.array(design.outer.rational.num, float), np.array(design.outer.rational.den, float))
+    tubes, p = scen.tubes, scen.tubes.params
+    worst = -np.inf
+    for i in range(scen.size):
+        tf = model.tube_tf(model.Tube(model.PhysicalParams(k=float(p.k[i]), k0=float(p.k0[i]), m=float(p.m[i]),
+                                                           r=float(p.r[i])),
+                                      piston_pole=float(tubes.piston_pole[i]),
+                                      displacement_gain=float(tubes.displacement_gain[i])))
+        Gv = control.tf(np.array(tf.num_v, float), np.array(tf.den, float))
+        Gd = control.tf(np.array(tf.num_d, float), np.array(tf.den, float))
+        inner = Gd * control.feedback(control.tf([1], [1]), Kc * Gv, sign=design.sign)
+        # the product keeps the tube's own (stable, uncancelled) poles; they lie left of the slowest one
+        worst = max(worst, float(np.max(control.feedback(C * inner, 1).poles().real)))
+    return worst
+
+
+def test_verify_holds_the_decay_rate_against_python_control_poles(small_set):
+    design = TrackingDesign(ROBUST, OuterLoop("integral", k_i=700.0))
+    spec = CotuneSpec(tune_inner=False, n_starts=1, grid_points=30, band_points=20, min_inner_modulus_margin=0.3)
+    slowest = _slowest_pole_control(design, small_set)
+    assert slowest < 0  # stable: the verdict below is about the decay rate, not stability
+    ok = verify(design, small_set, spec, model.PAPER_SCAN)
+    assert ok["verified"], ok["reason"]
+    assert ok["worst_case"]["max_real_pole"] == pytest.approx(slowest, rel=1e-8)
+    # a required decay just faster than the slowest pole must fail, just slower must pass
+    fast = verify(design, small_set, spec.replace(min_decay_rate=-1.01 * slowest), model.PAPER_SCAN)
+    assert not fast["verified"] and "decay rate" in fast["reason"]
+    slow = verify(design, small_set, spec.replace(min_decay_rate=-0.99 * slowest), model.PAPER_SCAN)
+    assert slow["verified"], slow["reason"]

@@ -155,10 +155,9 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant("shaping_cvar_divides_by_beta", "tuning/shaping.py",
            "0.0).sum(axis=1) / ((1.0 - beta) * e.size)", "0.0).sum(axis=1) / (beta * e.size)",
            ("tests/test_tuning_shaping.py",), "CVaR_beta averages the worst beta share instead of 1 - beta"),
-    Mutant("cotune_ratio_jw_conjugate", "tuning/cotune.py",
-           "return (nr * dr + ni * di) / q, (ni * dr - nr * di) / q",
-           "return (nr * dr + ni * di) / q, (nr * di - ni * dr) / q",
-           ("tests/test_tuning_cotune.py",), "num(jw)/den(jw) conjugated: phase of the frequency responses flipped"),
+    Mutant("cotune_decay_check_sign", "tuning/cotune.py",
+           'elif worst["max_real_pole"] > -spec.min_decay_rate:', 'elif worst["max_real_pole"] > spec.min_decay_rate:',
+           ("tests/test_tuning_cotune.py",), "verification accepts poles slower than the required decay rate"),
     # ------------------------------------------------------------------ robustness
     Mutant("certify_exclusion_drops_frequency_spread", "robustness/certify.py",
            "np.min((V * rot).real - np.abs((dV * rot).real) - slack, axis=1)",
