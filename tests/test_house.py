@@ -128,3 +128,19 @@ def test_relative_imports_resolve(tmp_path):
                  "def g():\n    from .loop import ClosedLoop\n")
     known = {"pmbc.model.poly", "pmbc.model.plant", "pmbc.model.loop", "pmbc.model"}
     assert module_imports("pmbc.model.m", f, known) == {"pmbc.model.poly", "pmbc.model.plant", "pmbc.model.loop"}
+
+
+def test_every_subpackage_is_listed_for_installation():
+    """pyproject's explicit package list must name every package folder, or a non-editable
+    install silently leaves it out (``import pmbc.model.margins`` then fails)."""
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(cfg["packages"])
+    found = {"pmbc"}
+    for pkg in PACKAGES:
+        for init in (root / pkg).rglob("__init__.py"):
+            rel = init.parent.relative_to(root / pkg)
+            found.add(".".join(["pmbc", pkg, *rel.parts]))
+    assert found == listed, f"missing: {sorted(found - listed)}, stale: {sorted(listed - found)}"
