@@ -77,6 +77,7 @@ class SobolIndices:
     n: int
 
     def to_dict(self) -> dict:
+        """JSON-safe dict of the indices and intervals (NaN as null), lists of shape ``(s, d)``."""
         return json_safe({"first": self.first, "total": self.total, "first_ci": self.first_ci,
                           "total_ci": self.total_ci, "n": self.n})
 
@@ -292,7 +293,26 @@ def sobol_analysis(config: SweepConfig, uncertainty: Uncertainty, n: int = 1024,
 
 def sensitivity(config: SweepConfig, uncertainty: Uncertainty, *, n_points: int = 17, n_sobol: int = 1024,
                 seed: int | None = None) -> dict:
-    """``{"one_at_a_time": ..., "sobol": ...}`` for ``summary.json`` (seed defaults to the sweep's)."""
+    """Both attributions of a sweep's figures to its uncertain parameters, for ``summary.json``.
+
+    Parameters
+    ----------
+    config : SweepConfig
+        The sweep (design, tube, scan, methods); its worst-case search is not run here.
+    uncertainty : Uncertainty
+        The distributions whose random parameters are attributed.
+    n_points : int
+        Points of each one-at-a-time curve (:func:`one_at_a_time`).
+    n_sobol : int
+        Sobol base samples, a power of two (:func:`sobol_analysis`; ``n (d + 2)`` evaluations).
+    seed : int, optional
+        Seed of the Sobol design and bootstrap (default: the sweep's seed).
+
+    Returns
+    -------
+    dict
+        ``{"one_at_a_time": ..., "sobol": ...}``.
+    """
     cfg = replace(config, worst_case=False)
     return {"one_at_a_time": one_at_a_time(cfg, uncertainty, n_points),
             "sobol": sobol_analysis(cfg, uncertainty, n_sobol, seed=config.seed if seed is None else seed)}
