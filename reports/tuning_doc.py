@@ -15,7 +15,7 @@ from pmbc.model import json_safe
 
 __all__ = ["tuning_document"]
 
-_FIGURES = ("damping_db", "stable", "gain_margin_db", "phase_margin_deg", "modulus_margin", "disk_margin",
+_FIGURES = ("damping_db", "peak_gain_change_db", "stable", "gain_margin_db", "phase_margin_deg", "modulus_margin", "disk_margin",
             "damping_ratio", "decay_rate", "dc_gain_change_db", "controller_effort", "hf_gain", "meets_spec")
 
 

@@ -37,6 +37,7 @@ class DesignRow:
     design: model.Design
     stable: bool
     damping_db: float
+    peak_gain_change_db: float
     damping_ratio: float
     decay_rate: float
     gain_margin_db: float
@@ -119,7 +120,8 @@ def compare_designs(nominal_tube: model.Tube, designs: Mapping[str, model.Design
             return float(np.asarray(d[key]).ravel()[0])
 
         rows.append(DesignRow(
-            name=name, design=items[i], stable=stable, damping_db=one("damping_db"),
+            name=name, design=items[i], stable=stable, damping_db=one("resonance_damping_db"),
+            peak_gain_change_db=one("damping_db"),
             damping_ratio=one("damping_ratio"), decay_rate=one("decay_rate"),
             gain_margin_db=one("gain_margin_db"), phase_margin_deg=one("phase_margin_deg"),
             modulus_margin=one("modulus_margin"), disk_margin=one("disk_margin"),

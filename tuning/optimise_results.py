@@ -184,7 +184,13 @@ class TuningResult:
 
     @property
     def damping_db(self) -> float:
-        """Worst-case closed-loop damping (dB) of the verified design."""
+        """Worst-case damping (dB) of the verified design: the resonant-peak reduction
+        (:mod:`pmbc.model.damping`), the figure every table reports.
+
+        The damping objective the tuner maximises is the all-frequency peak
+        reduction, ``worst_case["peak_gain_change_db"]`` (never larger than
+        this: the band peak is one of the peaks the objective bounds).
+        """
         return self.worst_case["damping_db"]
 
     def constraint(self, name: str) -> ConstraintCheck:

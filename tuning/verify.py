@@ -98,6 +98,7 @@ class Evaluation:
     damping_db: np.ndarray
     damping_db_model: np.ndarray
     damping_db_dense: np.ndarray
+    resonance_damping_db: np.ndarray
     damping_ratio: np.ndarray
     gain_margin: np.ndarray
     gain_margin_db: np.ndarray
@@ -200,6 +201,7 @@ def evaluate(designs: Sequence[model.Design], plants: PlantSet, spec: TuningSpec
         damping_db=shape(damping),
         damping_db_model=shape(model_db),
         damping_db_dense=shape(np.where(nan, np.nan, dense_db)),
+        resonance_damping_db=shape(np.where(nan, np.nan, np.asarray(m.damping_db, float))),
         damping_ratio=np.where(stable, shape(m.damping_ratio), np.nan),
         gain_margin=shape(m.margins.gain_margin),
         gain_margin_db=shape(m.margins.gain_margin_db),
@@ -481,7 +483,10 @@ def worst_case(ev: Evaluation, i: int) -> dict:
         "stable": all_stable,
         "n_unstable": int(np.sum(~stable)),
         "decay_rate": float(np.min(d["decay_rate"])),
-        "damping_db": lo(d["damping_db"]),
+        # one definition everywhere: the resonant-peak reduction (model.damping); the tuner's
+        # objective, the all-frequency peak reduction, keeps its own name
+        "damping_db": lo(d["resonance_damping_db"]),
+        "peak_gain_change_db": lo(d["damping_db"]),
         "damping_ratio": lo(d["damping_ratio"]),
         "gain_margin_db": lo(np.abs(d["gain_margin_db"])),
         "phase_margin_deg": lo(np.abs(d["phase_margin_deg"])),
