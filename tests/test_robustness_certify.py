@@ -258,7 +258,8 @@ def test_worst_case_bounds_bracket_the_sampled_worst(stable_worst):
     met = model.ClosedLoop(tubes, model.controller(PAPER, model.PAPER_PHYSICAL), 1).metrics(extended=False)
     assert np.all(met.stable)
     assert np.min(met.margins.modulus_margin) >= mm.lower
-    assert np.min(met.damping_db) >= dmp.lower
+    assert np.min(met.damping_db) >= dmp.lower  # the resonance damping (band peak <= all-frequency peak)
+    assert np.min(met.peak_gain_change_db) >= dmp.lower  # the quantity the cells bound
     assert np.min(met.margins.modulus_margin) >= mm.attained - 1e-9 or mm.attained < np.min(met.margins.modulus_margin)
 
 

@@ -33,9 +33,15 @@ class WorstCaseBound:
 
     Attributes
     ----------
-    figure : ``"modulus_margin"`` (``min_w |1 + L(jw)|``) or ``"damping_db"``
-        (the model's :attr:`model.LoopMetrics.damping_db`, resonant-peak
-        reduction of the tip displacement).
+    figure : ``"modulus_margin"`` (``min_w |1 + L(jw)|``) or ``"damping_db"``.
+        For ``damping_db`` the bounded and attained quantity is the
+        all-frequency peak reduction of the tip displacement
+        (:attr:`model.LoopMetrics.peak_gain_change_db`), since the frequency
+        cells cover every frequency: the resonance band is defined from each
+        tube's poles and has no cell-wise bound. Because the band peak never
+        exceeds the all-frequency peak (and the open-loop peak lies in the
+        band), ``lower`` is also a certified lower bound of every tube's
+        resonant-peak damping (:attr:`model.LoopMetrics.damping_db`).
     lower : float
         Certified: every tube in the box has ``figure >= lower``.
     attained : float
@@ -100,7 +106,8 @@ def _open_peak_min(loop: _Loop, cells: _Cells) -> np.ndarray:
 
 def _figure_at(loop: _Loop, U: np.ndarray, figure: str) -> np.ndarray:
     met = loop.at_u(U).metrics(extended=False)
-    v = np.atleast_1d(met.damping_db if figure == "damping_db" else met.margins.modulus_margin)
+    # the all-frequency figure: the quantity the cell bounds bound (class notes)
+    v = np.atleast_1d(met.peak_gain_change_db if figure == "damping_db" else met.margins.modulus_margin)
     return np.where(np.atleast_1d(met.stable) & np.isfinite(v), v, np.inf)
 
 
