@@ -40,21 +40,18 @@ from typing import Any
 from pmbc import model
 from pmbc import robustness as rb
 from pmbc import tuning
-from pmbc.robustness.store import LOCK_NAME, RunStore, file_sha256, inside, package_versions, run_lock
+from pmbc.robustness.store import LOCK_NAME, file_sha256, inside, package_versions, run_lock
 
 from .config import PlantConfig, StudyConfig, defaults_toml
+from .documents import MANIFEST, STAGES, StudyError, designs_from, nominal_tube, verify_study
+from .documents import stage_problem as _stage_problem
+from .report import write_report
 from .reproduce import reproduce
 from .store import read_json, write_json, write_text
 from .tuning_doc import tuning_document
 
 __all__ = ["run_study", "build_plant", "STAGES", "StudyError", "config_hash", "versions", "verify_study"]
 
-STAGES = ("plant", "reproduce", "tune", "sweep", "report")
-MANIFEST = "study.json"
-
-
-class StudyError(ValueError):
-    """A study cannot run as asked (e.g. an existing run of another config)."""
 
 
 def config_hash(config: StudyConfig) -> str:
@@ -120,56 +117,6 @@ class _Manifest:
         write_json(self.path, self.data, root=self.path.parent)
 
 
-def _stage_problem(run_dir: Path, manifest: dict, stage: str) -> str | None:
-    """Why ``stage`` does not count as done in ``run_dir`` (None if it does)."""
-    rec = manifest.get("stages", {}).get(stage)
-    if not isinstance(rec, dict) or rec.get("status") != "done":
-        return f"stage {stage} has not finished"
-    files = rec.get("files")
-    if not isinstance(files, dict):
-        return f"stage {stage} records no file hashes"
-    for name, digest in files.items():
-        path = run_dir / name
-        if not path.is_file():
-            return f"{name} is missing"
-        if file_sha256(path) != digest:
-            return f"{name} was changed or damaged"
-    if stage == "sweep":
-        for name, d in (rec.get("designs") or {}).items():
-            try:
-                store = RunStore.read(run_dir / "sweeps" / name)
-                if store.config_hash != d.get("config_hash"):
-                    return f"the sweep of {name} belongs to another configuration"
-                store.check_complete()
-            except (OSError, ValueError) as exc:
-                return f"the sweep of {name}: {exc}"
-    return None
-
-
-def verify_study(run_dir: str | Path) -> dict:
-    """Check that every stage's files in ``run_dir`` are complete and unchanged; return study.json.
-
-    Raises
-    ------
-    StudyError
-        Naming what is missing or damaged and saying to run ``--resume``.
-    """
-    run_dir = Path(run_dir)
-    man_path = run_dir / MANIFEST
-    if not man_path.exists():
-        raise StudyError(f"{run_dir} is not a pmbc study run directory (no study.json); "
-                         "run 'pmbc study --out DIR' first")
-    data = read_json(man_path)
-    if not isinstance(data, dict) or not isinstance(data.get("stages"), dict):
-        raise StudyError(f"{man_path} is not a pmbc study manifest; run 'pmbc study --resume --out {run_dir}'")
-    for stage in STAGES[:-1]:
-        why = _stage_problem(run_dir, data, stage)
-        if why:
-            raise StudyError(f"the study in {run_dir} is incomplete or damaged ({why}); repair it with "
-                             f"'pmbc study --resume --out {run_dir}'")
-    return data
-
-
 def _say(progress: Callable[[str], None] | None, msg: str) -> None:
     if progress:
         progress(msg)
@@ -219,14 +166,6 @@ def _stage_plant(config: StudyConfig, run_dir: Path) -> tuple[dict, tuple]:
     return doc, files
 
 
-def nominal_tube(plant_doc: dict) -> model.Tube:
-    """The nominal tube saved by the plant stage."""
-    e = plant_doc["empirical"]
-    pole = plant_doc.get("piston_pole")
-    return model.Tube.from_empirical(model.EmpiricalFit(e["K"], e["a1"], e["a2"], e["d"]),
-                                     piston_pole=pole, displacement_gain=plant_doc["displacement_gain"])
-
-
 def scenarios_for(config: StudyConfig, tube: model.Tube) -> tuning.ScenarioSet:
     """Robust tuning's scenario tubes: the corners (and midpoints) of the swept drift box.
 
@@ -271,15 +210,6 @@ def _stage_tune(config: StudyConfig, run_dir: Path, tube: model.Tube, progress) 
     return doc, ("tuning.json",)
 
 
-def designs_from(tuning_doc: dict) -> dict[str, model.Design]:
-    """The designs of the tuning stage (those that exist) by name, in order."""
-    out = {}
-    for name, row in tuning_doc["designs"].items():
-        if row.get("g") is not None:
-            out[name] = model.Design(row["g"], row["r_c_over_r"], row["alpha"], row["c_t"])
-    return out
-
-
 def _stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: dict[str, model.Design],
                  progress, resume: bool, force: bool, prior: dict) -> tuple[dict, tuple, dict]:
     """One sweep per design on the same samples; pure shaping (design-free) runs with the first.
@@ -308,7 +238,14 @@ def _stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: 
         if (old_sha and not run.computed and summary_path.is_file() and file_sha256(summary_path) == old_sha):
             _say(progress, f"  {name}: chunks and summary verified, reused")
         else:
+            extra = [f"the worst-case search ({cfg.worst_case_budget} evaluations per objective)"] \
+                if cfg.worst_case else []
+            if getattr(cfg, "sensitivity", False):
+                extra.append("the sensitivity analysis")
+            _say(progress, f"  {name}: summarising" + (" with " + " and ".join(extra) if extra else "") + " ...")
+            t_sum = time.perf_counter()
             summary = rb.summarise_run(run, cfg, config.uncertainty)
+            _say(progress, f"  {name}: summary done in {time.perf_counter() - t_sum:.1f} s")
             if methods != rb.METHODS:
                 # the same seed and uncertainty give the same tubes, so sample i of every sweep is one tube
                 both = _concat(table[table["method"].astype(str) == "feedback_shaping"], shaping_rows)
@@ -350,8 +287,6 @@ def run_study(config: StudyConfig, *, resume: bool = False, force: bool = False,
     Path
         The run directory (``report.html`` inside).
     """
-    from .report import write_report
-
     if resume and force:
         raise StudyError("--resume and --force contradict each other (keep or discard the old study?); "
                          "give one of them")
@@ -399,9 +334,13 @@ def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, pr
         return summaries, files, {"designs": records}
 
     stage("sweep", _sweep, lambda: None)
+    _say(progress, "[report] ...")
     t0 = time.perf_counter()
-    path = write_report(run_dir)  # verifies every stage's files before drawing anything
-    man.record("report", time.perf_counter() - t0, files=(path.name,))
+    # verifies every stage's files before drawing anything; writes verdict.json, then report.html
+    path = write_report(run_dir, progress=progress)
+    files = tuple(f for f in ("verdict.json", path.name) if (run_dir / f).is_file())
+    man.record("report", time.perf_counter() - t0, files=files)
     man.finish()  # status last: after the report is written
+    _say(progress, f"[report] done in {time.perf_counter() - t0:.1f} s")
     _say(progress, f"report: {path}")
     return run_dir

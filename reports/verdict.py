@@ -67,10 +67,11 @@ class SchemeFigures:
         Drifted tubes evaluated (the same tubes for every scheme).
     p95_rms_error, median_rms_error : float
         Absolute rms error over all tubes, unstable = inf.
-    p95_shape_error, median_shape_error : float
-        rms shape error (after the static gain recalibration), unstable = inf.
-    median_abs_gain_error : float
-        Median of ``|g* - 1|`` over all tubes, unstable = inf.
+    p95_shape_error, median_shape_error : float or None
+        rms shape error (after the static gain recalibration), unstable = inf;
+        None where the sweep did not compute it (no rule then uses it).
+    median_abs_gain_error : float or None
+        Median of ``|g* - 1|`` over all tubes, unstable = inf (None: not computed).
     p_unstable : float
         Share of tubes with an unstable loop (0 for open-loop schemes).
     p_unstable_ci : tuple of float
@@ -88,9 +89,9 @@ class SchemeFigures:
     n: int
     p95_rms_error: float
     median_rms_error: float
-    p95_shape_error: float
-    median_shape_error: float
-    median_abs_gain_error: float
+    p95_shape_error: float | None
+    median_shape_error: float | None
+    median_abs_gain_error: float | None
     p_unstable: float
     p_unstable_ci: tuple
     has_loop: bool
@@ -104,6 +105,8 @@ class SchemeFigures:
             raise ValueError(f"n must be >= 1 (tubes evaluated), got {self.n!r}")
         for f in ("p95_rms_error", "median_rms_error", "p95_shape_error", "median_shape_error",
                   "median_abs_gain_error"):
+            if getattr(self, f) is None and f not in ("p95_rms_error", "median_rms_error"):
+                continue
             v = float(getattr(self, f))
             if math.isnan(v) or v < 0:
                 raise ValueError(f"{f} must be >= 0 (inf for an unstable share), got {v!r}")
@@ -132,11 +135,13 @@ class Verdict:
     sentences: tuple
 
     def to_dict(self) -> dict:
-        """The ``verdict.json`` document."""
+        """The ``verdict.json`` document: each ranking row holds the scheme's figures and its extras."""
         rows = []
         for rank, s in enumerate(self.ranking, start=1):
             d = s.to_dict()
-            d["rank"] = rank
+            extras = d.pop("extras")
+            d = {"scheme": d.pop("scheme"), "rank": rank, **d}
+            d.update({k: v for k, v in extras.items() if k not in d})
             rows.append(d)
         return {"criterion": self.criterion, "ranking": rows, "sentences": list(self.sentences)}
 
@@ -199,6 +204,9 @@ def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
     names = [s.scheme for s in schemes]
     if len(set(names)) != len(names):
         raise ValueError(f"scheme names must be unique, got {names}")
+    if any(getattr(s, criterion) is None for s in schemes):
+        raise ValueError(f"criterion {criterion} needs that figure for every scheme; the sweep did not compute "
+                         "it for " + ", ".join(s.scheme for s in schemes if getattr(s, criterion) is None))
     ranking = _rank(list(schemes), criterion)
     best = ranking[0]
     crit_text = {"p95_rms_error": "p95 absolute rms error", "median_rms_error": "median absolute rms error",
@@ -211,26 +219,35 @@ def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
     head = f"Recommended: {best.label}, with the lowest {crit_text} over the {best.n} drifted tubes"
     if tied:
         head += " (tied with " + ", ".join(s.label for s in tied) + ")"
-    out.append(head + f": {_pct(getattr(best, criterion))}, median {_pct(best.median_rms_error)}, "
-               f"shape error p95 {_pct(best.p95_shape_error)}"
+    out.append(head + f": {_pct(getattr(best, criterion))}, median {_pct(best.median_rms_error)}"
+               + (f", shape error p95 {_pct(best.p95_shape_error)}" if best.p95_shape_error is not None else "")
                + (f", unstable in {_pct(best.p_unstable)} of the tubes" if best.has_loop else ", no loop to destabilise")
                + ".")
     if len(ranking) > 1:
         nxt = next((s for s in ranking[1:] if s not in tied), None)
         if nxt is not None:
             out.append(f"Next: {nxt.label} at {_pct(getattr(nxt, criterion))} ({crit_text}).")
-    for s in ranking:
-        if s.has_loop and s.p_unstable > 0:
-            sent = (f"{s.label} destabilises {_pct(s.p_unstable)} of the drifted tubes "
+    out += _shape_sentence(ranking, criterion)
+    groups: dict[str, list[SchemeFigures]] = {}
+    for s in ranking:  # schemes closing the same loop (one design) share its stability: one sentence per loop
+        if s.has_loop:
+            groups.setdefault(str(s.extras.get("design") or s.scheme), []).append(s)
+    for design, group in groups.items():
+        s = group[0]
+        who = s.label if len(group) == 1 else f"The {design} loop ({', '.join(g.label for g in group)})"
+        if s.p_unstable > 0:
+            sent = (f"{who} destabilises {_pct(s.p_unstable)} of the drifted tubes "
                     f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}]")
             if s.stability_margin is not None:
                 sent += f"; it is certified stable only for the box scaled by {s.stability_margin:.3g}"
             out.append(sent + ".")
-        elif s.has_loop and s.stability_margin is not None and s.stability_margin >= 1:
-            out.append(f"{s.label} is certified stable over the whole drift box (robust stability margin "
+        elif s.stability_margin is not None and s.stability_margin >= 1:
+            out.append(f"{who} is certified stable over the whole drift box (robust stability margin "
                        f"{s.stability_margin:.3g} ≥ 1), not only on the sampled tubes.")
     # what the error is made of: static gain or shape
     for s in ranking:
+        if s.median_abs_gain_error is None or s.median_shape_error is None:
+            continue
         if math.isfinite(s.median_rms_error) and s.median_rms_error > 0 \
                 and s.median_abs_gain_error > 2 * s.median_shape_error and "gain_factor" in varying:
             out.append(f"{s.label}'s absolute error is mostly static gain: median |g* − 1| "
@@ -244,10 +261,26 @@ def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
             if drv:
                 p, t = drv[0]
                 out.append(f"{_PARAM_NAMES.get(p, p)} explains {100 * min(t, 1.0):.0f} % of the variance of "
-                           f"{s.label}'s {what} (total Sobol index {t:.2f}).")
+                           f"{s.label}'s {what} (total Sobol index {t:.2f}, Sobol figure).")
     for (a, b), frac in sorted((paired or {}).items()):
         la = next((s.label for s in schemes if s.scheme == a), a)
         lb = next((s.label for s in schemes if s.scheme == b), b)
         out.append(f"Paired over the same tubes, {la} tracks better than {lb} in {_pct(frac)} of them "
-                   "(an unstable loop counts as worse).")
+                   "(an unstable loop counts as worse; paired scatter figure).")
     return Verdict(criterion, tuple(ranking), tuple(out))
+
+
+def _shape_sentence(ranking: list[SchemeFigures], criterion: str) -> list[str]:
+    """Who is best on p95 shape error, and who ties with it, when that differs from the ranking's story."""
+    if criterion in ("p95_shape_error", "median_shape_error"):
+        return []
+    have = [s for s in ranking if s.p95_shape_error is not None]
+    if len(have) < 2:
+        return []
+    top = min(have, key=lambda s: (s.p95_shape_error, s.p_unstable))
+    tied = [s for s in have if s is not top and same(s.p95_shape_error, top.p95_shape_error)]
+    if not tied and top is ranking[0]:
+        return []
+    who = top.label + ("" if not tied else " and " + ", ".join(s.label for s in tied) + " tie")
+    return [f"On shape error alone (the error left after recalibrating the scan gain), {who}"
+            + (" at" if tied else " is lowest at") + f" p95 {_pct(top.p95_shape_error)}."]

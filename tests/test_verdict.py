@@ -51,7 +51,7 @@ def test_sentences_name_only_varying_parameters_and_cite_the_index():
     v = decide([S("shaping", 0.1, gain=0.05, shape=0.002, loop=False)], sensitivity=sens,
                varying={"gain_factor", "resonance_factor"})
     text = " ".join(v.sentences)
-    assert "gain drift explains 97 % of the variance of shaping's absolute error (total Sobol index 0.97)" in text
+    assert "gain drift explains 97 % of the variance of shaping's absolute error (total Sobol index 0.97, Sobol figure)" in text
     assert "resonance drift explains 90 %" in text
     assert "piston" not in text  # the config fixes the piston pole: never named
 

@@ -1,0 +1,108 @@
+"""Sections "Certificates and Pareto front" (when those documents exist), "Definitions" and "Provenance"."""
+
+from __future__ import annotations
+
+from .. import figures_loops
+from .fmt import num, table
+from .run import Run
+
+__all__ = ["certificates", "pareto", "definitions", "provenance"]
+
+#: Every figure of merit on the page, with its formula (one definition each, as in DESIGN.md).
+DEFINITIONS = (
+    ("rms error (absolute)", "e_rms = sqrt(mean over one period of (y(t) − f_d(t))²) / A: the tip displacement y "
+     "against the commanded triangle f_d of amplitude A, in periodic steady state, in percent of A."),
+    ("peak error", "max |y(t) − f_d(t)| / A over one period, in percent of A."),
+    ("gain error", "g* − 1 with g* = ⟨y, f_d⟩ / ⟨f_d, f_d⟩: the static gain that best maps the commanded "
+     "triangle onto the output; a recalibration of the scan gain removes it."),
+    ("shape error", "rms of y/g* − f_d over one period, divided by A: what is left after the gain recalibration."),
+    ("p95, median", "95th percentile and median over all drifted tubes; an unstable loop counts as an infinite "
+     "error (so P(unstable) > 5 % makes p95 infinite); quantiles by the inverted empirical CDF."),
+    ("P(unstable)", "share of the drifted tubes with a closed-loop pole in the closed right half plane (verdict "
+     "from the poles), with the Wilson score 95 % interval p̂ ± ... of a binomial proportion."),
+    ("paired comparison", "sample i of every sweep is the same drifted tube (one seed, one uncertainty): "
+     "P(A beats B) is the share of tubes on which A's rms error is lower than B's."),
+    ("damping", "20 log10(peak of |G_dq| / peak of |T_d|) over the band of the bending mode and the closed-loop "
+     "modes it splits into, on the nominal tube, in dB."),
+    ("gain and phase margins", "of L = −sign·K·G_v (negative-feedback form, instability at L = −1): at each phase "
+     "crossover (∠L = 180°) the gain margin 1/|L|, at each gain crossover (|L| = 1) the phase margin ∠L + 180° "
+     "and the delay margin PM / ω; the headline is the crossover nearest instability."),
+    ("modulus margin", "m = 1 / max over ω of |S(jω)|, S = 1/(1 + L): the smallest distance of L to −1."),
+    ("disk margin", "α = 1 / max over ω of |S − 1/2| (balanced, skew 0): L tolerates simultaneous gain and phase "
+     "variations f = (1 + δ/2)/(1 − δ/2), |δ| < α."),
+    ("controller effort", "max over ω of |K S| in C/V: the charge per volt of sensor noise."),
+    ("|K| at n× resonance", "|K(j n ω_r)| with n the tuning's hf_factor: the high-frequency sensor-noise gain."),
+    ("certified margin k*", "the largest scaling of the drift box about the nominal tube for which every tube in it "
+     "is proven stable (k* ≥ 1: the whole box)."),
+    ("settling time", "last time at which the start-up from rest departs from the periodic steady state by more "
+     "than 2 % of the scan amplitude."),
+)
+
+
+def definitions() -> dict:
+    """The definitions table."""
+    return table(["figure", "definition"], [list(d) for d in DEFINITIONS], (1,))
+
+
+def certificates(run: Run) -> dict:
+    """One figure and one row per certificate document in the run directory."""
+    figs, rows = {}, []
+    for name, cert in run.certificates.items():
+        sm = cert["stability_margin"]
+        box = {k: list(v) for k, v in (cert.get("box") or {}).items()}
+        nominal = cert.get("nominal") or {}
+        rows.append([name, num(sm.get("lower")), num(sm.get("upper")), str(sm.get("status", "—")),
+                     ", ".join(f"{k} {num(v, 4)}" for k, v in (sm.get("destabilising") or {}).items()) or "—"])
+        lower = sm.get("lower")
+        if box and nominal and lower is not None and lower != "inf":
+            colour = run.design_colour(name) if name in run.designs else "#0072B2"
+            figs[f"certificate_{len(figs)}"] = {
+                "svg": figures_loops.certificate(box, nominal, float(lower), sm.get("destabilising"),
+                                                 f"Certificate of the {name} design", colour=colour),
+                "caption": "Each parameter pair of the drift box, normalised (−1 low end, +1 high end, 0 the nominal "
+                           "tube). Shaded: the box scaled by the certified margin; cross: the tube found unstable "
+                           "(its poles verified)."}
+    return {"figures": list(figs.values()),
+            "table": table(["design", "certified k* (lower)", "upper bound", "status", "destabilising tube"], rows,
+                           (3, 4)) if rows else None}
+
+
+def pareto(run: Run) -> dict:
+    """The Pareto front damping vs worst-case tracking, with the evaluated designs marked."""
+    front = run.pareto if isinstance(run.pareto, list) else (run.pareto or {}).get("front")
+    if not front:
+        return {"figure": None}
+    rows = [r for r in front if isinstance(r, dict) and r.get("damping_db") is not None
+            and r.get("worst_rms_error") is not None]
+    if not rows:
+        return {"figure": None}
+    marked = {}
+    for name, t in run.tuning["designs"].items():
+        s = run.summaries.get(name)
+        p95 = ((s or {}).get("per_method", {}).get("feedback_shaping", {}).get("quantiles", {})
+               .get("rms_error", {}).get("max"))
+        if t.get("damping_db") is not None and p95 is not None:
+            marked[name] = (float(t["damping_db"]), float(p95))
+    return {"figure": {"svg": figures_loops.pareto(rows, marked, "Damping against worst-case tracking error",
+                                                   styles=run.design_styles()),
+                       "caption": "Front: designs that no other beats on both damping and worst-case rms error over "
+                                  "the scenario tubes. Stars: the study's designs at their worst sampled rms error "
+                                  "of feedback + shaping over the Monte-Carlo tubes."}}
+
+
+def provenance(run: Run) -> dict:
+    """Versions, hashes, seeds and stage times."""
+    man = run.manifest
+    rows = [["study directory", str(run.dir.name)], ["pmbc", man.get("pmbc")], ["config hash", man["config_hash"]],
+            ["seed", str(man["config"]["study"]["seed"])], ["started", man.get("started")],
+            # the last computing stage: the study itself is marked finished only after this report is written
+            ["finished", (man["stages"].get("sweep") or {}).get("finished", "—")]]
+    for stage in ("plant", "reproduce", "tune", "sweep"):
+        rec = man["stages"].get(stage, {})
+        rows.append([f"stage {stage}", f"{num(rec.get('seconds'), 3)} s"])
+    for name, s in run.summaries.items():
+        r = s.get("run", {})
+        rows.append([f"sweep {name}", f"{s['samples']} samples, {num(r.get('samples_per_second'), 3)} samples/s, "
+                                      f"{r.get('backend')}, {r.get('n_jobs')} jobs, {num(r.get('seconds'), 3)} s"])
+    rows += [[k, str(v)] for k, v in (man.get("versions") or {}).items()]
+    return {"table": table(["item", "value"], rows, (1,)), "config": run.config_text}

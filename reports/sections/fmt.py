@@ -1,0 +1,70 @@
+"""Number formatting of the report: one rule per kind of number, used by every table and sentence.
+
+- plain numbers: 3 significant digits, scientific only below 1e-3 or from 1e5;
+- errors and probabilities: percent of the scan amplitude / of the tubes,
+  3 significant digits, never in scientific notation ("100 %", not "1e+02 %");
+- intervals: ``estimate [low, high]`` with the bounds to 2 significant digits,
+  every part in the same unit;
+- a missing figure (not computed, or a loop that is unstable) is "—".
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["num", "pct", "interval", "verdict_word", "table", "sig"]
+
+
+def sig(x: float, digits: int) -> str:
+    """``x`` to ``digits`` significant digits in positional notation (no exponent)."""
+    return np.format_float_positional(float(x), precision=digits, unique=False, fractional=False, trim="-")
+
+
+def num(v: Any, digits: int = 3, unit: str = "") -> str:
+    """A plain number (or flag or text) for a table cell."""
+    if v is None:
+        return "—"
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, str):
+        return {"inf": "∞", "-inf": "−∞"}.get(v, v)
+    if isinstance(v, (int, np.integer)):
+        return f"{v}{unit}"
+    v = float(v)
+    if not np.isfinite(v):
+        return "∞" if v > 0 else ("−∞" if v < 0 else "—")
+    if v != 0 and (abs(v) >= 1e5 or abs(v) < 1e-3):
+        return f"{v:.{digits}e}{unit}"
+    return f"{v:.{digits}g}{unit}"
+
+
+def pct(v: Any, digits: int = 3) -> str:
+    """A fraction as percent (errors relative to the scan amplitude, shares of tubes); inf is ∞."""
+    if v is None or isinstance(v, str) and v != "inf":
+        return "—"
+    v = float("inf") if v == "inf" else float(v)
+    if np.isnan(v):
+        return "—"
+    if np.isinf(v):
+        return "∞"
+    return "0 %" if abs(v) < 1e-12 else f"{sig(100 * v, digits)} %"
+
+
+def interval(p: dict | None) -> str:
+    """A proportion ``{estimate, wilson95}`` as ``estimate [low, high]`` in percent."""
+    if not p:
+        return "—"
+    lo, hi = p["wilson95"]
+    return f"{pct(p['estimate'])} [{pct(lo, 2)}, {pct(hi, 2)}]"
+
+
+def verdict_word(stable: Any) -> str:
+    """The stability verdict of a loop (from its closed-loop poles) for a table cell."""
+    return "stable" if stable else "UNSTABLE"
+
+
+def table(header: list[str], rows: list[list[Any]], text_cols: tuple = ()) -> dict:
+    """A table for the template: header cells, rows of cells, columns aligned left."""
+    return {"header": header, "rows": rows, "text_cols": list(text_cols)}
