@@ -75,8 +75,12 @@ def palette(schemes: Sequence[str]) -> dict[str, str]:
 
 
 def scheme_gid(scheme: str, kind: str = "scheme") -> str:
-    """The SVG id of a scheme's (or, with ``kind="design"``, a design's) artists: injective, safe for any name."""
-    return f"{kind}-" + re.sub(r"[^A-Za-z0-9_-]", lambda m: f".{ord(m.group()):x}.", scheme)
+    """The SVG id of a scheme's (or, with ``kind="design"``, a design's) artists: injective, safe for any name.
+
+    Every character but letters, digits and ``_`` is escaped, so a suffix such as ``-phase`` (a second
+    artist of the same scheme) can never be confused with another scheme's id.
+    """
+    return f"{kind}-" + re.sub(r"[^A-Za-z0-9_]", lambda m: f".{ord(m.group()):x}.", scheme)
 
 
 def colour(name: str, i: int = 0) -> str:
@@ -328,7 +332,7 @@ def paired_scatter(x: np.ndarray, ys: Mapping[str, np.ndarray], xlabel: str, yla
             (a,) = ax.plot(xs[ok], y[ok], ".", ms=3, alpha=0.5, color=st["color"], label=label)
             _gid(a, st)
             if np.any(~ok & ~np.isnan(y)):
-                (b,) = ax.plot(xs[np.isinf(y)], np.full(int(np.isinf(y).sum()), hi), "^", ms=5,
+                (b,) = ax.plot(xs[np.isinf(y)], np.full(int(np.isinf(y).sum()), hi), "^", ms=4,
                                color=st["color"], label=f"{label}: unstable")
                 _gid(b, {"gid": st.get("gid") and st["gid"] + "-unstable"})
         ax.plot([lo, hi], [lo, hi], "k-", lw=1.0, label="equal error")
@@ -339,5 +343,5 @@ def paired_scatter(x: np.ndarray, ys: Mapping[str, np.ndarray], xlabel: str, yla
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.set_title(title)
-        _legend(ax, markerscale=3)
+        _legend(ax, markerscale=2)
         return _svg(fig)

@@ -21,7 +21,6 @@ __all__ = ["scans", "settling_time", "SETTLING_BAND"]
 #: The settling band: the departure from the periodic steady state, as a fraction of the scan amplitude.
 SETTLING_BAND = 0.02
 _MAX_TRANSIENT_S = 4.0
-_STEPS_PER_PERIOD = 128
 
 
 def settling_time(t: np.ndarray, deviation: np.ndarray, band: float = SETTLING_BAND) -> float | None:
@@ -75,9 +74,9 @@ def _transient(run: Run, name: str):
     period = 1.0 / scan.frequency_hz
     dur = min(_MAX_TRANSIENT_S, max(6.0 / max(min(decay), 1e-3), 4 * period))
     n_per = int(np.ceil(dur / period))
-    step = scan.samples_per_period // _STEPS_PER_PERIOD if scan.samples_per_period >= _STEPS_PER_PERIOD else 1
-    dt = period * step / scan.samples_per_period
-    t = np.arange(n_per * (scan.samples_per_period // step)) * dt
+    # the scan's own time grid: a coarser one aliases the shaped reference's upper harmonics (several %)
+    dt = period / scan.samples_per_period
+    t = np.arange(n_per * scan.samples_per_period) * dt
     devs, settle = {}, {}
     for m in ("shaping", "feedback_shaping"):
         key = _key(run, m, name)
@@ -85,8 +84,8 @@ def _transient(run: Run, name: str):
             continue
         r, H, _, transfer = cases[m]
         ones = np.ones_like(H)
-        u = np.tile(model.waveforms(r, ones, None, scan)["output"][::step], n_per)
-        y_pss = np.tile(model.waveforms(r, H, None, scan)["output"][::step], n_per)
+        u = np.tile(model.waveforms(r, ones, None, scan)["output"], n_per)
+        y_pss = np.tile(model.waveforms(r, H, None, scan)["output"], n_per)
         y = model.simulate(transfer, u, dt, hold="foh")
         dev = (y - y_pss) / scan.amplitude
         devs[key], settle[key] = dev, settling_time(t, dev)
@@ -134,7 +133,7 @@ def scans(run: Run) -> dict:
         desired, w = _waves(run, tube, run.first, ("shaping", "feedback_shaping"))
         figs["scan_worst"] = {
             "svg": figures.scan_plot(scan.time_s, desired, {run.scheme(k).label: v for k, v in w.items()},
-                                     f"Periodic steady state, worst sampled tube for feedback + shaping ({run.first})",
+                                     f"Worst sampled tube for feedback + shaping ({run.first}), periodic steady state",
                                      scale=scan.amplitude, unit="× scan amplitude", styles=run.styles(list(w))),
             "caption": f"Sample {worst['sample']}: resonance ×{num(worst['resonance_factor'], 4)}, gain "
                        f"×{num(worst['gain_factor'], 4)}, damping ×{num(worst['damping_factor'], 3)}, piston pole "

@@ -1,0 +1,230 @@
+"""The report as a decision (issue 15): verdict.json from the sweep tables, rules per drift, colours, page.
+
+Small studies (two given designs, no tuning, no worst-case search, a few
+hundred tubes) are run once per module. The references are computed here
+from the sweeps' Parquet chunks with pandas: each scheme's p95 / median
+absolute rms error over all tubes with an unstable loop counted as +inf
+(inverted-CDF quantiles, the documented definition), P(unstable) as a
+count, the paired share as a count over the same sample ids. Figures are
+stubbed for the verdict tests (their drawing is tested in test_figures.py and
+in the slow tests below, which render the real page).
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import re
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pmbc import model
+from pmbc.reports import figures
+from pmbc.reports.config import DesignsConfig, PlantConfig, StudyConfig
+from pmbc.reports.report import render_report
+from pmbc.reports.sections.decision import build_verdict
+from pmbc.reports.sections.run import Run
+from pmbc.reports.study import run_study
+from pmbc.reports.verdict import same
+from pmbc.robustness.distributions import Uniform
+from pmbc.robustness.uncertainty import Uncertainty
+
+from . import browser
+
+GIVEN = model.Design(g=5.5, r_c_over_r=270.0, alpha=6300.0)
+DRIFT_WORDS = {"resonance_factor": "resonance drift", "gain_factor": "gain drift", "damping_factor": "damping drift",
+               "piston_pole": "piston", "feedthrough_factor": "feedthrough"}
+
+
+def _config(out: Path, samples: int = 240, uncertainty=None, plant=None) -> StudyConfig:
+    cfg = StudyConfig(name="decision", out=str(out), jobs=1).with_overrides(samples=samples)
+    cfg = replace(cfg, designs=DesignsConfig(paper=True, nominal=False, robust=False, custom=(("given", GIVEN),)))
+    sweep = replace(cfg.sweep, worst_case=False)
+    if hasattr(sweep, "sensitivity"):
+        sweep = replace(sweep, sensitivity=False)
+    cfg = replace(cfg, sweep=sweep)
+    if uncertainty is not None:
+        cfg = replace(cfg, uncertainty=uncertainty)
+    if plant is not None:
+        cfg = replace(cfg, plant=plant)
+    return cfg
+
+
+def _run(tmp_path_factory, name, stub=True, **kw) -> Path:
+    out = tmp_path_factory.mktemp(name) / "run"
+    with pytest.MonkeyPatch.context() as mp:
+        if stub:
+            mp.setattr(figures, "_svg", lambda fig: (figures.plt.close(fig), "<svg></svg>")[1])
+        return run_study(_config(out, **kw), progress=None)
+
+
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    return _run(tmp_path_factory, "default")
+
+
+@pytest.fixture(scope="module")
+def resonance_run(tmp_path_factory):
+    return _run(tmp_path_factory, "resonance", uncertainty=Uncertainty.only(resonance_factor=Uniform(0.95, 1.05)))
+
+
+@pytest.fixture(scope="module")
+def other_tube_run(tmp_path_factory):
+    e = model.PAPER_EMPIRICAL
+    return _run(tmp_path_factory, "other", plant=PlantConfig(K=1.1 * e.K, a1=1.3 * e.a1, a2=0.9 * e.a2, d=e.d))
+
+
+def _tables(run_dir: Path) -> dict[str, pd.DataFrame]:
+    return {d.name: pd.concat([pd.read_parquet(p) for p in sorted((d / "chunks").glob("*.parquet"))])
+            for d in sorted((run_dir / "sweeps").iterdir())}
+
+
+def _reference(run_dir: Path) -> dict[str, dict]:
+    """Every scheme's figures from the Parquet chunks (the independent reference)."""
+    tabs = _tables(run_dir)
+    where: dict[str, list[str]] = {}
+    for design, t in tabs.items():
+        for m in t["method"].astype(str).unique():
+            where.setdefault(m, []).append(design)
+    out = {}
+    for m, designs in where.items():
+        loop = m.startswith("feedback")
+        for design in (designs if loop else designs[:1]):
+            t = tabs[design][tabs[design]["method"].astype(str) == m].sort_values("sample")
+            st = t["status"].astype(str).to_numpy()
+            err = np.where(st == "unstable", np.inf, t["rms_error"].to_numpy(float))
+            err = err[(st == "ok") | (st == "unstable")]
+            key = f"{m}:{design}" if loop and len(designs) > 1 else m
+            out[key] = {"p95": float(np.quantile(err, 0.95, method="inverted_cdf")),
+                        "median": float(np.quantile(err, 0.5, method="inverted_cdf")),
+                        "p_unstable": float(np.mean(st == "unstable")), "sample": t["sample"].to_numpy(),
+                        "rms": np.where(st == "unstable", np.inf, t["rms_error"].to_numpy(float))}
+    return out
+
+
+def _verdict(run_dir: Path) -> dict:
+    return json.loads((run_dir / "verdict.json").read_text(encoding="utf-8"))
+
+
+def _num(v):
+    return math.inf if v == "inf" else v
+
+
+def test_verdict_json_is_the_ranking_of_the_sweep_tables(default_run):
+    v, ref = _verdict(default_run), _reference(default_run)
+    assert v["criterion"] == "p95_rms_error"
+    rows = v["ranking"]
+    assert {r["scheme"] for r in rows} == set(ref)
+    assert [r["rank"] for r in rows] == list(range(1, len(rows) + 1))
+    for r in rows:
+        x = ref[r["scheme"]]
+        assert _num(r["p95_rms_error"]) == pytest.approx(x["p95"], rel=1e-12), r["scheme"]
+        assert _num(r["median_rms_error"]) == pytest.approx(x["median"], rel=1e-12), r["scheme"]
+        assert r["p_unstable"] == pytest.approx(x["p_unstable"], abs=1e-15), r["scheme"]
+        assert r["p_unstable_ci"][0] <= r["p_unstable"] <= r["p_unstable_ci"][1]
+    p95 = [ref[r["scheme"]]["p95"] for r in rows]
+    for a, b in zip(p95, p95[1:]):  # sorted by the criterion, apart from ties
+        assert a <= b or same(a, b)
+    best = min(ref, key=lambda k: ref[k]["p95"])
+    assert same(ref[rows[0]["scheme"]]["p95"], ref[best]["p95"])
+
+
+def test_paired_share_is_counted_over_the_same_tubes(default_run):
+    v, ref = _verdict(default_run), _reference(default_run)
+    x = ref["shaping"]
+    for key, r in ref.items():
+        if not key.startswith("feedback_shaping"):
+            continue
+        assert np.array_equal(r["sample"], x["sample"])
+        frac = float(np.mean(r["rms"] < x["rms"]))
+        label = next(row["label"] for row in v["ranking"] if row["scheme"] == key)
+        line = next(s for s in v["sentences"] if s.startswith(f"Paired over the same tubes, {label} "))
+        got = float(re.search(r"in ([\d.]+) % of them", line)[1]) / 100
+        assert got == pytest.approx(frac, rel=5e-3, abs=1e-12), (key, line)
+
+
+def test_page_shows_verdict_json(default_run):
+    page = html.unescape((default_run / "report.html").read_text(encoding="utf-8"))
+    v = _verdict(default_run)
+    for s in v["sentences"]:
+        assert f"<li>{s}</li>" in page
+    assert build_verdict(Run(default_run)).to_dict() == json.loads(json.dumps(v))  # recomputed identically
+
+
+def test_resonance_drift_only_a_feedback_scheme_beats_shaping_and_no_other_drift_is_named(resonance_run):
+    v = _verdict(resonance_run)
+    order = [r["scheme"] for r in v["ranking"]]
+    ref = _reference(resonance_run)
+    fb = [k for k in ref if k.startswith("feedback_shaping") and ref[k]["p95"] < ref["shaping"]["p95"]]
+    assert fb, "the reference tables show no feedback scheme beating shaping"
+    assert min(order.index(k) for k in fb) < order.index("shaping")
+    text = " ".join(v["sentences"])
+    for p, word in DRIFT_WORDS.items():
+        if p != "resonance_factor":
+            assert word not in text, word
+
+
+def test_a_non_paper_tube_never_gets_the_paper_tube_text(other_tube_run, default_run):
+    text = " ".join(_verdict(other_tube_run)["sentences"])
+    assert "341.4" not in text and "Table 1" not in text and "paper's tube" not in text
+    assert "This is the paper's tube (Table 1)" in " ".join(_verdict(default_run)["sentences"])
+    page = html.unescape((other_tube_run / "report.html").read_text(encoding="utf-8"))
+    assert "not the paper's tube" in page
+
+
+def _svg_colours(html: str) -> dict[str, set]:
+    """Scheme or design id -> colours of its drawn elements (any ``-part`` suffix), over every figure.
+
+    The colour is the first stroke or fill inside the id's group before it closes (an empty group,
+    e.g. poles outside a zoom window, has none)."""
+    out: dict[str, set] = {}
+    for m in re.finditer(r'<g id="((?:scheme|design)-[^"-]+)(?:-\w+)?">((?:(?!</g>).){0,4000}?)(?:stroke|fill): (#[0-9a-fA-F]{6})',
+                         html, re.S):
+        out.setdefault(m[1], set()).add(m[3].lower())
+    return out
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    run_dir = _run(tmp_path_factory, "rendered", stub=False, samples=120)
+    return run_dir, (run_dir / "report.html").read_text(encoding="utf-8")
+
+
+@pytest.mark.slow
+def test_each_scheme_has_one_colour_in_every_figure_and_no_two_share_one(rendered):
+    run_dir, html = rendered
+    cols = _svg_colours(html)
+    schemes = {k: v for k, v in cols.items() if k.startswith("scheme-")}
+    assert len(schemes) >= 5
+    for k, c in cols.items():
+        assert len(c) == 1, (k, c)
+    flat = [next(iter(c)) for c in schemes.values()]
+    assert len(set(flat)) == len(flat), schemes
+    for r in _verdict(run_dir)["ranking"]:
+        gid = figures.scheme_gid(r["scheme"])
+        assert gid in schemes, gid
+        assert len(re.findall(f'<g id="{re.escape(gid)}', html)) >= 2  # drawn in several figures
+    # a design is drawn in the colour of its feedback + shaping scheme
+    for d in ("paper", "given"):
+        assert cols[figures.scheme_gid(d, "design")] == schemes[figures.scheme_gid(f"feedback_shaping:{d}")]
+
+
+@pytest.mark.slow
+def test_page_loads_offline_in_headless_chromium_with_every_figure_drawn(rendered):
+    if browser.chromium_path() is None:
+        pytest.skip("chromium not installed")
+    run_dir, html = rendered
+    figs = re.findall(r"<figure>(.*?)</figure>", html, re.S)
+    assert len(figs) >= 15
+    for f in figs:
+        assert "<svg" in f and f.count("<path") + f.count("<use") >= 3, f[:200]
+    v = browser.visit((run_dir / "report.html").as_uri())
+    assert v.errors == []
+    assert v.requests == [(run_dir / "report.html").as_uri()]
+    assert 0.05 < 1 - browser.blank_fraction(v.screenshot_png)
+    assert render_report(run_dir, generated_at="X") == render_report(run_dir, generated_at="X")
