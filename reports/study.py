@@ -45,7 +45,7 @@ from pmbc.robustness.store import LOCK_NAME, file_sha256, inside, package_versio
 from .config import PlantConfig, StudyConfig, defaults_toml
 from .documents import MANIFEST, STAGES, StudyError, designs_from, nominal_tube, verify_study
 from .documents import stage_problem as _stage_problem
-from .report import write_report
+from . import report as _report
 from .reproduce import reproduce
 from .store import read_json, write_json, write_text
 from .tuning_doc import tuning_document
@@ -296,10 +296,10 @@ def run_study(config: StudyConfig, *, resume: bool = False, force: bool = False,
     if run_dir.exists() and not run_dir.is_dir():
         raise StudyError(f"--out {run_dir} is a file; give a directory")
     with run_lock(run_dir):
-        return _run_study(config, run_dir, resume, force, progress, write_report)
+        return _run_study(config, run_dir, resume, force, progress)
 
 
-def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, progress, write_report) -> Path:
+def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, progress) -> Path:
     man = _Manifest(run_dir, config, resume, force)
     write_text(run_dir / "config.toml", defaults_toml(config), root=run_dir)
 
@@ -337,7 +337,7 @@ def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, pr
     _say(progress, "[report] ...")
     t0 = time.perf_counter()
     # verifies every stage's files before drawing anything; writes verdict.json, then report.html
-    path = write_report(run_dir, progress=progress)
+    path = _report.write_report(run_dir, progress=progress)
     files = tuple(f for f in ("verdict.json", path.name) if (run_dir / f).is_file())
     man.record("report", time.perf_counter() - t0, files=files)
     man.finish()  # status last: after the report is written
