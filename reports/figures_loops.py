@@ -220,13 +220,15 @@ def pareto(front: Sequence[dict], marked: Mapping[str, tuple[float, float]], tit
 
 
 def certificate(box: Mapping[str, Sequence[float]], nominal: Mapping[str, float], lower: float,
-                destabilising: Mapping[str, float] | None, title: str, colour: str = "#0072B2") -> str:
+                destabilising: Mapping[str, float] | None, title: str, colour: str = "#0072B2",
+                log_params: frozenset = frozenset()) -> str:
     """The drift box scaled by the certified margin ``lower`` and the destabilising tube, per parameter pair.
 
     Each panel is one pair of box parameters in box-normalised coordinates
     (-1 = low end, +1 = high end, 0 = nominal); the certified box is the
-    filled square ``[-k, k]^2`` (linear scaling of each side about the
-    nominal point, as in the certificate), the destabilising tube a red cross.
+    filled square ``[-k, k]^2`` (each side scaled about the nominal point, as
+    in the certificate: on log x for the parameters in ``log_params``), the
+    destabilising tube a red cross.
     """
     params = [p for p in box if p in nominal]
     pairs = [(params[i], params[j]) for i in range(len(params)) for j in range(i + 1, len(params))] or \
@@ -235,6 +237,8 @@ def certificate(box: Mapping[str, Sequence[float]], nominal: Mapping[str, float]
     def norm(p, v):
         lo, hi = box[p]
         x0 = nominal[p]
+        if p in log_params:
+            lo, hi, x0, v = np.log(lo), np.log(hi), np.log(x0), np.log(v)
         return (v - x0) / (x0 - lo) if v < x0 else ((v - x0) / (hi - x0) if hi > x0 else 0.0)
 
     with matplotlib.rc_context(F._RC):

@@ -228,3 +228,53 @@ def test_page_loads_offline_in_headless_chromium_with_every_figure_drawn(rendere
     assert v.requests == [(run_dir / "report.html").as_uri()]
     assert 0.05 < 1 - browser.blank_fraction(v.screenshot_png)
     assert render_report(run_dir, generated_at="X") == render_report(run_dir, generated_at="X")
+
+
+def test_a_certificate_in_the_run_directory_reaches_the_ranking_and_the_page(default_run, tmp_path):
+    import shutil
+
+    d = tmp_path / "run"
+    shutil.copytree(default_run, d)
+    cert = {"design": "paper", "box": {"resonance_factor": [0.95, 1.05], "gain_factor": [0.8, 1.2]},
+            "nominal": {"resonance_factor": 1.0, "gain_factor": 1.0},
+            "stability_margin": {"lower": 0.86, "upper": 0.87, "status": "certified",
+                                 "destabilising": {"resonance_factor": 0.97, "gain_factor": 1.17},
+                                 "poles_at_destabilising": []}}
+    (d / "certificate.json").write_text(json.dumps(cert), encoding="utf-8")
+    v = build_verdict(Run(d)).to_dict()
+    rows = {r["scheme"]: r for r in v["ranking"]}
+    assert rows["feedback_shaping:paper"]["stability_margin"] == 0.86
+    assert rows["feedback_shaping:given"]["stability_margin"] is None and rows["shaping"]["stability_margin"] is None
+    if rows["feedback_shaping:paper"]["p_unstable"] > 0:
+        assert any("scaled by 0.86" in s for s in v["sentences"])
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(figures, "_svg", lambda fig: (figures.plt.close(fig), "<svg></svg>")[1])
+        page = html.unescape(render_report(d, generated_at="X"))
+    assert "Certificates and the Pareto front" in page and "Certificates and the Pareto front" not in \
+        html.unescape((default_run / "report.html").read_text(encoding="utf-8"))
+
+
+@pytest.mark.parametrize("value, text", [(1.0, "100 %"), (0.0576, "5.76 %"), (0.0, "0 %"), (1.234e-5, "0.00123 %"),
+                                         ("inf", "∞"), (None, "—"), (float("nan"), "—")])
+def test_percent_never_in_scientific_notation(value, text):
+    from pmbc.reports.sections.fmt import pct
+
+    assert pct(value) == text
+
+
+def test_interval_bounds_in_the_same_unit_and_no_exponent():
+    from pmbc.reports.sections.fmt import interval
+
+    assert interval({"estimate": 1.0, "wilson95": [0.9981, 1.0]}) == "100 % [100 %, 100 %]"
+    assert interval({"estimate": 0.0157, "wilson95": [0.0141, 0.0176]}) == "1.57 % [1.4 %, 1.8 %]"
+    assert interval(None) == "—"
+
+
+def test_settling_time_is_the_last_exit_from_the_band():
+    from pmbc.reports.sections.scans import settling_time
+
+    t = np.linspace(0.0, 1.0, 1001)
+    dev = np.exp(-10 * t)  # leaves the 2 % band for good at t = ln(50)/10
+    assert settling_time(t, dev, 0.02) == pytest.approx(np.log(50) / 10, abs=1.5e-3)
+    assert settling_time(t, 0.5 * np.sin(50 * t), 0.02) is None  # never settles in the window
+    assert settling_time(t, np.zeros_like(t), 0.02) == 0.0

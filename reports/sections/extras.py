@@ -19,7 +19,8 @@ DEFINITIONS = (
     ("p95, median", "95th percentile and median over all drifted tubes; an unstable loop counts as an infinite "
      "error (so P(unstable) > 5 % makes p95 infinite); quantiles by the inverted empirical CDF."),
     ("P(unstable)", "share of the drifted tubes with a closed-loop pole in the closed right half plane (verdict "
-     "from the poles), with the Wilson score 95 % interval p̂ ± ... of a binomial proportion."),
+     "from the poles), with the Wilson score 95 % interval (p̂ + z²/2n ± z √(p̂(1 − p̂)/n + z²/4n²)) / (1 + z²/n), "
+     "z = 1.96, of k unstable tubes out of n, p̂ = k/n."),
     ("paired comparison", "sample i of every sweep is the same drifted tube (one seed, one uncertainty): "
      "P(A beats B) is the share of tubes on which A's rms error is lower than B's."),
     ("damping", "20 log10(peak of |G_dq| / peak of |T_d|) over the band of the bending mode and the closed-loop "
@@ -44,6 +45,12 @@ def definitions() -> dict:
     return table(["figure", "definition"], [list(d) for d in DEFINITIONS], (1,))
 
 
+def _log_params(run: Run) -> frozenset:
+    u = run.cfg.get("uncertainty") or {}
+    return frozenset(k for k, v in u.items() if isinstance(v, dict) and v.get("distribution") in ("loguniform",
+                                                                                               "lognormal"))
+
+
 def certificates(run: Run) -> dict:
     """One figure and one row per certificate document in the run directory."""
     figs, rows = {}, []
@@ -58,7 +65,8 @@ def certificates(run: Run) -> dict:
             colour = run.design_colour(name) if name in run.designs else "#0072B2"
             figs[f"certificate_{len(figs)}"] = {
                 "svg": figures_loops.certificate(box, nominal, float(lower), sm.get("destabilising"),
-                                                 f"Certificate of the {name} design", colour=colour),
+                                                 f"Certificate of the {name} design", colour=colour,
+                                                 log_params=_log_params(run)),
                 "caption": "Each parameter pair of the drift box, normalised (−1 low end, +1 high end, 0 the nominal "
                            "tube). Shaded: the box scaled by the certified margin; cross: the tube found unstable "
                            "(its poles verified)."}
