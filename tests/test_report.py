@@ -41,10 +41,10 @@ DRIFT_WORDS = {"resonance_factor": "resonance drift", "gain_factor": "gain drift
                "piston_pole": "piston", "feedthrough_factor": "feedthrough"}
 
 
-def _config(out: Path, samples: int = 240, uncertainty=None, plant=None) -> StudyConfig:
+def _config(out: Path, samples: int = 240, uncertainty=None, plant=None, worst_case=False) -> StudyConfig:
     cfg = StudyConfig(name="decision", out=str(out), jobs=1).with_overrides(samples=samples)
     cfg = replace(cfg, designs=DesignsConfig(paper=True, nominal=False, robust=False, custom=(("given", GIVEN),)))
-    sweep = replace(cfg.sweep, worst_case=False)
+    sweep = replace(cfg.sweep, worst_case=worst_case, worst_case_budget=20)
     if hasattr(sweep, "sensitivity"):
         sweep = replace(sweep, sensitivity=False)
     cfg = replace(cfg, sweep=sweep)
@@ -55,17 +55,30 @@ def _config(out: Path, samples: int = 240, uncertainty=None, plant=None) -> Stud
     return cfg
 
 
-def _run(tmp_path_factory, name, stub=True, **kw) -> Path:
+PROGRESS: list[str] = []
+
+
+def _run(tmp_path_factory, name, stub=True, progress=None, **kw) -> Path:
     out = tmp_path_factory.mktemp(name) / "run"
     with pytest.MonkeyPatch.context() as mp:
         if stub:
             mp.setattr(figures, "_svg", lambda fig: (figures.plt.close(fig), "<svg></svg>")[1])
-        return run_study(_config(out, **kw), progress=None)
+        return run_study(_config(out, **kw), progress=progress)
 
 
 @pytest.fixture(scope="module")
 def default_run(tmp_path_factory):
-    return _run(tmp_path_factory, "default")
+    return _run(tmp_path_factory, "default", progress=PROGRESS.append, worst_case=True)
+
+
+def test_progress_names_every_stage_the_worst_case_search_and_the_report(default_run):
+    text = "\n".join(PROGRESS)
+    for stage in ("plant", "reproduce", "tune", "sweep", "report"):
+        assert f"[{stage}] ..." in text and f"[{stage}] done in" in text, stage
+    assert "the worst-case search (20 evaluations per objective)" in text
+    for part in ("ranking the schemes (verdict.json)", "loops and poles", "raster scans and start-up transient", "Monte-Carlo figures",
+                 "writing the page"):
+        assert f"report: {part}" in text, part
 
 
 @pytest.fixture(scope="module")
