@@ -65,6 +65,6 @@ def verdict_word(stable: Any) -> str:
     return "stable" if stable else "UNSTABLE"
 
 
-def table(header: list[str], rows: list[list[Any]], text_cols: tuple = ()) -> dict:
-    """A table for the template: header cells, rows of cells, columns aligned left."""
-    return {"header": header, "rows": rows, "text_cols": list(text_cols)}
+def table(header: list[str], rows: list[list[Any]], text_cols: tuple = (), nowrap: tuple = ()) -> dict:
+    """A table for the template: header cells, rows of cells, columns aligned left, columns kept on one line."""
+    return {"header": header, "rows": rows, "text_cols": list(text_cols), "nowrap": list(nowrap)}
