@@ -10,31 +10,32 @@ so ``sign = -1`` is eq. (11) as printed, ``G/(1 + K G)``, and ``sign = +1`` is
 assumes either sign.
 
 With ``G_v = Nv/D``, ``G_d = Nd/D`` (one system, two outputs) and
-``K = NK/DK``::
+``K = NK/DK``, written once in :func:`loop_polys`::
 
-    char = D DK - sign Nv NK                    closed-loop characteristic polynomial
+    A    = D DK,  B = sign Nv NK
+    char = A - B                                closed-loop characteristic polynomial
     T_v  = Nv DK / char                         r -> v2
     T_d  = Nd DK / char                         r -> d (tip displacement)
-    S    = D DK / char = 1/(1 + L)              r -> q, with L = -sign K G_v
+    S    = A / char = 1/(1 + L)                 r -> q, with L = -B/A = -sign K G_v
     KS   = NK D / char                          sensor noise -> q (controller effort)
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from ._checks import check_choice, json_safe
+from .damping import resonance_damping
 from .margins import AllMargins, Margins, loop_margins, margins, peak_gains
 from .params import Tube
 from .plant import g_dq_peak, tube_tf
-from .poly import Rational, padd, pmul, polyval_rows, pscale, roots_rows, stack, to_tf
-from .plant import as_tube  # noqa: I001 -- python-control at the edge (i10)
-from .poly import as_rational  # noqa: I001
+from .plant import as_tube
+from .poly import Rational, as_rational, pmul, pscale, psub, roots_rows, stack, to_tf
 
-__all__ = ["ClosedLoop", "LoopMetrics", "STABILITY_TOL", "OUTPUTS"]
+__all__ = ["ClosedLoop", "LoopMetrics", "LoopPolys", "loop_polys", "STABILITY_TOL", "OUTPUTS"]
 
 #: A closed-loop pole counts as stable only if Re(p) < -STABILITY_TOL * w_ref
 #: (w_ref: the tube's bending frequency). Poles on the axis, e.g. from a
@@ -45,20 +46,92 @@ STABILITY_TOL = 1e-10
 OUTPUTS = ("d", "v2", "S", "KS", "L", "open_d", "open_v2", "K")
 
 
+class LoopPolys(NamedTuple):
+    """The loop's polynomials (any scalar), from :func:`loop_polys`.
+
+    Attributes
+    ----------
+    A, B : list
+        ``A = D DK`` and ``B = sign Nv NK``, so that ``L = -B/A``.
+    char : list
+        Closed-loop characteristic polynomial ``A - B``, eq. (11).
+    D, Nv, Nd, NK, DK : list
+        The building blocks the loop was made from.
+    """
+
+    A: list
+    B: list
+    char: list
+    D: list
+    Nv: list
+    Nd: list
+    NK: list
+    DK: list
+
+    def ratio(self, output: str) -> tuple[list, list]:
+        """Numerator and denominator of the transfer function named ``output`` (see :data:`OUTPUTS`).
+
+        ``"d"``/``"v2"``: r -> tip displacement / sensor voltage; ``"S"``: r ->
+        q; ``"KS"``: sensor noise -> q; ``"L"``: loop gain ``-sign K G_v``;
+        ``"open_d"``/``"open_v2"``: the tube alone; ``"K"``: the controller.
+        """
+        check_choice("output", output, OUTPUTS)
+        if output == "d":
+            return pmul(self.Nd, self.DK), self.char
+        if output == "v2":
+            return pmul(self.Nv, self.DK), self.char
+        if output == "S":
+            return self.A, self.char
+        if output == "KS":
+            return pmul(self.NK, self.D), self.char
+        if output == "L":
+            return pscale(self.B, -1.0), self.A
+        if output == "open_d":
+            return self.Nd, self.D
+        if output == "open_v2":
+            return self.Nv, self.D
+        return self.NK, self.DK
+
+
+def loop_polys(D, Nv, Nd, NK, DK, sign) -> LoopPolys:
+    """The closed loop of eq. (11), ``q = r + sign K v2``, written once over any scalar.
+
+    Parameters
+    ----------
+    D, Nv, Nd : sequence
+        Tube denominator and numerators of ``v2`` and ``d`` (:func:`model.tube_tf`),
+        highest power first.
+    NK, DK : sequence
+        Controller numerator and denominator.
+    sign : scalar
+        Feedback sign (+1 or -1). ``-sign`` gives ``A + B``, the numerator of
+        ``1 - L`` that the disk margin needs.
+
+    Returns
+    -------
+    LoopPolys
+        ``A``, ``B``, the characteristic polynomial and every named transfer
+        function (:meth:`LoopPolys.ratio`).
+
+    Notes
+    -----
+    Coefficients may be floats, numpy arrays (a batch, or complex values of
+    the blocks at ``s = j w`` given as degree-0 polynomials) or CasADi
+    expressions: only ``+ - *`` are used (:mod:`model.poly`). The batch path,
+    the frequency responses, the margins and the tuner all take the loop from here.
+    """
+    D, Nv, Nd, NK, DK = (list(p) for p in (D, Nv, Nd, NK, DK))
+    A = pmul(D, DK)
+    B = pscale(pmul(Nv, NK), sign)
+    return LoopPolys(A, B, psub(A, B), D, Nv, Nd, NK, DK)
+
+
 def _as_rows(p, n: int) -> np.ndarray:
     return np.atleast_2d(stack(p, n))
 
 
 def _cols(C: np.ndarray) -> list:
     return [C[:, j] for j in range(C.shape[1])]
-
-
-def _mul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    return stack(pmul(_cols(A), _cols(B)), A.shape[0])
-
-
-def _add(A: np.ndarray, B: np.ndarray, b: float = 1.0) -> np.ndarray:
-    return stack(padd(_cols(A), pscale(_cols(B), b)), A.shape[0])
 
 
 @dataclass(frozen=True)
@@ -74,11 +147,16 @@ class LoopMetrics:
     stable : all closed-loop poles strictly in the left half plane.
     max_real_pole : largest real part of the closed-loop poles (rad/s).
     damping_ratio : damping ratio of the least-damped closed-loop pole.
-    damping_db : resonance-peak reduction of the tip displacement,
-        ``20 log10(max|G_dq| / max|T_d|)``.
-    damping_v2_db : the same for the sensor voltage (what Fig. 8 shows);
-        None when not computed (``metrics(extended=False)``).
-    peak_open_hz, peak_closed_hz : frequencies of those displacement peaks.
+    damping_db : resonant-peak reduction of the tip displacement (Fig. 4),
+        ``20 log10(max|G_dq| / max|T_d|)`` with both maxima over the
+        resonance band of :mod:`model.damping` (defined from the poles).
+    damping_v2_db : the same for the sensor voltage (what Fig. 8 shows).
+    peak_open_hz, peak_closed_hz : frequencies of the open-loop resonant peak
+        and of the closed-loop all-frequency peak of the tip (the latter is
+        where ``peak_gain_change_db`` is decided; 0 for the paper design).
+    peak_gain_change_db : the all-frequency ratio of the tip,
+        ``20 log10(max_w|G_dq| / max_w|T_d|)`` (not a damping: for the paper
+        design the closed-loop maximum is the static gain rise at DC).
     dc_gain_change_db : ``20 log10 |T_d(0) / G_dq(0)|``.
     controller_effort : ``max |K S|`` (C/V), charge per volt of sensor noise;
         None when not computed.
@@ -94,6 +172,7 @@ class LoopMetrics:
     peak_open_hz: Any
     peak_closed_hz: Any
     dc_gain_change_db: Any
+    peak_gain_change_db: Any
     controller_effort: Any
     margins: Margins
 
@@ -201,11 +280,12 @@ class ClosedLoop:
         tf = tube_tf(self.tube)
         D, Nv, Nd = (_as_rows(tf.den, n), _as_rows(tf.num_v, n), _as_rows(tf.num_d, n))
         NK, DK = _as_rows(self.controller.num, n), _as_rows(self.controller.den, n)
-        char = _add(_mul(D, DK), _mul(Nv, NK), -float(self.sign))
+        lp = loop_polys(_cols(D), _cols(Nv), _cols(Nd), _cols(NK), _cols(DK), float(self.sign))
+        char = stack(lp.char, n)
         w_ref = np.broadcast_to(np.asarray(self.tube.resonance_rad_s, float), (n,)).copy()
         object.__setattr__(self, "_p", dict(
             n=n, batched=(n_t is not None or n_k is not None), D=D, Nv=Nv, Nd=Nd, NK=NK, DK=DK,
-            char=char, w_ref=w_ref,
+            lp=lp, char=char, w_ref=w_ref,
         ))
 
     # ------------------------------------------------------------------ shape
@@ -221,24 +301,9 @@ class ClosedLoop:
 
     # ------------------------------------------------------------ polynomials
     def _rows(self, output: str) -> tuple[np.ndarray, np.ndarray]:
-        p = self._p
-        check_choice("output", output, OUTPUTS)
-        D, Nv, Nd, NK, DK, char = p["D"], p["Nv"], p["Nd"], p["NK"], p["DK"], p["char"]
-        if output == "d":
-            return _mul(Nd, DK), char
-        if output == "v2":
-            return _mul(Nv, DK), char
-        if output == "S":
-            return _mul(D, DK), char
-        if output == "KS":
-            return _mul(NK, D), char
-        if output == "L":
-            return -float(self.sign) * _mul(NK, Nv), _mul(DK, D)
-        if output == "open_d":
-            return Nd, D
-        if output == "open_v2":
-            return Nv, D
-        return NK, DK
+        num, den = self._p["lp"].ratio(output)
+        n = self._p["n"]
+        return stack(num, n), (self._p["char"] if den is self._p["lp"].char else stack(den, n))
 
     def transfer(self, output: str) -> Rational:
         """Closed-loop (or open-loop) transfer function named by ``output``.
@@ -263,25 +328,21 @@ class ClosedLoop:
 
     def freqresps(self, outputs, w_rad_s) -> dict[str, np.ndarray]:
         """Several frequency responses at once, from one evaluation of the five
-        building blocks (tube numerators and denominator, controller)."""
+        building blocks (tube numerators and denominator, controller) at ``s = j w``,
+        combined by the same :func:`loop_polys` as the polynomials."""
         w = np.asarray(w_rad_s, dtype=float)
         if w.ndim != 1 or not np.all(np.isfinite(w)) or np.any(w < 0):
             raise ValueError("w_rad_s must be a 1-D array of finite, non-negative frequencies in rad/s")
         for o in outputs:
             check_choice("output", o, OUTPUTS)
         p = self._p
-        D, Nv, Nd, NK, DK = (_polyval_jw(p[k], w) for k in ("D", "Nv", "Nd", "NK", "DK"))
-        sg = float(self.sign)
-        char = D * DK - sg * Nv * NK
-        ratios = {
-            "d": (Nd * DK, char), "v2": (Nv * DK, char), "S": (D * DK, char), "KS": (NK * D, char),
-            "L": (-sg * NK * Nv, DK * D), "open_d": (Nd, D), "open_v2": (Nv, D), "K": (NK, DK),
-        }
+        # the blocks' values at s = j w as degree-0 polynomials: the same loop formula
+        lp = loop_polys(*([_polyval_jw(p[k], w)] for k in ("D", "Nv", "Nd", "NK", "DK")), float(self.sign))
         out = {}
         with np.errstate(divide="ignore", invalid="ignore"):
             for o in outputs:
-                num, den = ratios[o]
-                H = num / den
+                num, den = lp.ratio(o)
+                H = num[0] / den[0]
                 out[o] = H if p["batched"] else H[0]
         return out
 
@@ -325,9 +386,9 @@ class ClosedLoop:
         Parameters
         ----------
         extended : bool
-            Also compute ``damping_v2_db`` and ``controller_effort`` (two more
-            peak searches). With False they are None: not computed, which is
-            what the Monte-Carlo hot path wants.
+            Also compute ``controller_effort`` (one more peak search). With
+            False it is None: not computed, which is what the Monte-Carlo hot
+            path wants. Both damping figures are always computed.
         """
         p = self._p
         n, w_ref = p["n"], p["w_ref"]
@@ -336,15 +397,20 @@ class ClosedLoop:
         with np.errstate(invalid="ignore", divide="ignore"):
             zeta = np.min(np.where(np.abs(P) > 0, -P.real / np.abs(P), 1.0), axis=1)
         D = p["D"]
-        pk_od, w_od = (np.broadcast_to(v, (n,)) for v in g_dq_peak(self.tube))
+        pk_od = np.broadcast_to(g_dq_peak(self.tube)[0], (n,))  # all-frequency peak (closed form)
         num_d, char = self._rows("d")
         num_S = self._rows("S")[0]
-        num_dm = _add(_mul(D, p["DK"]), _mul(p["Nv"], p["NK"]), float(self.sign))
-        nums = [num_d, num_S, num_dm] + ([self._rows("v2")[0], self._rows("KS")[0]] if extended else [])
+        # 1 - L = (A + B)/A: the characteristic polynomial of the opposite sign
+        lp = p["lp"]
+        num_dm = stack(loop_polys(lp.D, lp.Nv, lp.Nd, lp.NK, lp.DK, -float(self.sign)).char, n)
+        nums = [num_d, num_S, num_dm] + ([self._rows("KS")[0]] if extended else [])
         peaks = peak_gains(nums, char, w_ref, poles=P)
         (pk_cd, w_cd), (pk_S, w_S), (pk_dm, w_dm) = peaks[:3]
+        e = self.tube.empirical
+        res_d, res_v = resonance_damping([p["Nd"], p["Nv"]], D, [num_d, self._rows("v2")[0]], char, P,
+                                         e.a1, e.a2, open_peaks=[g_dq_peak(self.tube), None])
         with np.errstate(divide="ignore", invalid="ignore"):
-            damping = 20 * np.log10(pk_od / pk_cd)
+            peak_change = 20 * np.log10(pk_od / pk_cd)
             dc = 20 * np.log10(np.abs((num_d[:, -1] / char[:, -1]) / (p["Nd"][:, -1] / D[:, -1])))
         num_L, den_L = self._rows("L")
         m = loop_margins(num_L, den_L, w_ref, stable, pk_S, pk_dm, w_S, w_dm)
@@ -352,24 +418,19 @@ class ClosedLoop:
         def nan_unstable(v):
             return self._out(np.where(stable, v, np.nan))
 
-        damping_v = effort = None
-        if extended:
-            open_poles = roots_rows(stack(_scaled_cols(D, w_ref), n)) * w_ref[:, None]
-            (pk_ov, _), = peak_gains([p["Nv"]], D, w_ref, poles=open_poles)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                damping_v = nan_unstable(20 * np.log10(pk_ov / peaks[3][0]))
-            effort = nan_unstable(peaks[4][0])
+        effort = nan_unstable(peaks[3][0]) if extended else None
         margins = Margins(**{f.name: self._out(getattr(m, f.name)) for f in fields(m)})
         return LoopMetrics(
             sign=self.sign,
             stable=self._out(stable),
             max_real_pole=self._out(np.max(P.real, axis=1)),
             damping_ratio=self._out(zeta),
-            damping_db=nan_unstable(damping),
-            damping_v2_db=damping_v,
-            peak_open_hz=self._out(w_od / (2 * np.pi)),
+            damping_db=nan_unstable(res_d.damping_db),
+            damping_v2_db=nan_unstable(res_v.damping_db),
+            peak_open_hz=self._out(res_d.open_w_rad_s / (2 * np.pi)),
             peak_closed_hz=nan_unstable(w_cd / (2 * np.pi)),
             dc_gain_change_db=nan_unstable(dc),
+            peak_gain_change_db=nan_unstable(peak_change),
             controller_effort=effort,
             margins=margins,
         )

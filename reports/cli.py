@@ -25,6 +25,7 @@ COMMANDS = {
     "reproduce": "pmbc.reports.cmd_reproduce",
     "identify": "pmbc.reports.cmd_identify",
     "tune": "pmbc.reports.cmd_tune",
+    "shape": "pmbc.reports.cmd_shape",
     "sweep": "pmbc.reports.cmd_sweep",
     "certify": "pmbc.reports.cmd_certify",
     "study": "pmbc.reports.cmd_study",

@@ -37,8 +37,8 @@ def test_positive_feedback_is_stable_and_damps_about_25_db(paper_loop):
     ref = ct.feedback(paper_loop.to_control("open_v2"), paper_loop.to_control("K"), sign=1).poles()
     assert np.all(ref.real < 0)
     assert m.damping_v2_db == pytest.approx(25.0, abs=1.0)
-    # the tip displacement is damped as well (Fig. 4), by a little less: its closed-loop maximum is at DC
-    assert 20.0 < m.damping_db < m.damping_v2_db
+    # the tip displacement is damped as well (Fig. 4); its all-frequency maximum is the DC rise
+    assert 20.0 < m.peak_gain_change_db < m.damping_db
     assert m.peak_closed_hz == 0.0
     assert m.peak_open_hz == pytest.approx(859.4, abs=0.5)
 
@@ -49,6 +49,10 @@ def test_paper_loop_margins_match_python_control(paper_loop):
     assert m.gain_margin == pytest.approx(gm[np.argmin(np.abs(np.log(gm)))], rel=1e-6)
     assert m.phase_margin_deg == pytest.approx(pm[np.argmin(np.abs(pm))], abs=1e-5)
     assert m.n_gain_crossovers == len(wgc) == 2
+    # the frequencies belong to the crossover each margin was read at
+    i, j = np.argmin(np.abs(np.log(gm))), np.argmin(np.abs(pm))
+    assert m.gain_margin_hz == pytest.approx(wpc[i] / (2 * np.pi), abs=1e-6)
+    assert m.phase_margin_hz == pytest.approx(wgc[j] / (2 * np.pi), rel=1e-6)
     # python-control's sm skips w = 0, where this loop comes closest to -1
     L0 = paper_loop.to_control("L")(0.0)
     assert m.modulus_margin == pytest.approx(abs(1 + L0), rel=1e-9)
@@ -129,7 +133,7 @@ def test_peaks_match_exact_stationary_points_and_a_dense_grid(random_batch):
         assert m.margins.disk_margin[i] == pytest.approx(disk_grid, rel=1e-4)
         assert m.margins.disk_margin[i] <= disk_grid * (1 + 1e-12)
         peak_cl, peak_ol = _exact_peak(loop.to_control("d", i)), _exact_peak(loop.to_control("open_d", i))
-        assert m.damping_db[i] == pytest.approx(20 * np.log10(peak_ol / peak_cl), abs=1e-7)
+        assert m.peak_gain_change_db[i] == pytest.approx(20 * np.log10(peak_ol / peak_cl), abs=1e-7)
 
 
 def test_sign_and_inputs_are_validated(paper_K):
@@ -172,3 +176,41 @@ def test_modulus_margin_frequency(paper_loop):
     m = paper_loop.metrics().margins
     assert m.modulus_margin_hz == 0.0  # the paper's loop comes closest to -1 at DC
     assert m.disk_margin_hz == 0.0
+
+
+def test_loop_polys_is_the_same_formula_over_numpy_and_casadi():
+    """One formula, three number types: CasADi SX evaluated at numbers equals the numpy batch (1e-12)."""
+    import casadi as ca
+
+    loops = random_loops(5, seed=18)
+    p = loops._p
+    blocks = [p[k] for k in ("D", "Nv", "Nd", "NK", "DK")]
+    syms = [ca.SX.sym(k, B.shape[1]) for k, B in zip("abcde", blocks)]
+    sx = model.loop.loop_polys(*[[s[i] for i in range(s.numel())] for s in syms], 1.0)
+    outs = [ca.vertcat(*sx.char)] + [ca.vertcat(*q) for o in model.loop.OUTPUTS for q in sx.ratio(o)]
+    f = ca.Function("loop", syms, outs)
+    for j in range(5):
+        got = [np.array(v, float).ravel() for v in f(*[B[j] for B in blocks])]
+        ref = [loops._p["char"][j]] + [r[j] for o in model.loop.OUTPUTS for r in loops._rows(o)]
+        for g, r in zip(got, ref):
+            np.testing.assert_allclose(g, r, rtol=1e-12, atol=1e-12 * np.max(np.abs(r)))
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_every_named_output_matches_python_control_feedback(paper_K, sign):
+    """Each transfer function of the loop against python-control's own ``feedback`` (independent algebra)."""
+    tube = PAPER_TUBE.perturbed(piston_pole=30.0)
+    loop = ClosedLoop(tube, paper_K, sign=sign)
+    tf = model.tube_tf(tube)
+    Gv, Gd = ct.tf(list(tf.num_v), list(tf.den)), ct.tf(list(tf.num_d), list(tf.den))
+    K = ct.tf(list(paper_K.num), list(paper_K.den))
+    # q = r + sign K v2: python-control's feedback(G, K, sign) is G / (1 - sign K G)
+    S = ct.feedback(ct.tf([1.0], [1.0]), K * Gv, sign=sign)
+    ref = {"d": Gd * S, "v2": Gv * S, "S": S, "KS": K * ct.feedback(ct.tf([1.0], [1.0]), Gv * K, sign=sign),
+           "L": -sign * K * Gv, "open_d": Gd, "open_v2": Gv, "K": K}
+    w = np.geomspace(10.0, 1e5, 40)
+    got = loop.freqresps(model.loop.OUTPUTS, w)
+    for name, H in ref.items():
+        np.testing.assert_allclose(got[name], H(1j * w), rtol=1e-7, err_msg=name)
+        np.testing.assert_allclose(loop.transfer(name).num[-1] / loop.transfer(name).den[-1], H.dcgain(),
+                                   rtol=1e-7, err_msg=name)
