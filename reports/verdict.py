@@ -49,6 +49,8 @@ def _pct(v: float | None) -> str:
         return "n/a"
     if math.isinf(v):
         return "∞"
+    if 0 < abs(100 * v) < 1e-4:  # rounding noise of an exact inverse, not a figure to read digits from
+        return "< 0.0001 %"
     return f"{100 * v:.3g} %"
 
 
@@ -244,29 +246,16 @@ def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
         elif s.stability_margin is not None and s.stability_margin >= 1:
             out.append(f"{who} is certified stable over the whole drift box (robust stability margin "
                        f"{s.stability_margin:.3g} ≥ 1), not only on the sampled tubes.")
-    # what the error is made of: static gain or shape
-    for s in ranking:
-        if s.median_abs_gain_error is None or s.median_shape_error is None:
-            continue
-        if math.isfinite(s.median_rms_error) and s.median_rms_error > 0 \
-                and s.median_abs_gain_error > 2 * s.median_shape_error and "gain_factor" in varying:
-            out.append(f"{s.label}'s absolute error is mostly static gain: median |g* − 1| "
-                       f"{_pct(s.median_abs_gain_error)} against a shape error of {_pct(s.median_shape_error)}; "
-                       "a recalibration of the scan gain would remove it.")
-    # causes, each citing its sensitivity index
-    for s in ranking:
-        sens = (sensitivity or {}).get(s.scheme) or {}
-        for figure, what in (("rms_error", "absolute error"), ("rms_shape_error", "shape error")):
-            drv = _drivers(sens.get(figure), set(varying))
-            if drv:
-                p, t = drv[0]
-                out.append(f"{_PARAM_NAMES.get(p, p)} explains {100 * min(t, 1.0):.0f} % of the variance of "
-                           f"{s.label}'s {what} (total Sobol index {t:.2f}, Sobol figure).")
-    for (a, b), frac in sorted((paired or {}).items()):
-        la = next((s.label for s in schemes if s.scheme == a), a)
-        lb = next((s.label for s in schemes if s.scheme == b), b)
-        out.append(f"Paired over the same tubes, {la} tracks better than {lb} in {_pct(frac)} of them "
-                   "(an unstable loop counts as worse; paired scatter figure).")
+    out += _gain_sentences(ranking, varying)
+    out += _cause_sentences(ranking, sensitivity, varying)
+    if paired:
+        labels = {s.scheme: s.label for s in schemes}
+        by_ref: dict[str, list] = {}
+        for (a, b), frac in sorted(paired.items(), key=lambda kv: (kv[0][1], -kv[1], kv[0][0])):
+            by_ref.setdefault(b, []).append(f"{labels.get(a, a)} in {_pct(frac)}")
+        for b, parts in by_ref.items():
+            out.append(f"Paired over the same tubes, tracking better than {labels.get(b, b)}: " + "; ".join(parts)
+                       + " of them (an unstable loop counts as worse; paired scatter figure).")
     return Verdict(criterion, tuple(ranking), tuple(out))
 
 
@@ -284,3 +273,58 @@ def _shape_sentence(ranking: list[SchemeFigures], criterion: str) -> list[str]:
     who = top.label + ("" if not tied else " and " + ", ".join(s.label for s in tied) + " tie")
     return [f"On shape error alone (the error left after recalibrating the scan gain), {who}"
             + (" at" if tied else " is lowest at") + f" p95 {_pct(top.p95_shape_error)}."]
+
+
+def _span(values: list[float], fmt) -> str:
+    lo, hi = min(values), max(values)
+    return fmt(lo) if fmt(lo) == fmt(hi) else f"{fmt(lo)}–{fmt(hi)}"
+
+
+def _gain_sentences(ranking: list[SchemeFigures], varying) -> list[str]:
+    """Schemes whose absolute error is mostly static gain (median |g* - 1| > 2x the shape error): one
+    sentence for the best such scheme, one for the others together."""
+    if "gain_factor" not in varying:
+        return []
+    hit = [s for s in ranking if s.median_abs_gain_error is not None and s.median_shape_error is not None
+           and math.isfinite(s.median_rms_error) and s.median_rms_error > 0
+           and s.median_abs_gain_error > 2 * s.median_shape_error]
+    if not hit:
+        return []
+    first, rest = hit[0], hit[1:]
+    out = [f"{first.label}'s absolute error is mostly static gain: median |g* − 1| "
+           f"{_pct(first.median_abs_gain_error)} against a shape error of {_pct(first.median_shape_error)}; "
+           "a recalibration of the scan gain would remove it."]
+    if rest:
+        out.append(f"So is that of {len(rest)} more scheme{'s' if len(rest) > 1 else ''} ("
+                   + ", ".join(s.label for s in rest) + "): median |g* − 1| "
+                   + _span([s.median_abs_gain_error for s in rest], _pct) + " against shape errors of "
+                   + _span([s.median_shape_error for s in rest], _pct) + ".")
+    return out
+
+
+def _cause_sentences(ranking: list[SchemeFigures], sensitivity: dict | None, varying) -> list[str]:
+    """The main driver of each scheme's absolute and shape error (total Sobol index), grouped by driver."""
+    groups: dict[tuple[str, str], list[tuple[SchemeFigures, float]]] = {}
+    for s in ranking:
+        sens = (sensitivity or {}).get(s.scheme) or {}
+        for figure in ("rms_error", "rms_shape_error"):
+            drv = _drivers(sens.get(figure), set(varying))
+            if drv:
+                groups.setdefault((figure, drv[0][0]), []).append((s, drv[0][1]))
+    out = []
+    n_with = {f: sum(1 for s in ranking if ((sensitivity or {}).get(s.scheme) or {}).get(f)) for f in
+              ("rms_error", "rms_shape_error")}
+    for (figure, p), members in groups.items():
+        what = {"rms_error": "absolute error", "rms_shape_error": "shape error"}[figure]
+        ts = [t for _, t in members]
+        name = _PARAM_NAMES.get(p, p)
+        if len(members) == 1:
+            s, t = members[0]
+            out.append(f"{name} explains {100 * min(t, 1.0):.0f} % of the variance of {s.label}'s {what} "
+                       f"(total Sobol index {t:.2f}, Sobol figure).")
+            continue
+        who = "every scheme" if len(members) == n_with[figure] else ", ".join(s.label for s, _ in members)
+        out.append(f"{name} explains {_span([100 * min(t, 1.0) for t in ts], lambda v: f'{v:.0f} %')} of the "
+                   f"variance of the {what} of {who} (total Sobol index {_span(ts, lambda v: f'{v:.2f}')}, "
+                   "Sobol figure).")
+    return out

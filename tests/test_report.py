@@ -156,8 +156,8 @@ def test_paired_share_is_counted_over_the_same_tubes(default_run):
         assert np.array_equal(r["sample"], x["sample"])
         frac = float(np.mean(r["rms"] < x["rms"]))
         label = next(row["label"] for row in v["ranking"] if row["scheme"] == key)
-        line = next(s for s in v["sentences"] if s.startswith(f"Paired over the same tubes, {label} "))
-        got = float(re.search(r"in ([\d.]+) % of them", line)[1]) / 100
+        line = next(s for s in v["sentences"] if s.startswith("Paired over the same tubes, tracking better than"))
+        got = float(re.search(rf"(?:: |; ){re.escape(label)} in ([\d.]+) %", line)[1]) / 100
         assert got == pytest.approx(frac, rel=5e-3, abs=1e-12), (key, line)
 
 
@@ -179,6 +179,28 @@ def test_resonance_drift_only_a_feedback_scheme_beats_shaping_and_no_other_drift
     text = " ".join(v["sentences"])
     for p, word in DRIFT_WORDS.items():
         if p != "resonance_factor":
+            assert word not in text, word
+
+
+@pytest.fixture(scope="module")
+def gain_run(tmp_path_factory):
+    return _run(tmp_path_factory, "gain", uncertainty=Uncertainty.only(gain_factor=Uniform(0.8, 1.2)))
+
+
+def test_gain_drift_only_shaping_error_is_all_static_gain_and_no_other_drift_is_named(gain_run):
+    v = _verdict(gain_run)
+    rows = {r["scheme"]: r for r in v["ranking"]}
+    tabs = _tables(gain_run)
+    t = tabs["paper"][tabs["paper"]["method"].astype(str) == "shaping"]
+    # a gain factor scales the open-loop output: y = gamma f_d exactly, so g* - 1 = gamma - 1, shape error 0
+    assert np.allclose(t["gain_error"], t["gain_factor"] - 1, atol=1e-12)
+    assert rows["shaping"]["p95_shape_error"] < 1e-12
+    assert rows["shaping"]["median_abs_gain_error"] == pytest.approx(
+        float(np.quantile(np.abs(t["gain_factor"] - 1), 0.5, method="inverted_cdf")), rel=1e-9)
+    text = " ".join(v["sentences"])
+    assert f"{rows['shaping']['label']}'s absolute error is mostly static gain" in text
+    for p, word in DRIFT_WORDS.items():
+        if p != "gain_factor":
             assert word not in text, word
 
 
@@ -257,7 +279,9 @@ def test_a_certificate_in_the_run_directory_reaches_the_ranking_and_the_page(def
     v = build_verdict(Run(d)).to_dict()
     rows = {r["scheme"]: r for r in v["ranking"]}
     assert rows["feedback_shaping:paper"]["stability_margin"] == 0.86
-    assert rows["feedback_shaping:given"]["stability_margin"] is None and rows["shaping"]["stability_margin"] is None
+    summ = json.loads((d / "sweeps" / "given" / "summary.json").read_text(encoding="utf-8"))
+    assert rows["feedback_shaping:given"]["stability_margin"] == summ["stability_margin"]["lower"]  # the sweep's
+    assert rows["shaping"]["stability_margin"] is None
     if rows["feedback_shaping:paper"]["p_unstable"] > 0:
         assert any("scaled by 0.86" in s for s in v["sentences"])
     with pytest.MonkeyPatch.context() as mp:
@@ -267,7 +291,7 @@ def test_a_certificate_in_the_run_directory_reaches_the_ranking_and_the_page(def
         html.unescape((default_run / "report.html").read_text(encoding="utf-8"))
 
 
-@pytest.mark.parametrize("value, text", [(1.0, "100 %"), (0.0576, "5.76 %"), (0.0, "0 %"), (1.234e-5, "0.00123 %"),
+@pytest.mark.parametrize("value, text", [(1.0, "100 %"), (0.0576, "5.76 %"), (0.0, "0 %"), (1.234e-5, "0.00123 %"), (4.4e-16, "0 %"), (4.4e-9, "< 0.0001 %"),
                                          ("inf", "∞"), (None, "—"), (float("nan"), "—")])
 def test_percent_never_in_scientific_notation(value, text):
     from pmbc.reports.sections.fmt import pct

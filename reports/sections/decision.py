@@ -42,11 +42,17 @@ def _sensitivity(run: Run, s: Scheme) -> dict | None:
 
 
 def _certified(run: Run, s: Scheme) -> float | None:
-    cert = run.certificates.get(s.design) if s.has_loop else None
-    lower = ((cert or {}).get("stability_margin") or {}).get("lower")
-    if lower in ("inf", None):
-        return math.inf if lower == "inf" else None
-    return float(lower)
+    """The certified robust stability margin k* (lower bound) of the scheme's loop: a certificate document
+    of that design in the run directory (``pmbc certify``, to its own tolerance), else the sweep summary's."""
+    if not s.has_loop:
+        return None
+    sm = (run.certificates.get(s.design) or {}).get("stability_margin")
+    if not isinstance(sm, dict):
+        sm = (run.summaries.get(s.design) or {}).get("stability_margin") or {}
+    lower = sm.get("lower")
+    if lower is None:
+        return None
+    return math.inf if lower == "inf" else float(lower)
 
 
 def _extras(run: Run, s: Scheme) -> dict:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from .. import figures_loops
 from .fmt import num, table
 from .run import Run
@@ -85,17 +87,18 @@ def pareto(run: Run) -> dict:
     if not rows:
         return {"figure": None}
     marked = {}
-    for name, t in run.tuning["designs"].items():
-        s = run.summaries.get(name)
-        p95 = ((s or {}).get("per_method", {}).get("feedback_shaping", {}).get("quantiles", {})
-               .get("rms_error", {}).get("max"))
-        if t.get("damping_db") is not None and p95 is not None:
-            marked[name] = (float(t["damping_db"]), float(p95))
+    knobs = ("g", "r_c_over_r", "alpha")
+    for name, d in run.designs.items():  # a study design that is a point of the front, at that point
+        for r in rows:
+            pd = r.get("design") or {}
+            if all(isinstance(pd.get(k), (int, float)) and math.isclose(pd[k], getattr(d, k), rel_tol=1e-6)
+                   for k in knobs):
+                marked[name] = (float(r["damping_db"]), float(r["worst_rms_error"]))
     return {"figure": {"svg": figures_loops.pareto(rows, marked, "Damping against worst-case tracking error",
                                                    styles=run.design_styles()),
-                       "caption": "Front: designs that no other beats on both damping and worst-case rms error over "
-                                  "the scenario tubes. Stars: the study's designs at their worst sampled rms error "
-                                  "of feedback + shaping over the Monte-Carlo tubes."}}
+                       "caption": "Front (pareto.json): designs that no other beats on both worst-case damping and "
+                                  "worst-case rms error over the scenario tubes, per structure. Stars: the study's "
+                                  "designs that lie on the front."}}
 
 
 def provenance(run: Run) -> dict:

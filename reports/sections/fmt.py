@@ -49,7 +49,11 @@ def pct(v: Any, digits: int = 3) -> str:
         return "—"
     if np.isinf(v):
         return "∞"
-    return "0 %" if abs(v) < 1e-12 else f"{sig(100 * v, digits)} %"
+    if abs(v) < 1e-12:
+        return "0 %"
+    if abs(100 * v) < 1e-4:  # rounding noise (e.g. an exact inverse on its own model), not digits to read
+        return "< 0.0001 %"
+    return f"{sig(100 * v, digits)} %"
 
 
 def interval(p: dict | None) -> str:

@@ -145,7 +145,7 @@ class Run:
                 continue
             for name in where[m]:
                 key = f"{m}:{name}" if len(where[m]) > 1 else m
-                out.append(Scheme(key, m, name, f"{method_label(m)} ({name})", True))
+                out.append(Scheme(key, m, name, f"{method_label(m)} · {name}", True))
         return out
 
     def scheme(self, key: str) -> Scheme | None:
