@@ -275,12 +275,13 @@ def probability_bars(labels: Sequence[str], p: Sequence[float], lo: Sequence[flo
 
 
 def cdf(data: Mapping[str, np.ndarray], xlabel: str, title: str, styles: Mapping | None = None,
-        log_x: bool = True) -> str:
+        log_x: bool = True, max_steps: int = 1500) -> str:
     """Empirical CDFs of an error (one curve per scheme), errors in percent.
 
     Infinite values (an unstable loop's error) count in ``n`` but are never
     reached: the curve of a scheme that destabilises a share ``p`` of the
-    tubes ends at ``1 - p``. NaNs (failed samples) are left out.
+    tubes ends at ``1 - p``. NaNs (failed samples) are left out. At most
+    ``max_steps`` steps per curve are drawn (evenly spaced in rank).
     """
     with matplotlib.rc_context(_RC):
         fig, ax = _figure(height=3.4)
@@ -294,6 +295,9 @@ def cdf(data: Mapping[str, np.ndarray], xlabel: str, title: str, styles: Mapping
             if log_x:
                 fin = np.maximum(fin, 1e-6)
             p = np.arange(1, fin.size + 1) / v.size
+            if fin.size > max_steps:  # every k-th step, the last kept: the same curve to the eye, a smaller page
+                keep = np.unique(np.r_[np.linspace(0, fin.size - 1, max_steps).astype(int), fin.size - 1])
+                fin, p = fin[keep], p[keep]
             n_inf = v.size - fin.size
             lab = label + (f" ({100 * n_inf / v.size:.3g} % unstable)" if n_inf else "")
             (a,) = ax.step(fin, p, st["ls"], where="post", color=st["color"], lw=1.5, label=lab)
@@ -309,7 +313,7 @@ def cdf(data: Mapping[str, np.ndarray], xlabel: str, title: str, styles: Mapping
 
 
 def paired_scatter(x: np.ndarray, ys: Mapping[str, np.ndarray], xlabel: str, ylabel: str, title: str,
-                   styles: Mapping | None = None, max_points: int = 4000) -> str:
+                   styles: Mapping | None = None, max_points: int = 1500) -> str:
     """Per-tube error of each scheme (y) against a reference scheme (x), log-log, with the diagonal.
 
     Points below the diagonal are tubes where the scheme beats the reference.
@@ -329,7 +333,7 @@ def paired_scatter(x: np.ndarray, ys: Mapping[str, np.ndarray], xlabel: str, yla
             y = np.asarray(y, float)[idx] * 100
             xs = x[idx]
             ok = np.isfinite(y)
-            (a,) = ax.plot(xs[ok], y[ok], ".", ms=3, alpha=0.5, color=st["color"], label=label)
+            (a,) = ax.plot(xs[ok], y[ok], ".", ms=3, alpha=0.5, color=st["color"], label=label, rasterized=True)
             _gid(a, st)
             if np.any(~ok & ~np.isnan(y)):
                 (b,) = ax.plot(xs[np.isinf(y)], np.full(int(np.isinf(y).sum()), hi), "^", ms=4,

@@ -21,8 +21,8 @@ __all__ = ["frequency_grid", "loops", "tuning"]
 
 def frequency_grid(resonance_hz: float) -> np.ndarray:
     """0.1 Hz to 10 kHz, log-spaced, plus a dense band around the resonance (its peak is a few Hz wide)."""
-    band = np.linspace(0.8 * resonance_hz, 1.25 * resonance_hz, 500)
-    return np.unique(np.concatenate([np.geomspace(0.1, 1e4, 900), band]))
+    band = np.linspace(0.8 * resonance_hz, 1.25 * resonance_hz, 300)
+    return np.unique(np.concatenate([np.geomspace(0.1, 1e4, 500), band]))
 
 
 def _stable_loops(run: Run) -> tuple[dict, list]:
