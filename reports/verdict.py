@@ -256,7 +256,7 @@ def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
         for b, parts in by_ref.items():
             out.append(f"Paired over the same tubes, tracking better than {labels.get(b, b)}: " + "; ".join(parts)
                        + " of them (an unstable loop counts as worse; paired scatter figure).")
-    return Verdict(criterion, tuple(ranking), tuple(out))
+    return Verdict(criterion, tuple(ranking), tuple(x[:1].upper() + x[1:] for x in out))
 
 
 def _shape_sentence(ranking: list[SchemeFigures], criterion: str) -> list[str]:

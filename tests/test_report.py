@@ -179,7 +179,7 @@ def test_resonance_drift_only_a_feedback_scheme_beats_shaping_and_no_other_drift
     text = " ".join(v["sentences"])
     for p, word in DRIFT_WORDS.items():
         if p != "resonance_factor":
-            assert word not in text, word
+            assert word not in text.lower(), word
 
 
 @pytest.fixture(scope="module")
@@ -198,10 +198,10 @@ def test_gain_drift_only_shaping_error_is_all_static_gain_and_no_other_drift_is_
     assert rows["shaping"]["median_abs_gain_error"] == pytest.approx(
         float(np.quantile(np.abs(t["gain_factor"] - 1), 0.5, method="inverted_cdf")), rel=1e-9)
     text = " ".join(v["sentences"])
-    assert f"{rows['shaping']['label']}'s absolute error is mostly static gain" in text
+    assert f"{rows['shaping']['label']}'s absolute error is mostly static gain".lower() in text.lower()
     for p, word in DRIFT_WORDS.items():
         if p != "gain_factor":
-            assert word not in text, word
+            assert word not in text.lower(), word
 
 
 def test_a_non_paper_tube_never_gets_the_paper_tube_text(other_tube_run, default_run):

@@ -51,8 +51,8 @@ def test_sentences_name_only_varying_parameters_and_cite_the_index():
     v = decide([S("shaping", 0.1, gain=0.05, shape=0.002, loop=False)], sensitivity=sens,
                varying={"gain_factor", "resonance_factor"})
     text = " ".join(v.sentences)
-    assert "gain drift explains 97 % of the variance of shaping's absolute error (total Sobol index 0.97, Sobol figure)" in text
-    assert "resonance drift explains 90 %" in text
+    assert "Gain drift explains 97 % of the variance of shaping's absolute error (total Sobol index 0.97, Sobol figure)" in text
+    assert "Resonance drift explains 90 %" in text
     assert "piston" not in text  # the config fixes the piston pole: never named
 
 
@@ -105,3 +105,25 @@ def test_empty_and_duplicate_schemes_are_errors():
         decide([])
     with pytest.raises(ValueError, match="unique"):
         decide([S("a", 0.1), S("a", 0.2)])
+
+
+def test_grouped_sentences_name_every_member_and_the_range():
+    sens = {k: {"rms_error": {"gain_factor": {"first": t, "total": t}}} for k, t in (("a", 0.9), ("b", 0.97), ("c", 0.6))}
+    schemes = [S("a", 0.1, gain=0.05, shape=0.002), S("b", 0.2, gain=0.08, shape=0.004), S("c", 0.3, loop=False)]
+    v = decide(schemes, sensitivity=sens, varying={"gain_factor"}, paired={("a", "c"): 0.25, ("b", "c"): 0.5})
+    text = " ".join(v.sentences)
+    assert "Gain drift explains 60 %–97 % of the variance of the absolute error of every scheme" in text
+    assert "(total Sobol index 0.60–0.97, Sobol figure)" in text
+    assert "So is that of 1 more scheme (b): median |g* − 1| 8 % against shape errors of 0.2 %." in text
+    assert "tracking better than c: b in 50 %; a in 25 % of them" in text
+    assert all(x[0].isupper() for x in v.sentences)
+
+
+def test_one_sentence_per_loop_not_per_scheme_closing_it():
+    a = S("feedback_shaping:paper", math.inf, p_unst=0.0157)
+    b = S("feedback_raw:paper", math.inf, p_unst=0.0157)
+    for s in (a, b):
+        s.extras["design"] = "paper"
+    v = decide([a, b, S("shaping", 0.1, loop=False)])
+    hits = [x for x in v.sentences if "destabilises 1.57 %" in x]
+    assert len(hits) == 1 and "The paper loop (" in hits[0]

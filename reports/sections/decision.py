@@ -153,4 +153,4 @@ def ranking_table(verdict: Verdict, hf_factor: float = 10.0) -> dict:
     return table(["rank", "scheme", "p95 rms error", "median rms error", "p95 shape error", "median |gain error|",
                   "P(unstable) [95 %]", "certified margin k*", "damping (dB)", "modulus margin",
                   "gain margin (dB)", "phase margin (deg)", "effort max|KS| (C/V)", f"|K| at {hf_factor:g}× resonance (C/V)"],
-                 rows, (1,), nowrap=(1, 6))
+                 rows, (1,), nowrap=(1, 2, 3, 4, 5, 6))
