@@ -152,21 +152,28 @@ def sensitivity_curves(values: Mapping[str, np.ndarray], curves: Mapping[str, Ma
     ``curves[parameter][label]`` is the error over ``values[parameter]`` (inf: unstable, not drawn).
     """
     params = list(values)
+    ncols = min(len(params), 2)
+    nrows = -(-len(params) // ncols)
     with matplotlib.rc_context(F._RC):
-        fig, axes = F._figure(1, len(params), height=3.2, squeeze=False)
-        for ax, p in zip(axes[0], params):
+        fig, axes = F._figure(nrows, ncols, height=2.6 * nrows + 0.4, squeeze=False)
+        flat = list(axes.ravel())
+        for ax, p in zip(flat, params):
             for i, (label, y) in enumerate(curves[p].items()):
                 st = F._style(styles, label, i)
                 y = np.asarray(y, float) * 100
-                y = np.where(np.isfinite(y) & (y > 0), y, np.nan)
+                y = np.where(np.isfinite(y), np.maximum(y, 1e-4), np.nan)  # floor: rounding noise of exact inverses
                 (a,) = ax.plot(values[p], y, "o" + st["ls"], ms=2.5, color=st["color"], lw=1.2,
-                               label=label if ax is axes[0, -1] else None)
+                               label=label if ax is flat[0] else None)
                 F._gid(a, st)
             ax.set_yscale("log")
             ax.set_xlabel(p)
-        axes[0, 0].set_ylabel("rms error (% of amplitude)")
-        axes[0, 0].set_title(title, loc="left")
-        F._legend(axes[0, -1])
+            ax.set_ylabel("rms error (%)")
+        for ax in flat[len(params):]:
+            ax.set_visible(False)
+        flat[0].set_title(title, loc="left")
+        handles, labels = flat[0].get_legend_handles_labels()
+        if handles:
+            flat[ncols - 1].legend(handles, labels, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
         return F._svg(fig)
 
 

@@ -169,8 +169,9 @@ def montecarlo(run: Run) -> dict:
         for wc in s.get("worst_case") or []:
             mc = _q(s, wc["method"], wc["figure"], "min" if wc["sense"] == "min" else "max")
             pt = wc.get("point") or {}
+            f = pct if "error" in wc["figure"] else num  # errors in percent of the amplitude, as everywhere
             worst_rows.append([name if wc["method"].startswith("feedback") else "—", method_label(wc["method"]),
-                               wc["figure"], num(mc), num(wc.get("value")) if wc.get("status") == "ok" else wc.get("status"),
+                               wc["figure"], f(mc), f(wc.get("value")) if wc.get("status") == "ok" else wc.get("status"),
                                ", ".join(f"{k.split('_')[0]} {num(v, 4)}" for k, v in pt.items() if v is not None)])
     u = run.cfg["uncertainty"]
     desc = (f"Each design is evaluated on the same {s0['samples']} drifted tubes (seed {run.cfg['study']['seed']}): "
