@@ -313,7 +313,7 @@ def cdf(data: Mapping[str, np.ndarray], xlabel: str, title: str, styles: Mapping
 
 
 def paired_scatter(x: np.ndarray, ys: Mapping[str, np.ndarray], xlabel: str, ylabel: str, title: str,
-                   styles: Mapping | None = None, max_points: int = 1500) -> str:
+                   styles: Mapping | None = None, max_points: int = 1000) -> str:
     """Per-tube error of each scheme (y) against a reference scheme (x), log-log, with the diagonal.
 
     Points below the diagonal are tubes where the scheme beats the reference.
@@ -333,7 +333,7 @@ def paired_scatter(x: np.ndarray, ys: Mapping[str, np.ndarray], xlabel: str, yla
             y = np.asarray(y, float)[idx] * 100
             xs = x[idx]
             ok = np.isfinite(y)
-            (a,) = ax.plot(xs[ok], y[ok], ".", ms=3, alpha=0.5, color=st["color"], label=label, rasterized=True)
+            (a,) = ax.plot(xs[ok], y[ok], ".", ms=3, alpha=0.5, color=st["color"], label=label)
             _gid(a, st)
             if np.any(~ok & ~np.isnan(y)):
                 (b,) = ax.plot(xs[np.isinf(y)], np.full(int(np.isinf(y).sum()), hi), "^", ms=4,
