@@ -270,7 +270,7 @@ class ClosedLoop:
         n_t = self.tube.batch_size
         try:
             NK0 = stack(self.controller.num)
-            DK0 = stack(self.controller.den)
+            stack(self.controller.den)  # only to reject a non-numeric denominator here
         except ValueError as exc:
             raise ValueError(f"controller coefficients are not numeric: {exc}") from None
         n_k = NK0.shape[0] if NK0.ndim == 2 else None
@@ -291,6 +291,14 @@ class ClosedLoop:
     # ------------------------------------------------------------------ shape
     @property
     def batch_size(self) -> int | None:
+        """Number of loops in the batch, or None for a single (unbatched) loop.
+
+        Returns
+        -------
+        int or None
+            ``n`` when the tube or controller was given as a batch (every
+            per-loop result is then an ``(n, ...)`` array), else None.
+        """
         return self._p["n"] if self._p["batched"] else None
 
     def _out(self, v):

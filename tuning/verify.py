@@ -98,6 +98,7 @@ class Evaluation:
     damping_db: np.ndarray
     damping_db_model: np.ndarray
     damping_db_dense: np.ndarray
+    resonance_damping_db: np.ndarray
     damping_ratio: np.ndarray
     gain_margin: np.ndarray
     gain_margin_db: np.ndarray
@@ -200,6 +201,7 @@ def evaluate(designs: Sequence[model.Design], plants: PlantSet, spec: TuningSpec
         damping_db=shape(damping),
         damping_db_model=shape(model_db),
         damping_db_dense=shape(np.where(nan, np.nan, dense_db)),
+        resonance_damping_db=shape(np.where(nan, np.nan, np.asarray(m.damping_db, float))),
         damping_ratio=np.where(stable, shape(m.damping_ratio), np.nan),
         gain_margin=shape(m.margins.gain_margin),
         gain_margin_db=shape(m.margins.gain_margin_db),
@@ -243,6 +245,13 @@ class ConstraintCheck:
     unit: str = ""
 
     def to_dict(self) -> dict:
+        """The check (name, value, bound, slack, verdict) as a JSON-safe dict.
+
+        Returns
+        -------
+        dict
+            One entry per field (numpy values as plain numbers and lists, NaN/inf as strings).
+        """
         return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
 
 
@@ -325,6 +334,12 @@ class Verification:
         return max([0.0] + [-c.relative_slack for c in self.checks if not c.satisfied])
 
     def to_dict(self) -> dict:
+        """The verification as a JSON-safe dict (verdict, every check, the most violated one).
+
+        Returns
+        -------
+        dict
+        """
         mv = self.most_violated
         return json_safe({
             "verified": self.verified,
@@ -340,7 +355,22 @@ class Verification:
 
 
 def objective_value(ev: Evaluation, i: int, spec: TuningSpec) -> float:
-    """Verified objective of design ``i``: worst case over the tubes (NaN if any tube is unstable)."""
+    """Verified objective of design ``i``: worst case over the tubes (NaN if any tube is unstable).
+
+    Parameters
+    ----------
+    ev : Evaluation
+        Exact figures of the designs on the tubes (:func:`evaluate`).
+    i : int
+        Index of the design in ``ev``.
+    spec : TuningSpec
+        Chooses the objective (``damping_db`` or ``damping_ratio``).
+
+    Returns
+    -------
+    float
+        The least value over the tubes, NaN when a tube's closed loop is unstable.
+    """
     v = ev.damping_db[i] if spec.objective == "damping_db" else ev.damping_ratio[i]
     return float(np.min(v)) if np.all(ev.stable[i]) else math.nan
 
@@ -453,7 +483,10 @@ def worst_case(ev: Evaluation, i: int) -> dict:
         "stable": all_stable,
         "n_unstable": int(np.sum(~stable)),
         "decay_rate": float(np.min(d["decay_rate"])),
-        "damping_db": lo(d["damping_db"]),
+        # one definition everywhere: the resonant-peak reduction (model.damping); the tuner's
+        # objective, the all-frequency peak reduction, keeps its own name
+        "damping_db": lo(d["resonance_damping_db"]),
+        "peak_gain_change_db": lo(d["damping_db"]),
         "damping_ratio": lo(d["damping_ratio"]),
         "gain_margin_db": lo(np.abs(d["gain_margin_db"])),
         "phase_margin_deg": lo(np.abs(d["phase_margin_deg"])),
