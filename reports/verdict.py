@@ -49,6 +49,8 @@ def _pct(v: float | None) -> str:
         return "n/a"
     if math.isinf(v):
         return "∞"
+    if 0 < abs(100 * v) < 1e-4:  # rounding noise of an exact inverse, not a figure to read digits from
+        return "< 0.0001 %"
     return f"{100 * v:.3g} %"
 
 
@@ -67,10 +69,11 @@ class SchemeFigures:
         Drifted tubes evaluated (the same tubes for every scheme).
     p95_rms_error, median_rms_error : float
         Absolute rms error over all tubes, unstable = inf.
-    p95_shape_error, median_shape_error : float
-        rms shape error (after the static gain recalibration), unstable = inf.
-    median_abs_gain_error : float
-        Median of ``|g* - 1|`` over all tubes, unstable = inf.
+    p95_shape_error, median_shape_error : float or None
+        rms shape error (after the static gain recalibration), unstable = inf;
+        None where the sweep did not compute it (no rule then uses it).
+    median_abs_gain_error : float or None
+        Median of ``|g* - 1|`` over all tubes, unstable = inf (None: not computed).
     p_unstable : float
         Share of tubes with an unstable loop (0 for open-loop schemes).
     p_unstable_ci : tuple of float
@@ -88,9 +91,9 @@ class SchemeFigures:
     n: int
     p95_rms_error: float
     median_rms_error: float
-    p95_shape_error: float
-    median_shape_error: float
-    median_abs_gain_error: float
+    p95_shape_error: float | None
+    median_shape_error: float | None
+    median_abs_gain_error: float | None
     p_unstable: float
     p_unstable_ci: tuple
     has_loop: bool
@@ -104,6 +107,8 @@ class SchemeFigures:
             raise ValueError(f"n must be >= 1 (tubes evaluated), got {self.n!r}")
         for f in ("p95_rms_error", "median_rms_error", "p95_shape_error", "median_shape_error",
                   "median_abs_gain_error"):
+            if getattr(self, f) is None and f not in ("p95_rms_error", "median_rms_error"):
+                continue
             v = float(getattr(self, f))
             if math.isnan(v) or v < 0:
                 raise ValueError(f"{f} must be >= 0 (inf for an unstable share), got {v!r}")
@@ -132,11 +137,13 @@ class Verdict:
     sentences: tuple
 
     def to_dict(self) -> dict:
-        """The ``verdict.json`` document."""
+        """The ``verdict.json`` document: each ranking row holds the scheme's figures and its extras."""
         rows = []
         for rank, s in enumerate(self.ranking, start=1):
             d = s.to_dict()
-            d["rank"] = rank
+            extras = d.pop("extras")
+            d = {"scheme": d.pop("scheme"), "rank": rank, **d}
+            d.update({k: v for k, v in extras.items() if k not in d})
             rows.append(d)
         return {"criterion": self.criterion, "ranking": rows, "sentences": list(self.sentences)}
 
@@ -199,6 +206,9 @@ def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
     names = [s.scheme for s in schemes]
     if len(set(names)) != len(names):
         raise ValueError(f"scheme names must be unique, got {names}")
+    if any(getattr(s, criterion) is None for s in schemes):
+        raise ValueError(f"criterion {criterion} needs that figure for every scheme; the sweep did not compute "
+                         "it for " + ", ".join(s.scheme for s in schemes if getattr(s, criterion) is None))
     ranking = _rank(list(schemes), criterion)
     best = ranking[0]
     crit_text = {"p95_rms_error": "p95 absolute rms error", "median_rms_error": "median absolute rms error",
@@ -211,43 +221,110 @@ def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
     head = f"Recommended: {best.label}, with the lowest {crit_text} over the {best.n} drifted tubes"
     if tied:
         head += " (tied with " + ", ".join(s.label for s in tied) + ")"
-    out.append(head + f": {_pct(getattr(best, criterion))}, median {_pct(best.median_rms_error)}, "
-               f"shape error p95 {_pct(best.p95_shape_error)}"
+    out.append(head + f": {_pct(getattr(best, criterion))}, median {_pct(best.median_rms_error)}"
+               + (f", shape error p95 {_pct(best.p95_shape_error)}" if best.p95_shape_error is not None else "")
                + (f", unstable in {_pct(best.p_unstable)} of the tubes" if best.has_loop else ", no loop to destabilise")
                + ".")
     if len(ranking) > 1:
         nxt = next((s for s in ranking[1:] if s not in tied), None)
         if nxt is not None:
             out.append(f"Next: {nxt.label} at {_pct(getattr(nxt, criterion))} ({crit_text}).")
-    for s in ranking:
-        if s.has_loop and s.p_unstable > 0:
-            sent = (f"{s.label} destabilises {_pct(s.p_unstable)} of the drifted tubes "
+    out += _shape_sentence(ranking, criterion)
+    groups: dict[str, list[SchemeFigures]] = {}
+    for s in ranking:  # schemes closing the same loop (one design) share its stability: one sentence per loop
+        if s.has_loop:
+            groups.setdefault(str(s.extras.get("design") or s.scheme), []).append(s)
+    for design, group in groups.items():
+        s = group[0]
+        who = s.label if len(group) == 1 else f"The {design} loop ({', '.join(g.label for g in group)})"
+        if s.p_unstable > 0:
+            sent = (f"{who} destabilises {_pct(s.p_unstable)} of the drifted tubes "
                     f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}]")
             if s.stability_margin is not None:
                 sent += f"; it is certified stable only for the box scaled by {s.stability_margin:.3g}"
             out.append(sent + ".")
-        elif s.has_loop and s.stability_margin is not None and s.stability_margin >= 1:
-            out.append(f"{s.label} is certified stable over the whole drift box (robust stability margin "
+        elif s.stability_margin is not None and s.stability_margin >= 1:
+            out.append(f"{who} is certified stable over the whole drift box (robust stability margin "
                        f"{s.stability_margin:.3g} ≥ 1), not only on the sampled tubes.")
-    # what the error is made of: static gain or shape
-    for s in ranking:
-        if math.isfinite(s.median_rms_error) and s.median_rms_error > 0 \
-                and s.median_abs_gain_error > 2 * s.median_shape_error and "gain_factor" in varying:
-            out.append(f"{s.label}'s absolute error is mostly static gain: median |g* − 1| "
-                       f"{_pct(s.median_abs_gain_error)} against a shape error of {_pct(s.median_shape_error)}; "
-                       "a recalibration of the scan gain would remove it.")
-    # causes, each citing its sensitivity index
+    out += _gain_sentences(ranking, varying)
+    out += _cause_sentences(ranking, sensitivity, varying)
+    if paired:
+        labels = {s.scheme: s.label for s in schemes}
+        by_ref: dict[str, list] = {}
+        for (a, b), frac in sorted(paired.items(), key=lambda kv: (kv[0][1], -kv[1], kv[0][0])):
+            by_ref.setdefault(b, []).append(f"{labels.get(a, a)} in {_pct(frac)}")
+        for b, parts in by_ref.items():
+            out.append(f"Paired over the same tubes, tracking better than {labels.get(b, b)}: " + "; ".join(parts)
+                       + " of them (an unstable loop counts as worse; paired scatter figure).")
+    return Verdict(criterion, tuple(ranking), tuple(x[:1].upper() + x[1:] for x in out))
+
+
+def _shape_sentence(ranking: list[SchemeFigures], criterion: str) -> list[str]:
+    """Who is best on p95 shape error, and who ties with it, when that differs from the ranking's story."""
+    if criterion in ("p95_shape_error", "median_shape_error"):
+        return []
+    have = [s for s in ranking if s.p95_shape_error is not None]
+    if len(have) < 2:
+        return []
+    top = min(have, key=lambda s: (s.p95_shape_error, s.p_unstable))
+    tied = [s for s in have if s is not top and same(s.p95_shape_error, top.p95_shape_error)]
+    if not tied and top is ranking[0]:
+        return []
+    who = top.label + ("" if not tied else " and " + ", ".join(s.label for s in tied) + " tie")
+    return [f"On shape error alone (the error left after recalibrating the scan gain), {who}"
+            + (" at" if tied else " is lowest at") + f" p95 {_pct(top.p95_shape_error)}."]
+
+
+def _span(values: list[float], fmt) -> str:
+    lo, hi = min(values), max(values)
+    return fmt(lo) if fmt(lo) == fmt(hi) else f"{fmt(lo)}–{fmt(hi)}"
+
+
+def _gain_sentences(ranking: list[SchemeFigures], varying) -> list[str]:
+    """Schemes whose absolute error is mostly static gain (median |g* - 1| > 2x the shape error): one
+    sentence for the best such scheme, one for the others together."""
+    if "gain_factor" not in varying:
+        return []
+    hit = [s for s in ranking if s.median_abs_gain_error is not None and s.median_shape_error is not None
+           and math.isfinite(s.median_rms_error) and s.median_rms_error > 0
+           and s.median_abs_gain_error > 2 * s.median_shape_error]
+    if not hit:
+        return []
+    first, rest = hit[0], hit[1:]
+    out = [f"{first.label}'s absolute error is mostly static gain: median |g* − 1| "
+           f"{_pct(first.median_abs_gain_error)} against a shape error of {_pct(first.median_shape_error)}; "
+           "a recalibration of the scan gain would remove it."]
+    if rest:
+        out.append(f"So is that of {len(rest)} more scheme{'s' if len(rest) > 1 else ''} ("
+                   + ", ".join(s.label for s in rest) + "): median |g* − 1| "
+                   + _span([s.median_abs_gain_error for s in rest], _pct) + " against shape errors of "
+                   + _span([s.median_shape_error for s in rest], _pct) + ".")
+    return out
+
+
+def _cause_sentences(ranking: list[SchemeFigures], sensitivity: dict | None, varying) -> list[str]:
+    """The main driver of each scheme's absolute and shape error (total Sobol index), grouped by driver."""
+    groups: dict[tuple[str, str], list[tuple[SchemeFigures, float]]] = {}
     for s in ranking:
         sens = (sensitivity or {}).get(s.scheme) or {}
-        for figure, what in (("rms_error", "absolute error"), ("rms_shape_error", "shape error")):
+        for figure in ("rms_error", "rms_shape_error"):
             drv = _drivers(sens.get(figure), set(varying))
             if drv:
-                p, t = drv[0]
-                out.append(f"{_PARAM_NAMES.get(p, p)} explains {100 * min(t, 1.0):.0f} % of the variance of "
-                           f"{s.label}'s {what} (total Sobol index {t:.2f}).")
-    for (a, b), frac in sorted((paired or {}).items()):
-        la = next((s.label for s in schemes if s.scheme == a), a)
-        lb = next((s.label for s in schemes if s.scheme == b), b)
-        out.append(f"Paired over the same tubes, {la} tracks better than {lb} in {_pct(frac)} of them "
-                   "(an unstable loop counts as worse).")
-    return Verdict(criterion, tuple(ranking), tuple(out))
+                groups.setdefault((figure, drv[0][0]), []).append((s, drv[0][1]))
+    out = []
+    n_with = {f: sum(1 for s in ranking if ((sensitivity or {}).get(s.scheme) or {}).get(f)) for f in
+              ("rms_error", "rms_shape_error")}
+    for (figure, p), members in groups.items():
+        what = {"rms_error": "absolute error", "rms_shape_error": "shape error"}[figure]
+        ts = [t for _, t in members]
+        name = _PARAM_NAMES.get(p, p)
+        if len(members) == 1:
+            s, t = members[0]
+            out.append(f"{name} explains {100 * min(t, 1.0):.0f} % of the variance of {s.label}'s {what} "
+                       f"(total Sobol index {t:.2f}, Sobol figure).")
+            continue
+        who = "every scheme" if len(members) == n_with[figure] else ", ".join(s.label for s, _ in members)
+        out.append(f"{name} explains {_span([100 * min(t, 1.0) for t in ts], lambda v: f'{v:.0f} %')} of the "
+                   f"variance of the {what} of {who} (total Sobol index {_span(ts, lambda v: f'{v:.2f}')}, "
+                   "Sobol figure).")
+    return out
