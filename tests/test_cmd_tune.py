@@ -39,12 +39,16 @@ def test_tune_writes_the_contract_and_prints_the_table(tmp_path, capsys):
         assert {"status", "iterations", "seconds"} <= set(entry["solver"])
         assert entry["stable"] is True
     assert designs["paper"]["g"] == 1.6 and designs["paper"]["verified"] is False
-    assert designs["paper"]["damping_db"] == pytest.approx(23.47, abs=0.01)
+    # the resonant-peak reduction (issue 11; tests/test_damping.py holds it against a dense grid)
+    # and the all-frequency figure the tuner maximises, which the paper design puts at DC
+    assert designs["paper"]["damping_db"] == pytest.approx(25.29, abs=0.01)
+    assert designs["paper"]["peak_gain_change_db"] == pytest.approx(23.47, abs=0.01)
     assert designs["nominal"]["verified"] and designs["robust"]["verified"]
     assert designs["nominal"]["damping_db"] > designs["paper"]["damping_db"] + 10
     robust = designs["robust"]
     assert robust["scenarios"]["n_tubes"] == 8 and robust["worst_case"]["meets_spec"]
-    assert robust["objective_worst_case"] == pytest.approx(robust["worst_case"]["damping_db"])
+    assert robust["objective_worst_case"] == pytest.approx(robust["worst_case"]["peak_gain_change_db"])
+    assert robust["worst_case"]["damping_db"] >= robust["worst_case"]["peak_gain_change_db"] - 1e-9
     assert data["spec"]["n_starts"] == 2 and data["spec"]["seed"] == 1 and data["feedback_sign"] == 1
     printed = capsys.readouterr().out
     assert "paper" in printed and "robust" in printed and "modulus margin" in printed

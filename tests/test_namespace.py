@@ -128,7 +128,9 @@ def test_dask_backend_from_a_script_without_main_guard(tmp_path):
     """))
     proc = subprocess.run([sys.executable, "script.py"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert proc.stdout.split()[-2:] == ["rows", str(16 * 4)]
+    from pmbc import robustness as rb
+
+    assert proc.stdout.split()[-2:] == ["rows", str(16 * len(rb.METHODS))]
 
 
 def test_progress_bar_shows_in_a_notebook_and_not_in_a_log(monkeypatch):
