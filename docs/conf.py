@@ -3,12 +3,15 @@
 Build with ``.ci/build-docs`` (warnings are errors). Two pages are generated
 here at build time from the installed package, so they cannot go stale:
 ``_generated/cli.rst`` from the argparse parsers of ``pmbc``, and
-``_generated/errata.rst`` from :func:`pmbc.reports.reproduce.reproduce`.
+``_generated/errata.rst`` from :func:`pmbc.reports.reproduce.reproduce`, and
+the API reference ``_generated/api/`` from the packages' ``__all__`` (see
+``apigen.py`` for why not ``autosummary :recursive:``).
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import os
 import sys
 from pathlib import Path
@@ -16,6 +19,9 @@ from pathlib import Path
 import pmbc
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import apigen  # noqa: E402
+
 project = "pmbc"
 author = "pmbc developers"
 release = version = pmbc.__version__
@@ -28,8 +34,9 @@ extensions = [
 ]
 # intersphinx is not enabled: it downloads the other projects' inventories at
 # build time, and the build must work offline.
-autosummary_generate = True
-autodoc_default_options = {"members": True, "inherited-members": False, "show-inheritance": False}
+# the tables only link; every page and directive is written by apigen
+autosummary_generate = False
+autodoc_default_options: dict = {}
 numpydoc_show_class_members = False
 numpydoc_validation_checks: set = set()
 exclude_patterns = ["_build", "auto_examples/*.ipynb", "auto_examples/*.py", "auto_examples/*.zip",
@@ -85,7 +92,17 @@ def _generate(app) -> None:
         path = out / name
         if not path.exists() or path.read_text() != text:
             path.write_text(text)
+    apigen.write_pages(out / "api")
+
+
+def _no_type_docstring(app, what, name, obj, options, lines) -> None:
+    """Module data without a ``#:`` comment would show its type's docstring (``str``, ``tuple``...)."""
+    if what in ("data", "attribute") and not inspect.isclass(obj) and not inspect.isroutine(obj):
+        type_doc = inspect.getdoc(type(obj)) or ""
+        if type_doc and " ".join(" ".join(lines).split()) == " ".join(type_doc.split()):
+            lines.clear()
 
 
 def setup(app):
     app.connect("builder-inited", _generate)
+    app.connect("autodoc-process-docstring", _no_type_docstring, priority=100)  # before numpydoc

@@ -68,7 +68,7 @@ class KeyLines:
 
 
 def read_toml(path: Path) -> tuple[dict[str, Any], KeyLines]:
-    """Parse a TOML file; syntax errors become one-line ``ConfigError``s with the line."""
+    """Parse a TOML file; syntax errors become one-line ``ConfigError`` exceptions naming the line."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"config file {path} does not exist")
