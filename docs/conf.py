@@ -42,6 +42,8 @@ numpydoc_validation_checks: set = set()
 exclude_patterns = ["_build", "auto_examples/*.ipynb", "auto_examples/*.py", "auto_examples/*.zip",
                     "auto_examples/*.json", "auto_examples/*.md5"]
 html_theme = "alabaster"
+# wide enough for the examples' 100-column code and printed tables
+html_theme_options = {"page_width": "1180px", "sidebar_width": "230px"}
 html_static_path: list = []
 suppress_warnings = ["config.cache"]
 
