@@ -4,7 +4,7 @@ Decision vector ``x = (ln g, ln r_c/r, ln alpha, ln k_i [, ln k_p, ln w_r], t_r,
 
 - ``t_r`` is the epigraph of the worst-case (over the scenario tubes) squared
   rms tracking error of the shaped triangle in periodic steady state,
-  ``ln J_j <= t_r`` with, by Parseval (as :func:`model.tracking_metrics`),
+  ``ln J_j <= t_r`` with, by Parseval (as :func:`model.tracking_metrics`)::
 
       J_j = (1/2) sum_k a_k^2 |T_j F - 1|^2 |S_o,j|^2 / A^2,
       T_j F - 1 = (T_j - T_nom) / T_nom,   S_o,j = Dc char_i,j / char_j

@@ -15,7 +15,7 @@ Constraint groups (:attr:`Problem.groups` names the rows), all built from
 :mod:`tuning.formulas`, rows ordered tube-major:
 
 ``peak``      ``ln|T_d|^2 - ln P^2 - t <= 0`` on the frequency grid (epigraph)
-``modulus``   ``ln|S|^2 + ln m^2 <= 0``                on the grid (|S| <= 1/m)
+``modulus``   ``ln|S|^2 + ln m^2 <= 0``                on the grid (``|S| <= 1/m``)
 ``effort``    ``ln|K S|^2 - ln E^2 <= 0``               on the grid
 ``hf_gain``   ``ln|K(j w_hf)|^2 - ln K_max^2 <= 0``
 ``char``      ``char = prod(factors(y_char))``           (real quadratic factors per tube)
