@@ -32,6 +32,7 @@ import scipy.fft
 import scipy.linalg
 
 from ._checks import check_choice, check_int, check_real, json_safe
+from . import kernels
 from .poly import Rational, polyval_rows, stack
 
 __all__ = [
@@ -261,6 +262,15 @@ def _series(c: np.ndarray, t: np.ndarray, scan: Scan):
 
 def _peak_abs(x: np.ndarray, c: np.ndarray, scan: Scan, mask: np.ndarray, t_lo: np.ndarray,
               t_hi: np.ndarray, seeds: int = 2) -> np.ndarray:
+    """``max |x(t)|`` of the waveform ``x``: the compiled kernel, or the numpy reference."""
+    if kernels.ENABLED:
+        return kernels.peak_abs(x, c, scan.harmonic_rad_s, scan.frequency_hz, scan.period_s / x.shape[1],
+                                mask, t_lo, t_hi, seeds)
+    return _peak_abs_numpy(x, c, scan, mask, t_lo, t_hi, seeds)
+
+
+def _peak_abs_numpy(x: np.ndarray, c: np.ndarray, scan: Scan, mask: np.ndarray, t_lo: np.ndarray,
+                    t_hi: np.ndarray, seeds: int = 2) -> np.ndarray:
     """``max |x(t)|`` of the band-limited waveform over the time samples ``mask``.
 
     ``x`` holds the samples of ``sum Im(c_k exp(j k w0 t))`` over the first

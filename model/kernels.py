@@ -1,0 +1,149 @@
+"""Compiled per-sample kernels (numba) behind the batched numpy model functions.
+
+The numpy functions of :mod:`model.scan` and :mod:`model.damping` stay the
+reference implementation; the kernels here compute the same figures per
+sample in one compiled loop instead of many small whole-batch numpy passes
+(each of which touches the full ``(n, samples_per_period)`` array). Tests
+(``tests/test_kernels.py``) hold each kernel against its numpy reference.
+
+The switch :data:`ENABLED` selects the path at call time: it is on when numba
+imports, and off when the environment variable ``PMBC_KERNELS`` is ``0``
+(or by assigning ``kernels.ENABLED = False``, as the tests and benchmarks do).
+Compiled code is cached on disk (``cache=True``), so only the first run on a
+machine pays the compile.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+try:  # numba is a dependency; the guard keeps the numpy reference usable without it
+    import numba
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    numba = None
+
+__all__ = ["ENABLED", "peak_abs"]
+
+#: Use the compiled kernels (True) or the numpy reference path (False).
+ENABLED: bool = numba is not None and os.environ.get("PMBC_KERNELS", "1") != "0"
+
+
+def _jit(fn):
+    return fn if numba is None else numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+
+@_jit
+def _series_at(c, w, f0, t):
+    """``sum Im(c_k e^{j k w0 t})`` and its two time derivatives at one time ``t``."""
+    z = complex(math.cos(2.0 * math.pi * f0 * t), math.sin(2.0 * math.pi * f0 * t))
+    z2 = z * z
+    p = z
+    v = 0.0
+    d1 = 0.0
+    d2 = 0.0
+    for k in range(c.shape[0]):
+        if k > 0:
+            p = p * z2
+        e = c[k] * p
+        v += e.imag
+        d1 += e.real * w[k]
+        d2 -= e.imag * w[k] * w[k]
+    return v, d1, d2
+
+
+@_jit
+def _peak_abs_kernel(x, c, w, f0, dt, mask, t_lo, t_hi, seeds, out):
+    n, N = x.shape
+    m = mask.shape[0]
+    score = np.empty(m)
+    for r in range(n):
+        best = -np.inf
+        has_nan = False
+        for j in range(m):
+            if mask[j]:
+                s = abs(x[r, j])
+                if s != s:
+                    has_nan = True
+                score[j] = s
+                if s > best:
+                    best = s
+            else:
+                score[j] = -np.inf
+        if has_nan:
+            # numpy's max propagates NaN, and so does every later np.maximum
+            out[r] = np.nan
+            continue
+        for seed in range(seeds):
+            i = 0
+            top = score[0]
+            for j in range(1, m):
+                if score[j] > top:
+                    top = score[j]
+                    i = j
+            if seed < seeds - 1:
+                for j in range(max(i - 3, 0), min(i + 4, m)):
+                    score[j] = -np.inf
+            lo = t_lo[i]
+            hi = t_hi[i]
+            sgn = -1.0 if x[r, i] < 0 else 1.0
+            y0 = sgn * x[r, i]
+            ym = sgn * x[r, (i - 1) % N]
+            yp = sgn * x[r, (i + 1) % N]
+            curv = yp - 2.0 * y0 + ym
+            frac = 0.0
+            if curv < 0 and y0 >= ym and y0 >= yp:
+                frac = 0.5 * (ym - yp) / curv
+            t = min(max((i + frac) * dt, lo), hi)
+            v, d1, d2 = _series_at(c[r], w, f0, t)
+            step = -d1 / d2
+            newton = v + 0.5 * d1 * step
+            sv = 1.0 if v > 0 else (-1.0 if v < 0 else 0.0)
+            if sv * d2 < 0 and abs(step) <= dt and t + step >= lo and t + step <= hi:
+                val = abs(newton)
+            else:
+                val = abs(v)
+            if not math.isfinite(val):
+                val = 0.0
+            if val > best:
+                best = val
+        out[r] = best
+
+
+def peak_abs(x: np.ndarray, c: np.ndarray, harmonic_rad_s: np.ndarray, frequency_hz: float,
+             dt: float, mask: np.ndarray, t_lo: np.ndarray, t_hi: np.ndarray,
+             seeds: int) -> np.ndarray:
+    """Compiled twin of ``model.scan._peak_abs`` (same seeds, parabola and Newton step).
+
+    Parameters
+    ----------
+    x : ndarray (n, N), float
+        Time samples of ``sum Im(c_k exp(j k w0 t))`` over one period.
+    c : ndarray (n, n_h), complex
+        The harmonic amplitudes behind ``x``.
+    harmonic_rad_s : ndarray (n_h,)
+        ``k w0`` of the orders in ``c`` (odd orders 1, 3, 5, ...), rad/s.
+    frequency_hz : float
+        Scan fundamental ``w0 / 2 pi``, Hz.
+    dt : float
+        Time step of ``x``, s.
+    mask, t_lo, t_hi : ndarray (m,)
+        Columns searched and, per column, the time interval a peak stays in.
+    seeds : int
+        Local maxima refined per row.
+
+    Returns
+    -------
+    ndarray (n,)
+        ``max |x(t)|`` of the continuous waveform over the masked columns.
+    """
+    x = np.ascontiguousarray(x, dtype=float)
+    c = np.ascontiguousarray(c, dtype=complex)
+    out = np.empty(x.shape[0])
+    _peak_abs_kernel(x, c, np.ascontiguousarray(harmonic_rad_s, dtype=float), float(frequency_hz),
+                     float(dt), np.ascontiguousarray(mask, dtype=np.bool_),
+                     np.ascontiguousarray(t_lo, dtype=float), np.ascontiguousarray(t_hi, dtype=float),
+                     int(seeds), out)
+    return out

@@ -1,0 +1,117 @@
+"""Compiled kernels (model.kernels) against the numpy reference path and an explicit fine grid.
+
+References: the numpy implementation kept beside each kernel
+(``model.scan._peak_abs_numpy``), and the continuous peak of
+``sum_k Im(c_k exp(j k w0 t))`` written here on a fine time grid.
+"""
+
+import numpy as np
+import pytest
+
+from pmbc import model
+from pmbc import robustness as rb
+from pmbc.model import kernels, scan as scan_mod
+
+SCAN = model.PAPER_SCAN
+pytestmark = pytest.mark.skipif(kernels.numba is None, reason="numba not installed")
+
+
+@pytest.fixture
+def numpy_path():
+    """Run a block with the numpy reference path, restoring the switch after."""
+    saved = kernels.ENABLED
+
+    def use(flag):
+        kernels.ENABLED = flag
+
+    yield use
+    kernels.ENABLED = saved
+
+
+def _coefficients(n, rng):
+    """Triangle-like harmonics (1/k^2) plus a resonance bump of random height, phase and order."""
+    k = SCAN.orders.astype(float)
+    c = (rng.normal(size=(n, k.size)) + 1j * rng.normal(size=(n, k.size))) / k**2
+    bump = rng.integers(3, k.size - 3, size=n)
+    c[np.arange(n), bump] += rng.uniform(0.0, 0.3, n) * np.exp(1j * rng.uniform(0, 2 * np.pi, n))
+    return c
+
+
+def _masks():
+    N2 = SCAN.samples_per_period // 2
+    whole = (np.ones(N2, bool), np.zeros(N2), np.full(N2, 0.5 * SCAN.period_s))
+    t = SCAN.time_s[:N2]
+    half = 0.25 * SCAN.central_fraction
+    first = t < 0.25 * SCAN.period_s
+    central = (SCAN.central_mask[:N2], np.where(first, 0.0, (0.5 - half) * SCAN.period_s),
+               np.where(first, half * SCAN.period_s, 0.5 * SCAN.period_s))
+    return {"whole": whole, "central": central}
+
+
+def _kernel(x, c, masks, seeds):
+    return kernels.peak_abs(x, c, SCAN.harmonic_rad_s, SCAN.frequency_hz, SCAN.period_s / x.shape[1],
+                            *masks, seeds)
+
+
+@pytest.mark.parametrize("seeds", [1, 2, 4])
+@pytest.mark.parametrize("part", ["whole", "central"])
+def test_peak_kernel_matches_the_numpy_reference_on_random_batches(seeds, part):
+    rng = np.random.default_rng(16 + seeds)
+    c = _coefficients(400, rng)
+    x = scan_mod._waveform(c, SCAN)
+    masks = _masks()[part]
+    ref = scan_mod._peak_abs_numpy(x, c, SCAN, *masks, seeds=seeds)
+    got = _kernel(x, c, masks, seeds)
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=0.0)
+
+
+def test_peak_kernel_is_the_continuous_peak_of_the_harmonic_series():
+    rng = np.random.default_rng(3)
+    c = _coefficients(40, rng)
+    x = scan_mod._waveform(c, SCAN)
+    got = _kernel(x, c, _masks()["whole"], 4)
+    # the series written out on a grid 64x finer than the samples (half a period: |x| repeats)
+    t = np.linspace(0.0, 0.5 * SCAN.period_s, 64 * SCAN.samples_per_period // 2 + 1)
+    fine = np.abs(np.imag(c @ np.exp(1j * np.outer(SCAN.harmonic_rad_s, t)))).max(axis=1)
+    coarse = np.abs(x[:, : SCAN.samples_per_period // 2]).max(axis=1)
+    # the crest between the samples: never below any point of the fine grid, and above it
+    # by no more than the fine grid's own resolution ...
+    assert np.all(got >= fine * (1 - 1e-12))
+    np.testing.assert_allclose(got, fine, rtol=1e-5)
+    # ... where the samples alone miss it by more than that
+    assert np.mean(fine - coarse > 1e-4 * fine) > 0.5
+
+
+def test_peak_kernel_propagates_non_finite_rows_like_numpy():
+    rng = np.random.default_rng(5)
+    c = _coefficients(6, rng)
+    x = scan_mod._waveform(c, SCAN)
+    x[1, 7] = np.nan
+    x[2, :] = np.nan
+    x[3, 11] = np.inf
+    c[4] = np.nan  # finite samples, non-finite harmonics: the refinement is dropped, not the sample peak
+    masks = _masks()["whole"]
+    ref = scan_mod._peak_abs_numpy(x, c, SCAN, *masks, seeds=2)
+    got = _kernel(x, c, masks, 2)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+    np.testing.assert_array_equal(np.isinf(got), np.isinf(ref))
+    fin = np.isfinite(ref)
+    np.testing.assert_allclose(got[fin], ref[fin], rtol=1e-12)
+    assert np.isnan(got[1]) and np.isnan(got[2]) and np.isinf(got[3])
+
+
+def test_sweep_figures_and_verdicts_are_the_same_on_both_paths(numpy_path):
+    ev = rb.Evaluator(rb.SweepConfig(chunk_size=256))
+    p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, 256, 256, seed=7)
+    numpy_path(False)
+    ref = rb.evaluate(ev, p)
+    numpy_path(True)
+    got = rb.evaluate(ev, p)
+    assert ref.keys() == got.keys()
+    for key in ref:
+        a, b = np.asarray(got[key]), np.asarray(ref[key])
+        if a.dtype.kind == "f":
+            np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=key)
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-300, err_msg=key)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=key)
