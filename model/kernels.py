@@ -25,7 +25,7 @@ try:  # numba is a dependency; the guard keeps the numpy reference usable withou
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     numba = None
 
-__all__ = ["ENABLED", "peak_abs"]
+__all__ = ["ENABLED", "golden_max", "peak_abs"]
 
 #: Use the compiled kernels (True) or the numpy reference path (False).
 ENABLED: bool = numba is not None and os.environ.get("PMBC_KERNELS", "1") != "0"
@@ -147,3 +147,91 @@ def peak_abs(x: np.ndarray, c: np.ndarray, harmonic_rad_s: np.ndarray, frequency
                      np.ascontiguousarray(t_lo, dtype=float), np.ascontiguousarray(t_hi, dtype=float),
                      int(seeds), out)
     return out
+
+
+@_jit
+def _ratio_at(P, Q, y):
+    """``P(y) / Q(y)`` by Horner (the order of :func:`model.poly.polyval_rows`); NaN becomes ``-inf``."""
+    p = P[0]
+    for j in range(1, P.shape[0]):
+        p = p * y + P[j]
+    q = Q[0]
+    for j in range(1, Q.shape[0]):
+        q = q * y + Q[j]
+    v = p / q
+    return -np.inf if v != v else v
+
+
+@_jit
+def _golden_max_kernel(P, Q, lo, hi, iterations, golden, nu_out, f_out):
+    n, k = lo.shape
+    for r in range(n):
+        Pr = P[r]
+        Qr = Q[r]
+        for b_i in range(k):
+            a = lo[r, b_i] * lo[r, b_i]
+            b = hi[r, b_i] * hi[r, b_i]
+            c = b - golden * (b - a)
+            d = a + golden * (b - a)
+            fc = _ratio_at(Pr, Qr, c)
+            fd = _ratio_at(Pr, Qr, d)
+            for _ in range(iterations):
+                if fc >= fd:
+                    b = d
+                    probe = b - golden * (b - a)
+                    fp = _ratio_at(Pr, Qr, probe)
+                    d, fd = c, fc
+                    c, fc = probe, fp
+                else:
+                    a = c
+                    probe = a + golden * (b - a)
+                    fp = _ratio_at(Pr, Qr, probe)
+                    c, fc = d, fd
+                    d, fd = probe, fp
+            m = 0.5 * (c + d)
+            fm = _ratio_at(Pr, Qr, m)
+            h = 0.5 * (d - c)
+            curv = fc - 2.0 * fm + fd
+            v = m + (h * (fc - fd) / (2.0 * curv) if curv < 0 else 0.0)
+            if not math.isfinite(v):
+                v = m
+            v = min(max(v, c - h), d + h)
+            fv = _ratio_at(Pr, Qr, v)
+            y_best, f_best = c, fc
+            if fd > f_best:
+                y_best, f_best = d, fd
+            if fm > f_best:
+                y_best, f_best = m, fm
+            if fv > f_best:
+                y_best, f_best = v, fv
+            nu_out[r, b_i] = math.sqrt(y_best)
+            f_out[r, b_i] = f_best
+
+
+def golden_max(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int,
+               golden: float) -> tuple[np.ndarray, np.ndarray]:
+    """Compiled twin of ``model.margins.peaks._golden_max``: golden section, then one parabola.
+
+    Parameters
+    ----------
+    P, Q : ndarray (n, d + 1)
+        Numerator and denominator in ``y = nu^2``, highest power first.
+    lo, hi : ndarray (n, k)
+        Brackets in normalised frequency ``nu``.
+    iterations : int
+        Golden-section steps per bracket.
+    golden : float
+        The inverse golden ratio ``(sqrt 5 - 1) / 2``.
+
+    Returns
+    -------
+    (nu, F) : ndarray (n, k) each
+        Best abscissa and value of ``P/Q`` per bracket.
+    """
+    lo = np.ascontiguousarray(lo, dtype=float)
+    hi = np.ascontiguousarray(np.broadcast_to(hi, lo.shape), dtype=float)
+    nu = np.empty(lo.shape)
+    F = np.empty(lo.shape)
+    _golden_max_kernel(np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(Q, dtype=float),
+                       lo, hi, int(iterations), float(golden), nu, F)
+    return nu, F

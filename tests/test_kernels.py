@@ -115,3 +115,47 @@ def test_sweep_figures_and_verdicts_are_the_same_on_both_paths(numpy_path):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-300, err_msg=key)
         else:
             np.testing.assert_array_equal(a, b, err_msg=key)
+
+
+def _lightly_damped_rows(n, rng):
+    """Numerators and quartic denominators with two modes of damping 0.5 % - 30 % near w = 1."""
+    from numpy.polynomial import polynomial as npoly
+
+    den = np.empty((n, 5))
+    for r in range(n):
+        w = rng.uniform(0.3, 3.0, 2)
+        z = rng.uniform(0.005, 0.3, 2)
+        den[r] = npoly.polymul([w[0] ** 2, 2 * z[0] * w[0], 1.0], [w[1] ** 2, 2 * z[1] * w[1], 1.0])[::-1]
+    num = rng.normal(size=(n, 4))
+    return num, den
+
+
+@pytest.mark.parametrize("iterations", [0, 5, 20])
+def test_golden_kernel_matches_the_numpy_reference(iterations):
+    from pmbc.model.margins import peaks
+
+    rng = np.random.default_rng(11 + iterations)
+    num, den = _lightly_damped_rows(300, rng)
+    w_ref = np.ones(300)
+    P, Q = peaks._abs2(num, w_ref), peaks._abs2(den, w_ref)
+    lo = rng.uniform(0.1, 2.0, (300, 3))
+    hi = lo * rng.uniform(1.01, 3.0, (300, 3))
+    hi[:, 2] = lo[:, 2]  # an empty bracket: the point itself
+    ref = peaks._golden_max_numpy(P, Q, lo, hi, iterations)
+    got = kernels.golden_max(P, Q, lo, hi, iterations, peaks._GOLDEN)
+    for g, r in zip(got, ref):
+        np.testing.assert_allclose(g, r, rtol=1e-12, atol=0.0)
+
+
+def test_peak_gains_on_the_kernel_path_find_the_dense_grid_peak():
+    from pmbc.model.margins import peak_gains
+
+    rng = np.random.default_rng(2)
+    num, den = _lightly_damped_rows(50, rng)
+    pk, w_pk = peak_gains([num], den, np.ones(50))[0]
+    w = np.geomspace(1e-3, 1e3, 400001)
+    jw = 1j * w
+    H = np.abs(np.array([np.polyval(a, jw) / np.polyval(b, jw) for a, b in zip(num, den)]))
+    fine = H.max(axis=1)
+    assert np.all(pk >= fine * (1 - 1e-9))
+    np.testing.assert_allclose(pk, fine, rtol=1e-5)

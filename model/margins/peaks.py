@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import kernels
 from ..poly import pabs2_jw, polyval_rows, pscale_s, roots_rows, stack
 
 __all__ = ["peak_gain", "peak_gains"]
@@ -174,6 +175,13 @@ def _top_local_maxima(F: np.ndarray, k: int) -> np.ndarray:
 
 
 def _golden_max(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int):
+    """Maximum of ``P(y)/Q(y)`` in each bracket: the compiled kernel, or the numpy reference."""
+    if kernels.ENABLED:
+        return kernels.golden_max(P, Q, lo, hi, iterations, _GOLDEN)
+    return _golden_max_numpy(P, Q, lo, hi, iterations)
+
+
+def _golden_max_numpy(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int):
     """Golden-section search for the maximum of ``P(y)/Q(y)`` in each bracket.
 
     Brackets are given in normalised frequency and searched in ``y = nu^2``
