@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from . import kernels
 from ._checks import json_safe
 
 __all__ = ["ResonancePeak", "resonance_band", "band_peak", "resonance_peaks", "resonance_damping"]
@@ -133,6 +134,8 @@ def _mag2(eo: tuple[np.ndarray, np.ndarray], nu: np.ndarray) -> np.ndarray:
 
 def _gain2(num_eo, den_eo, x: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
     """``|num/den|^2`` at ``w = exp(x)`` (rad/s), per row; non-finite values become ``-inf``."""
+    if kernels.ENABLED:
+        return kernels.band_gain2(num_eo, den_eo, x, w_ref)
     nu = np.exp(2.0 * x) / (w_ref * w_ref)[:, None]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         g = _mag2(num_eo, nu) / _mag2(den_eo, nu)
@@ -181,6 +184,19 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
             hi.append(np.where(keep, np.minimum(c + rel, x_hi[:, None]), x_hi[:, None]))
     a = np.column_stack(lo)
     b = np.column_stack(hi)
+    if kernels.ENABLED:
+        c1, c2, f1, f2 = kernels.band_golden(num_eo, den_eo, w_ref, a, b, _ITER, _INVPHI)
+    else:
+        c1, c2, f1, f2 = _golden_log(num_eo, den_eo, w_ref, a, b)
+    cand_x = np.concatenate([c1, c2, grid], axis=1)
+    cand_g = np.concatenate([f1, f2, g], axis=1)
+    j = np.argmax(cand_g, axis=1)
+    rows = np.arange(n)
+    return np.sqrt(np.maximum(cand_g[rows, j], 0.0)), np.exp(cand_x[rows, j])
+
+
+def _golden_log(num_eo, den_eo, w_ref: np.ndarray, a: np.ndarray, b: np.ndarray):
+    """Golden-section search of ``|num/den|^2`` in ``ln w`` per bracket (numpy reference of the kernel)."""
     c1 = b - _INVPHI * (b - a)
     c2 = a + _INVPHI * (b - a)
     f1 = _gain2(num_eo, den_eo, c1, w_ref)
@@ -194,11 +210,7 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
         f_new = _gain2(num_eo, den_eo, np.where(left, c1n, c2n), w_ref)
         f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
         c1, c2 = c1n, c2n
-    cand_x = np.concatenate([c1, c2, grid], axis=1)
-    cand_g = np.concatenate([f1, f2, g], axis=1)
-    j = np.argmax(cand_g, axis=1)
-    rows = np.arange(n)
-    return np.sqrt(np.maximum(cand_g[rows, j], 0.0)), np.exp(cand_x[rows, j])
+    return c1, c2, f1, f2
 
 
 def _pad(C: np.ndarray, width: int) -> np.ndarray:

@@ -159,3 +159,24 @@ def test_peak_gains_on_the_kernel_path_find_the_dense_grid_peak():
     fine = H.max(axis=1)
     assert np.all(pk >= fine * (1 - 1e-9))
     np.testing.assert_allclose(pk, fine, rtol=1e-5)
+
+
+def test_band_kernels_match_the_numpy_reference(numpy_path):
+    from pmbc.model import damping
+
+    rng = np.random.default_rng(8)
+    num, den = _lightly_damped_rows(300, rng)
+    w_lo = rng.uniform(0.2, 0.8, 300)
+    w_hi = w_lo * rng.uniform(2.0, 6.0, 300)
+    poles = np.array([np.roots(d) for d in den])
+    numpy_path(False)
+    ref = damping.band_peak(num, den, w_lo, w_hi, poles=poles)
+    numpy_path(True)
+    got = damping.band_peak(num, den, w_lo, w_hi, poles=poles)
+    for g, r in zip(got, ref):
+        np.testing.assert_allclose(g, r, rtol=1e-12, atol=0.0)
+    # and the peak is the dense-grid peak of the band, written out here
+    w = np.geomspace(w_lo, w_hi, 200001, axis=1)
+    H = np.abs(np.array([np.polyval(a, 1j * wr) / np.polyval(b, 1j * wr) for a, b, wr in zip(num, den, w)]))
+    assert np.all(got[0] >= H.max(axis=1) * (1 - 1e-9))
+    np.testing.assert_allclose(got[0], H.max(axis=1), rtol=1e-6)
