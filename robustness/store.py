@@ -50,7 +50,7 @@ from .sample_table import arrow_to_columns, to_arrow
 
 __all__ = ["FORMAT", "LOCK_NAME", "RunStore", "DirectoryLocked", "IncompleteRun", "run_lock", "holds_lock",
            "inside", "remove_inside", "package_versions", "now_iso", "to_arrow", "arrow_to_columns",
-           "atomic_write", "file_sha256"]
+           "atomic_write", "file_sha256", "encode_chunk"]
 
 FORMAT = "pmbc-sweep/1"
 _MANIFEST = "manifest.json"
@@ -59,6 +59,39 @@ _CHUNKS = "chunks"
 
 class IncompleteRun(ValueError):
     """A run directory whose chunks are missing or do not match the manifest."""
+
+
+def encode_chunk(chunk: int, columns: dict[str, np.ndarray], methods: tuple, config_hash: str) -> tuple[bytes, dict]:
+    """One chunk's Parquet bytes, tagged with the config hash, index and sample range, and their record.
+
+    Pure (no file touched), so that sweep workers encode their own chunks
+    and the main process only writes bytes (:meth:`RunStore.write_chunk_blob`).
+
+    Parameters
+    ----------
+    chunk : int
+        The chunk's index.
+    columns : dict of str to ndarray
+        Its sample-table columns (``method`` as indices into ``methods``).
+    methods : tuple of str
+        The method names.
+    config_hash : str
+        The run's configuration hash.
+
+    Returns
+    -------
+    (blob, meta)
+        The file's bytes and ``start``, ``stop``, ``rows``, ``sha256``.
+    """
+    n_rows = len(columns["sample"])
+    sample = np.asarray(columns["sample"])
+    start, stop = (int(sample.min()), int(sample.max()) + 1) if n_rows else (0, 0)
+    table = to_arrow(columns, methods, {"pmbc.config_hash": config_hash, "pmbc.chunk": chunk,
+                                        "pmbc.rows": n_rows, "pmbc.start": start, "pmbc.stop": stop})
+    buf = io.BytesIO()
+    pq.write_table(table, buf, compression="zstd", write_page_checksum=True)
+    blob = buf.getvalue()
+    return blob, {"start": start, "stop": stop, "rows": n_rows, "sha256": hashlib.sha256(blob).hexdigest()}
 
 
 @dataclass
@@ -245,18 +278,31 @@ class RunStore:
         Path
             The chunk file written.
         """
-        n_rows = len(columns["sample"])
-        sample = np.asarray(columns["sample"])
-        start, stop = (int(sample.min()), int(sample.max()) + 1) if n_rows else (0, 0)
-        table = to_arrow(columns, methods, {"pmbc.config_hash": self.config_hash, "pmbc.chunk": chunk,
-                                            "pmbc.rows": n_rows, "pmbc.start": start, "pmbc.stop": stop})
-        buf = io.BytesIO()
-        pq.write_table(table, buf, compression="zstd", write_page_checksum=True)
-        blob = buf.getvalue()
+        blob, meta = encode_chunk(chunk, columns, methods, self.config_hash)
+        return self.write_chunk_blob(chunk, blob, meta)
+
+    def write_chunk_blob(self, chunk: int, blob: bytes, meta: dict) -> Path:
+        """Write a chunk already encoded by :func:`encode_chunk` (in a sweep worker) and record it.
+
+        Parameters
+        ----------
+        chunk : int
+            The chunk's index.
+        blob : bytes
+            The Parquet file's bytes.
+        meta : dict
+            ``start``, ``stop``, ``rows`` and ``sha256`` of ``blob``, as :func:`encode_chunk` gives.
+
+        Returns
+        -------
+        Path
+            The chunk file written.
+        """
+        if hashlib.sha256(blob).hexdigest() != meta["sha256"]:
+            raise ValueError(f"chunk {chunk}: the bytes do not match their recorded SHA-256")
         target = self.chunk_path(chunk)
         atomic_write(target, lambda f: f.write(blob), root=self.path)
-        self.manifest.setdefault("chunks", {})[str(chunk)] = {
-            "start": start, "stop": stop, "rows": n_rows, "sha256": hashlib.sha256(blob).hexdigest()}
+        self.manifest.setdefault("chunks", {})[str(chunk)] = {k: meta[k] for k in ("start", "stop", "rows", "sha256")}
         self.write_manifest()
         return target
 

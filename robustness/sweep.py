@@ -40,7 +40,7 @@ from pmbc.model._checks import check_choice, check_int
 
 from .config import SweepConfig, config_hash
 from .evaluate import Evaluator, evaluate
-from .store import RunStore, arrow_to_columns, now_iso, run_lock, to_arrow
+from .store import RunStore, arrow_to_columns, encode_chunk, now_iso, run_lock, to_arrow
 from .uncertainty import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty, chunk_bounds
 from .summary import summarise_run  # i10: SweepRun.summary()  # noqa: I001
 
@@ -81,15 +81,26 @@ def resolve_jobs(n_jobs: int, *, remote: bool = False) -> int:
 
 @dataclass(frozen=True)
 class ChunkResult:
-    """What a worker returns: the chunk's columns (``method`` as indices) and its cost."""
+    """What a worker returns: the chunk's columns (``method`` as indices) and its cost.
+
+    A worker that writes into a run directory returns the chunk already
+    encoded (``blob``, ``meta`` of :func:`robustness.store.encode_chunk`) and
+    no columns: the main process then only writes bytes, and the pickled
+    result is the compressed file, not the raw arrays.
+    """
 
     chunk: int
-    columns: dict
+    columns: dict | None
     seconds: float
+    blob: bytes | None = None
+    meta: dict | None = None
+    samples: int | None = None
 
     @property
     def n_samples(self) -> int:
         """Number of distinct tube samples in the chunk (each has one row per method)."""
+        if self.samples is not None:
+            return self.samples
         return int(np.unique(self.columns["sample"]).size)
 
 
@@ -100,7 +111,8 @@ def _chunk_perturbations(config: SweepConfig, source, chunk: int) -> Perturbatio
     return source.sample_chunk(chunk, config.samples, config.chunk_size, config.seed, config.sampler)
 
 
-def compute_chunk(config: SweepConfig, source: Uncertainty | Perturbations, chunk: int) -> ChunkResult:
+def compute_chunk(config: SweepConfig, source: Uncertainty | Perturbations, chunk: int,
+                  encode_hash: str | None = None) -> ChunkResult:
     """Evaluate one chunk (the unit of work sent to a worker).
 
     BLAS runs single-threaded here: the matrices are tiny (companion matrices,
@@ -118,16 +130,25 @@ def compute_chunk(config: SweepConfig, source: Uncertainty | Perturbations, chun
         perturbations.
     chunk : int
         Index of the chunk, ``0 <= chunk < config.n_chunks``.
+    encode_hash : str, optional
+        The run directory's config hash: encode the chunk as its Parquet file
+        here, in the worker (:func:`robustness.store.encode_chunk`), and
+        return the bytes instead of the columns.
 
     Returns
     -------
     ChunkResult
-        The chunk's sample-table columns and the seconds it took.
+        The chunk's sample-table columns (or its encoded file) and the
+        seconds it took.
     """
     t0 = time.perf_counter()
     with threadpool_limits(limits=1, user_api="blas"):
         cols = evaluate(Evaluator(config), _chunk_perturbations(config, source, chunk))
-    return ChunkResult(chunk, cols, time.perf_counter() - t0)
+    if encode_hash is None:
+        return ChunkResult(chunk, cols, time.perf_counter() - t0)
+    blob, meta = encode_chunk(chunk, cols, config.methods, encode_hash)
+    return ChunkResult(chunk, None, time.perf_counter() - t0, blob=blob, meta=meta,
+                       samples=int(np.unique(cols["sample"]).size))
 
 
 def source_dict(source: Uncertainty | Perturbations) -> dict:
@@ -249,15 +270,16 @@ def _dask_client(scheduler: str | None, n_jobs: int):
             cluster.close()
 
 
-def _results(config, source, todo: list[int], n_jobs: int, backend: str, scheduler: str | None):
-    """Yield ChunkResults as they complete (any order)."""
+def _results(config, source, todo: list[int], n_jobs: int, backend: str, scheduler: str | None,
+             encode_hash: str | None = None):
+    """Yield ChunkResults as they complete (any order); encoded in the workers if ``encode_hash``."""
     if backend == "loky" and n_jobs == 1:
         for c in todo:
-            yield compute_chunk(config, source, c)
+            yield compute_chunk(config, source, c, encode_hash)
         return
     from joblib import Parallel, delayed, parallel_config
 
-    tasks = (delayed(compute_chunk)(config, source, c) for c in todo)
+    tasks = (delayed(compute_chunk)(config, source, c, encode_hash) for c in todo)
     if backend == "loky":
         yield from Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(tasks)
         return
@@ -390,9 +412,10 @@ def _run(config, source, out, n_jobs, backend, scheduler, resume, force, progres
                     sum(_chunk_len(config, c) for c in skipped), progress)
     status = "failed"
     try:
-        for res in _results(config, source, todo, n_jobs, backend, scheduler):
+        encode_hash = None if store is None else store.config_hash
+        for res in _results(config, source, todo, n_jobs, backend, scheduler, encode_hash):
             if store is not None:
-                store.write_chunk(res.chunk, res.columns, config.methods)
+                store.write_chunk_blob(res.chunk, res.blob, res.meta)
             else:
                 run._memory[res.chunk] = res.columns
             run.computed.append(res.chunk)
