@@ -22,7 +22,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from pmbc import model
-from pmbc.model import ClosedLoop, PAPER_SCAN as SCAN
+from pmbc.model import ClosedLoop, PAPER_SCAN as SCAN, kernels
 
 CHUNK = 2_000
 
@@ -125,12 +125,20 @@ def main() -> None:
     tubes = perturbed(args.samples)
 
     # one core, one BLAS thread for both (the baseline's matrices are as small as ours)
-    t_vec = []
+    # compiled kernels and the numpy reference path interleaved (same machine load for both)
+    t_vec, t_np = [], []
+    saved = kernels.ENABLED
     with threadpool_limits(limits=1, user_api="blas"):
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            res = vectorised(tubes, K, nominal)
-            t_vec.append((time.perf_counter() - t0) / args.samples)
+        vectorised(_take(tubes, np.arange(min(64, args.samples))), K, nominal)  # compile / load the cache
+        try:
+            for _ in range(args.repeats):
+                for flag, times in ((True, t_vec), (False, t_np)):
+                    kernels.ENABLED = flag
+                    t0 = time.perf_counter()
+                    res = vectorised(tubes, K, nominal)
+                    times.append((time.perf_counter() - t0) / args.samples)
+        finally:
+            kernels.ENABLED = saved
     t_base = []
     with threadpool_limits(limits=1, user_api="blas"):
         for _ in range(args.repeats):
@@ -149,7 +157,9 @@ def main() -> None:
 
     med_v, med_b = statistics.median(t_vec), statistics.median(t_base)
     print(f"samples: {args.samples} vectorised, {args.baseline} python-control; repeats {args.repeats}")
-    print(f"vectorised model core : {med_v * 1e6:9.1f} us/sample (median)")
+    print(f"vectorised model core : {med_v * 1e6:9.1f} us/sample (median, compiled kernels)")
+    print(f"  numpy reference path: {statistics.median(t_np) * 1e6:9.1f} us/sample "
+          f"(kernels {statistics.median(t_np) / med_v:.2f}x faster)")
     print(f"python-control loop   : {med_b * 1e6:9.1f} us/sample (median)")
     print(f"speed-up              : {med_b / med_v:9.0f} x")
     print(f"stability verdicts agree on the subset: {agree_stable} ({int(ok.sum())} stable of {args.baseline})")

@@ -20,8 +20,10 @@ Run::
     python benchmarks/bench_sweep.py --big 0          # skip the 1e6 run
     python benchmarks/bench_sweep.py --profile        # where the time goes in one chunk
 
-Targets (issue 5): >= 100x the python-control loop per sample on one core;
-1e6 samples in <= 30 s wall on 2 cores; memory bounded by the chunk size.
+Targets (issues 5, 16): >= 300x the python-control loop per sample on one core
+(compiled kernels of model.kernels; the numpy reference path is timed beside
+them); 1e6 samples in <= 30 s wall on 2 cores with --jobs 2 >= 1.8x --jobs 1;
+memory bounded by the chunk size. The first-run compile time is printed too.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ from threadpoolctl import threadpool_limits
 
 from pmbc import model
 from pmbc import robustness as rb
+from pmbc.model import kernels
 
 
 # ----------------------------------------------------------------------------- baseline
@@ -113,18 +116,45 @@ def baseline_seconds_per_sample(n: int, repeats: int) -> float:
 
 
 # --------------------------------------------------------------------------------- pmbc
-def pmbc_seconds_per_sample(chunk: int, repeats: int, methods: tuple = rb.METHODS) -> float:
+def pmbc_seconds_per_sample(chunk: int, repeats: int, methods: tuple = rb.METHODS) -> tuple[float, float]:
+    """Median seconds per sample with the compiled kernels and with the numpy reference path, interleaved."""
     cfg = rb.SweepConfig(chunk_size=chunk, methods=methods)
     ev = rb.Evaluator(cfg)
     p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
-    times = []
-    with threadpool_limits(limits=1, user_api="blas"):  # as in a sweep worker (robustness.sweep.compute_chunk)
-        rb.evaluate(ev, p)  # warm-up
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            rb.evaluate(ev, p)
-            times.append((time.perf_counter() - t0) / chunk)
-    return statistics.median(times)
+    times = {True: [], False: []}
+    saved = kernels.ENABLED
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):  # as in a sweep worker (robustness.sweep.compute_chunk)
+            for flag in (True, False):
+                kernels.ENABLED = flag
+                rb.evaluate(ev, p)  # warm-up (and compile)
+            for _ in range(repeats):
+                for flag in (True, False):
+                    kernels.ENABLED = flag
+                    t0 = time.perf_counter()
+                    rb.evaluate(ev, p)
+                    times[flag].append((time.perf_counter() - t0) / chunk)
+    finally:
+        kernels.ENABLED = saved
+    return statistics.median(times[True]), statistics.median(times[False])
+
+
+_COMPILE_CHILD = r"""
+import json, time
+t0 = time.perf_counter()
+from pmbc import robustness as rb
+t1 = time.perf_counter()
+p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, 64, 64, seed=1)
+rb.evaluate(rb.Evaluator(rb.SweepConfig(chunk_size=64)), p)
+print(json.dumps({"import": t1 - t0, "first": time.perf_counter() - t1}))
+"""
+
+
+def first_call_seconds(cache_dir: str, kernels_on: bool) -> dict:
+    """Import and first evaluate of a 64-sample chunk in a fresh process (numba cache in ``cache_dir``)."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, PMBC_KERNELS="1" if kernels_on else "0")
+    out = subprocess.run([sys.executable, "-c", _COMPILE_CHILD], env=env, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def profile_chunk(chunk: int) -> str:
@@ -210,21 +240,40 @@ def main(argv=None) -> int:
     ap.add_argument("--chunk-size", type=int, default=2048)
     ap.add_argument("--baseline-samples", type=int, default=40, help="python-control subset (default 40)")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--scaling", type=int, default=1, help="interleaved --jobs 1 / --jobs N sweep pairs of "
+                    "--samples for the scaling ratio (0 skips; default 1)")
     ap.add_argument("--profile", action="store_true", help="print where the time goes in one chunk")
     ap.add_argument("--methods", default=",".join(rb.METHODS), help="comma-separated methods of the "
                     "evaluate timing (default all)")
     args = ap.parse_args(argv)
 
     print(f"pmbc sweep benchmark: {os.cpu_count()} cores, chunk {args.chunk_size}, methods {', '.join(rb.METHODS)}")
+    with tempfile.TemporaryDirectory(prefix="pmbc-numba-") as cache:
+        cold = first_call_seconds(cache, True)
+        warm = first_call_seconds(cache, True)
+        ref = first_call_seconds(cache, False)
+    print(f"first evaluate in a fresh process: {cold['first']:.1f} s with an empty numba cache (compile), "
+          f"{warm['first']:.1f} s with the cache, {ref['first']:.1f} s on the numpy path; "
+          f"compile cost {cold['first'] - ref['first']:.1f} s, paid once per machine")
     base = baseline_seconds_per_sample(args.baseline_samples, args.repeats)
-    ours = pmbc_seconds_per_sample(args.chunk_size, args.repeats, tuple(args.methods.split(",")))
+    ours, ours_numpy = pmbc_seconds_per_sample(args.chunk_size, args.repeats, tuple(args.methods.split(",")))
     print(f"python-control loop, one core ({args.baseline_samples} samples, median of {args.repeats}): "
           f"{1e6 * base:9.1f} us/sample = {1 / base:9.1f} samples/s")
-    print(f"pmbc batched evaluate of {args.methods}, one core (chunk of {args.chunk_size}, median of {args.repeats}): "
-          f"{1e6 * ours:9.1f} us/sample = {1 / ours:9.1f} samples/s")
-    print(f"ratio per sample on one core: {base / ours:.1f}x  (target >= 100x)")
+    print(f"pmbc batched evaluate of {args.methods}, one core (chunk of {args.chunk_size}, median of {args.repeats}):")
+    print(f"  compiled kernels   {1e6 * ours:9.1f} us/sample = {1 / ours:9.1f} samples/s")
+    print(f"  numpy reference    {1e6 * ours_numpy:9.1f} us/sample  (kernels {ours_numpy / ours:.2f}x faster)")
+    print(f"ratio per sample on one core: {base / ours:.1f}x with kernels, {base / ours_numpy:.1f}x numpy "
+          "(target >= 300x)")
     if args.profile:
         print(profile_chunk(args.chunk_size))
+    if args.scaling:
+        walls = {1: [], args.jobs: []}
+        for _ in range(args.scaling):
+            for j in walls:
+                walls[j].append(sweep_subprocess(args.samples, j, args.chunk_size)["sweep_seconds"])
+        w1, wj = statistics.median(walls[1]), statistics.median(walls[args.jobs])
+        print(f"scaling, {args.samples:.0e} samples, median of {args.scaling} interleaved: --jobs 1 {w1:.1f} s, "
+              f"--jobs {args.jobs} {wj:.1f} s; ratio {w1 / wj:.2f}x (target >= 1.8)")
     runs = [args.samples] + ([args.big] if args.big else [])
     for n in runs:
         r = sweep_subprocess(n, args.jobs, args.chunk_size)
