@@ -62,6 +62,23 @@ def test_chunk_round_trip_and_metadata(tmp_path):
     assert not list((tmp_path / "run").rglob("*.tmp-*"))
 
 
+def test_worker_encoded_chunk_is_the_same_file_and_tampered_bytes_are_refused(tmp_path):
+    from pmbc.robustness.store import encode_chunk
+
+    store = _open(tmp_path / "run")
+    cols = _columns()
+    blob, meta = encode_chunk(0, cols, CFG.methods, "f" * 64)
+    path = store.write_chunk_blob(0, blob, meta)
+    assert path.read_bytes() == blob and store.chunk_ok(0, len(cols["sample"]))
+    assert store.manifest["chunks"]["0"]["sha256"] == meta["sha256"]
+    np.testing.assert_array_equal(store.read_columns(["rms_error"])["rms_error"], cols["rms_error"])
+    bad = bytearray(blob)
+    bad[len(bad) // 2] ^= 0xFF
+    with pytest.raises(ValueError, match="SHA-256"):
+        store.write_chunk_blob(1, bytes(bad), meta)
+    assert not store.chunk_path(1).exists() and "1" not in store.manifest["chunks"]
+
+
 @pytest.mark.parametrize("damage", ["truncate", "flip_middle", "wrong_rows", "wrong_hash", "missing"])
 def test_damaged_chunks_do_not_count_as_finished(tmp_path, damage):
     store = _open(tmp_path / "run")
