@@ -61,6 +61,7 @@ def _peak_abs_kernel(x, c, w, f0, dt, mask, t_lo, t_hi, seeds, out):
     score = np.empty(m)
     for r in range(n):
         best = -np.inf
+        i_best = 0
         has_nan = False
         for j in range(m):
             if mask[j]:
@@ -70,6 +71,7 @@ def _peak_abs_kernel(x, c, w, f0, dt, mask, t_lo, t_hi, seeds, out):
                 score[j] = s
                 if s > best:
                     best = s
+                    i_best = j
             else:
                 score[j] = -np.inf
         if has_nan:
@@ -77,12 +79,14 @@ def _peak_abs_kernel(x, c, w, f0, dt, mask, t_lo, t_hi, seeds, out):
             out[r] = np.nan
             continue
         for seed in range(seeds):
-            i = 0
-            top = score[0]
-            for j in range(1, m):
-                if score[j] > top:
-                    top = score[j]
-                    i = j
+            i = i_best  # the first seed is the largest sample, found in the pass above
+            if seed > 0:
+                i = 0
+                top = score[0]
+                for j in range(1, m):
+                    if score[j] > top:
+                        top = score[j]
+                        i = j
             if seed < seeds - 1:
                 for j in range(max(i - 3, 0), min(i + 4, m)):
                     score[j] = -np.inf
