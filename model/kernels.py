@@ -1,0 +1,356 @@
+"""Compiled per-sample kernels (numba) behind the batched numpy model functions.
+
+The numpy functions of :mod:`model.scan` and :mod:`model.damping` stay the
+reference implementation; the kernels here compute the same figures per
+sample in one compiled loop instead of many small whole-batch numpy passes
+(each of which touches the full ``(n, samples_per_period)`` array). Tests
+(``tests/test_kernels.py``) hold each kernel against its numpy reference.
+
+The switch :data:`ENABLED` selects the path at call time: it is on when numba
+imports, and off when the environment variable ``PMBC_KERNELS`` is ``0``
+(or by assigning ``kernels.ENABLED = False``, as the tests and benchmarks do).
+Compiled code is cached on disk (``cache=True``), so only the first run on a
+machine pays the compile.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+try:  # numba is a dependency; the guard keeps the numpy reference usable without it
+    import numba
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    numba = None
+
+__all__ = ["ENABLED", "band_gain2", "band_golden", "golden_max", "peak_abs"]
+
+#: Use the compiled kernels (True) or the numpy reference path (False).
+ENABLED: bool = numba is not None and os.environ.get("PMBC_KERNELS", "1") != "0"
+
+
+def _jit(fn):
+    return fn if numba is None else numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+
+@_jit
+def _series_at(c, w, f0, t):
+    """``sum Im(c_k e^{j k w0 t})`` and its two time derivatives at one time ``t``."""
+    z = complex(math.cos(2.0 * math.pi * f0 * t), math.sin(2.0 * math.pi * f0 * t))
+    z2 = z * z
+    p = z
+    v = 0.0
+    d1 = 0.0
+    d2 = 0.0
+    for k in range(c.shape[0]):
+        if k > 0:
+            p = p * z2
+        e = c[k] * p
+        v += e.imag
+        d1 += e.real * w[k]
+        d2 -= e.imag * w[k] * w[k]
+    return v, d1, d2
+
+
+@_jit
+def _peak_abs_kernel(x, c, w, f0, dt, mask, t_lo, t_hi, seeds, out):
+    n, N = x.shape
+    m = mask.shape[0]
+    score = np.empty(m)
+    for r in range(n):
+        best = -np.inf
+        i_best = 0
+        has_nan = False
+        for j in range(m):
+            if mask[j]:
+                s = abs(x[r, j])
+                if s != s:
+                    has_nan = True
+                score[j] = s
+                if s > best:
+                    best = s
+                    i_best = j
+            else:
+                score[j] = -np.inf
+        if has_nan:
+            # numpy's max propagates NaN, and so does every later np.maximum
+            out[r] = np.nan
+            continue
+        for seed in range(seeds):
+            i = i_best  # the first seed is the largest sample, found in the pass above
+            if seed > 0:
+                i = 0
+                top = score[0]
+                for j in range(1, m):
+                    if score[j] > top:
+                        top = score[j]
+                        i = j
+            if seed < seeds - 1:
+                for j in range(max(i - 3, 0), min(i + 4, m)):
+                    score[j] = -np.inf
+            lo = t_lo[i]
+            hi = t_hi[i]
+            sgn = -1.0 if x[r, i] < 0 else 1.0
+            y0 = sgn * x[r, i]
+            ym = sgn * x[r, (i - 1) % N]
+            yp = sgn * x[r, (i + 1) % N]
+            curv = yp - 2.0 * y0 + ym
+            frac = 0.0
+            if curv < 0 and y0 >= ym and y0 >= yp:
+                frac = 0.5 * (ym - yp) / curv
+            t = min(max((i + frac) * dt, lo), hi)
+            v, d1, d2 = _series_at(c[r], w, f0, t)
+            step = -d1 / d2
+            newton = v + 0.5 * d1 * step
+            sv = 1.0 if v > 0 else (-1.0 if v < 0 else 0.0)
+            if sv * d2 < 0 and abs(step) <= dt and t + step >= lo and t + step <= hi:
+                val = abs(newton)
+            else:
+                val = abs(v)
+            if not math.isfinite(val):
+                val = 0.0
+            if val > best:
+                best = val
+        out[r] = best
+
+
+def peak_abs(x: np.ndarray, c: np.ndarray, harmonic_rad_s: np.ndarray, frequency_hz: float,
+             dt: float, mask: np.ndarray, t_lo: np.ndarray, t_hi: np.ndarray,
+             seeds: int) -> np.ndarray:
+    """Compiled twin of ``model.scan._peak_abs`` (same seeds, parabola and Newton step).
+
+    Parameters
+    ----------
+    x : ndarray (n, N), float
+        Time samples of ``sum Im(c_k exp(j k w0 t))`` over one period.
+    c : ndarray (n, n_h), complex
+        The harmonic amplitudes behind ``x``.
+    harmonic_rad_s : ndarray (n_h,)
+        ``k w0`` of the orders in ``c`` (odd orders 1, 3, 5, ...), rad/s.
+    frequency_hz : float
+        Scan fundamental ``w0 / 2 pi``, Hz.
+    dt : float
+        Time step of ``x``, s.
+    mask, t_lo, t_hi : ndarray (m,)
+        Columns searched and, per column, the time interval a peak stays in.
+    seeds : int
+        Local maxima refined per row.
+
+    Returns
+    -------
+    ndarray (n,)
+        ``max |x(t)|`` of the continuous waveform over the masked columns.
+    """
+    x = np.ascontiguousarray(x, dtype=float)
+    c = np.ascontiguousarray(c, dtype=complex)
+    out = np.empty(x.shape[0])
+    _peak_abs_kernel(x, c, np.ascontiguousarray(harmonic_rad_s, dtype=float), float(frequency_hz),
+                     float(dt), np.ascontiguousarray(mask, dtype=np.bool_),
+                     np.ascontiguousarray(t_lo, dtype=float), np.ascontiguousarray(t_hi, dtype=float),
+                     int(seeds), out)
+    return out
+
+
+@_jit
+def _ratio_at(P, Q, y):
+    """``P(y) / Q(y)`` by Horner (the order of :func:`model.poly.polyval_rows`); NaN becomes ``-inf``."""
+    p = P[0]
+    for j in range(1, P.shape[0]):
+        p = p * y + P[j]
+    q = Q[0]
+    for j in range(1, Q.shape[0]):
+        q = q * y + Q[j]
+    v = p / q
+    return -np.inf if v != v else v
+
+
+@_jit
+def _golden_max_kernel(P, Q, lo, hi, iterations, golden, nu_out, f_out):
+    n, k = lo.shape
+    for r in range(n):
+        Pr = P[r]
+        Qr = Q[r]
+        for b_i in range(k):
+            a = lo[r, b_i] * lo[r, b_i]
+            b = hi[r, b_i] * hi[r, b_i]
+            c = b - golden * (b - a)
+            d = a + golden * (b - a)
+            fc = _ratio_at(Pr, Qr, c)
+            fd = _ratio_at(Pr, Qr, d)
+            for _ in range(iterations):
+                if fc >= fd:
+                    b = d
+                    probe = b - golden * (b - a)
+                    fp = _ratio_at(Pr, Qr, probe)
+                    d, fd = c, fc
+                    c, fc = probe, fp
+                else:
+                    a = c
+                    probe = a + golden * (b - a)
+                    fp = _ratio_at(Pr, Qr, probe)
+                    c, fc = d, fd
+                    d, fd = probe, fp
+            m = 0.5 * (c + d)
+            fm = _ratio_at(Pr, Qr, m)
+            h = 0.5 * (d - c)
+            curv = fc - 2.0 * fm + fd
+            v = m + (h * (fc - fd) / (2.0 * curv) if curv < 0 else 0.0)
+            if not math.isfinite(v):
+                v = m
+            v = min(max(v, c - h), d + h)
+            fv = _ratio_at(Pr, Qr, v)
+            y_best, f_best = c, fc
+            if fd > f_best:
+                y_best, f_best = d, fd
+            if fm > f_best:
+                y_best, f_best = m, fm
+            if fv > f_best:
+                y_best, f_best = v, fv
+            nu_out[r, b_i] = math.sqrt(y_best)
+            f_out[r, b_i] = f_best
+
+
+def golden_max(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int,
+               golden: float) -> tuple[np.ndarray, np.ndarray]:
+    """Compiled twin of ``model.margins.peaks._golden_max``: golden section, then one parabola.
+
+    Parameters
+    ----------
+    P, Q : ndarray (n, d + 1)
+        Numerator and denominator in ``y = nu^2``, highest power first.
+    lo, hi : ndarray (n, k)
+        Brackets in normalised frequency ``nu``.
+    iterations : int
+        Golden-section steps per bracket.
+    golden : float
+        The inverse golden ratio ``(sqrt 5 - 1) / 2``.
+
+    Returns
+    -------
+    (nu, F) : ndarray (n, k) each
+        Best abscissa and value of ``P/Q`` per bracket.
+    """
+    lo = np.ascontiguousarray(lo, dtype=float)
+    hi = np.ascontiguousarray(np.broadcast_to(hi, lo.shape), dtype=float)
+    nu = np.empty(lo.shape)
+    F = np.empty(lo.shape)
+    _golden_max_kernel(np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(Q, dtype=float),
+                       lo, hi, int(iterations), float(golden), nu, F)
+    return nu, F
+
+
+@_jit
+def _horner(C, y):
+    acc = C[0]
+    for j in range(1, C.shape[0]):
+        acc = acc * y + C[j]
+    return acc
+
+
+@_jit
+def _gain2_at(ne, no, de, do, w_ref, x):
+    """``|num/den|^2`` at ``w = exp(x)`` from the even/odd parts (``model.damping._gain2``)."""
+    nu = math.exp(2.0 * x) / (w_ref * w_ref)
+    e = _horner(ne, nu)
+    o = _horner(no, nu)
+    num = e * e + nu * (o * o)
+    e = _horner(de, nu)
+    o = _horner(do, nu)
+    g = num / (e * e + nu * (o * o))
+    return g if math.isfinite(g) else -np.inf
+
+
+@_jit
+def _gain2_kernel(ne, no, de, do, w_ref, x, out):
+    for r in range(x.shape[0]):
+        for j in range(x.shape[1]):
+            out[r, j] = _gain2_at(ne[r], no[r], de[r], do[r], w_ref[r], x[r, j])
+
+
+@_jit
+def _band_golden_kernel(ne, no, de, do, w_ref, a0, b0, iterations, invphi, x1, x2, f1o, f2o):
+    n, k = a0.shape
+    for r in range(n):
+        for b_i in range(k):
+            a = a0[r, b_i]
+            b = b0[r, b_i]
+            c1 = b - invphi * (b - a)
+            c2 = a + invphi * (b - a)
+            f1 = _gain2_at(ne[r], no[r], de[r], do[r], w_ref[r], c1)
+            f2 = _gain2_at(ne[r], no[r], de[r], do[r], w_ref[r], c2)
+            for _ in range(iterations):
+                if f1 >= f2:
+                    b = c2
+                    c2 = c1
+                    c1 = b - invphi * (b - a)
+                    f2 = f1
+                    f1 = _gain2_at(ne[r], no[r], de[r], do[r], w_ref[r], c1)
+                else:
+                    a = c1
+                    c1 = c2
+                    c2 = a + invphi * (b - a)
+                    f1 = f2
+                    f2 = _gain2_at(ne[r], no[r], de[r], do[r], w_ref[r], c2)
+            x1[r, b_i] = c1
+            x2[r, b_i] = c2
+            f1o[r, b_i] = f1
+            f2o[r, b_i] = f2
+
+
+def _eo(num_eo, den_eo):
+    f = lambda v: np.ascontiguousarray(v, dtype=float)  # noqa: E731
+    return f(num_eo[0]), f(num_eo[1]), f(den_eo[0]), f(den_eo[1])
+
+
+def band_gain2(num_eo: tuple, den_eo: tuple, x: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
+    """Compiled twin of ``model.damping._gain2``: ``|num/den|^2`` at ``w = exp(x)``, non-finite to ``-inf``.
+
+    Parameters
+    ----------
+    num_eo, den_eo : (ndarray (n, .), ndarray (n, .))
+        Even and odd parts in ``nu = (w / w_ref)^2`` (``model.damping._even_odd``).
+    x : ndarray (n, m)
+        Log-frequencies ``ln w``.
+    w_ref : ndarray (n,)
+        Frequency scale per row, rad/s.
+
+    Returns
+    -------
+    ndarray (n, m)
+    """
+    x = np.ascontiguousarray(x, dtype=float)
+    out = np.empty(x.shape)
+    _gain2_kernel(*_eo(num_eo, den_eo), np.ascontiguousarray(w_ref, dtype=float), x, out)
+    return out
+
+
+def band_golden(num_eo: tuple, den_eo: tuple, w_ref: np.ndarray, a: np.ndarray,
+                b: np.ndarray, iterations: int, invphi: float) -> tuple:
+    """Compiled twin of the golden-section steps of ``model.damping.band_peak`` (``_golden_log``).
+
+    Parameters
+    ----------
+    num_eo, den_eo : (ndarray (n, .), ndarray (n, .))
+        Even and odd parts in ``nu = (w / w_ref)^2`` (``model.damping._even_odd``).
+    w_ref : ndarray (n,)
+        Frequency scale per row, rad/s.
+    a, b : ndarray (n, k)
+        Brackets in ``ln w``.
+    iterations : int
+        Golden-section steps.
+    invphi : float
+        The inverse golden ratio.
+
+    Returns
+    -------
+    (c1, c2, f1, f2) : ndarray (n, k) each
+        Per bracket the two final interior points and their squared gains.
+    """
+    a = np.ascontiguousarray(a, dtype=float)
+    b = np.ascontiguousarray(np.broadcast_to(b, a.shape), dtype=float)
+    x1, x2, f1, f2 = (np.empty(a.shape) for _ in range(4))
+    _band_golden_kernel(*_eo(num_eo, den_eo), np.ascontiguousarray(w_ref, dtype=float), a, b,
+                        int(iterations), float(invphi), x1, x2, f1, f2)
+    return x1, x2, f1, f2
