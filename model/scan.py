@@ -104,10 +104,12 @@ class Scan:
 
     @property
     def harmonic_rad_s(self) -> np.ndarray:
+        """Angular frequencies of the odd harmonics :attr:`orders` (rad/s), ``2 pi f0 k``."""
         return 2 * np.pi * self.frequency_hz * self.orders
 
     @property
     def period_s(self) -> float:
+        """Period of the triangle (s), ``1 / frequency_hz``."""
         return 1.0 / self.frequency_hz
 
     @property
@@ -127,6 +129,7 @@ class Scan:
         return (u <= half) | (u >= 0.5 - half)
 
     def to_dict(self) -> dict:
+        """JSON-safe dict of the fields (inputs of :class:`Scan` again)."""
         return {f.name: json_safe(getattr(self, f.name)) for f in fields(self)}
 
 
@@ -235,6 +238,7 @@ class Tracking:
     peak_shape_error: Any
 
     def to_dict(self) -> dict:
+        """JSON-safe dict of the figures (arrays as lists, NaN as null)."""
         return {f.name: json_safe(getattr(self, f.name)) for f in fields(self)}
 
 
@@ -417,8 +421,21 @@ def waveforms(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | N
               scan: Scan) -> dict[str, np.ndarray]:
     """One period of the desired, actual and charge waveforms (for plots).
 
-    Returns ``time_s``, ``desired``, ``output``, ``error`` (absolute) and
-    ``charge``, each shaped ``(n, N)`` for batched input or ``(N,)``.
+    Parameters
+    ----------
+    reference : ndarray (m,) or (n, m)
+        Complex harmonic amplitudes of the applied reference (sine-series convention).
+    H_out : ndarray (m,) or (n, m)
+        Response from the reference to the output at the harmonics.
+    H_charge : ndarray or None
+        Response from the reference to the tube charge (None: the reference is the charge).
+    scan : Scan
+
+    Returns
+    -------
+    dict
+        ``time_s``, ``desired``, ``output``, ``error`` (absolute) and ``charge``,
+        each shaped ``(n, N)`` for batched input or ``(N,)``.
     """
     ref = np.atleast_2d(reference)
     Ho = np.atleast_2d(H_out)
@@ -434,106 +451,5 @@ def waveforms(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | N
     return res
 
 
-# ---------------------------------------------------------------------------
-# time-domain simulation
-# ---------------------------------------------------------------------------
-
-
-def _realise(H: Rational, w_ref: np.ndarray):
-    """Controllable canonical realisation of ``H(w_ref z)`` in normalised time."""
-    num = np.atleast_2d(stack(H.num))
-    den = np.atleast_2d(stack(H.den))
-    n = max(num.shape[0], den.shape[0], w_ref.size)
-    num = np.broadcast_to(num, (n, num.shape[1]))
-    den = np.broadcast_to(den, (n, den.shape[1]))
-    d = den.shape[1] - 1
-    if num.shape[1] > den.shape[1]:
-        raise ValueError("simulate needs a proper transfer function (numerator degree <= denominator degree)")
-    if d < 1:
-        raise ValueError("simulate needs a dynamic transfer function (denominator degree >= 1)")
-    pw_d = w_ref[:, None] ** np.arange(d, -1, -1)[None, :]
-    den_z = den * pw_d
-    num_z = np.zeros((n, d + 1))
-    num_z[:, d + 1 - num.shape[1]:] = num
-    num_z = num_z * pw_d
-    lead = den_z[:, :1]
-    if np.any(lead == 0):
-        raise ValueError("simulate: the denominator's leading coefficient vanishes")
-    den_z = den_z / lead
-    num_z = num_z / lead
-    Dff = num_z[:, 0]
-    b = num_z[:, 1:] - Dff[:, None] * den_z[:, 1:]  # strictly proper remainder
-    A = np.zeros((n, d, d))
-    A[:, 0, :] = -den_z[:, 1:]
-    if d > 1:
-        i = np.arange(d - 1)
-        A[:, i + 1, i] = 1.0
-    B = np.zeros((n, d))
-    B[:, 0] = 1.0
-    C = b
-    return A, B, C, Dff
-
-
-def simulate(H: Rational, u: np.ndarray, dt: float, *, w_ref: Any = None, hold: str = "zoh") -> np.ndarray:
-    """Time response from rest of ``H`` (batched over plants) to sampled input ``u``.
-
-    State-space realisation, exact discretisation by the matrix exponential
-    with a zero-order (``"zoh"``) or first-order (``"foh"``, exact for
-    piecewise-linear input) hold, then the recursion over time steps
-    vectorised over plants.
-
-    Parameters
-    ----------
-    H : Rational
-        Proper transfer function, coefficients scalars or ``(n,)`` arrays.
-    u : ndarray (m,) or (n, m)
-        Input samples at ``t = 0, dt, 2 dt, ...``.
-    dt : float
-        Sample time in s, > 0.
-    w_ref : float or array, optional
-        Frequency scale (rad/s) for conditioning; defaults to the
-        denominator's root-mean magnitude.
-    hold : {"zoh", "foh"}
-
-    Returns
-    -------
-    ndarray (n, m) or (m,)
-    """
-    dt = check_real("dt", dt, lo=0.0)
-    check_choice("hold", hold, ("zoh", "foh"))
-    den = np.atleast_2d(stack(H.den))
-    if w_ref is None:
-        d = den.shape[1] - 1
-        w_ref = np.abs(den[:, -1] / den[:, 0]) ** (1.0 / max(d, 1))
-        w_ref = np.where(w_ref > 0, w_ref, 1.0)
-    w_ref = np.atleast_1d(np.asarray(w_ref, float))
-    A, B, C, Dff = _realise(H, w_ref)
-    n, d = B.shape
-    w_ref = np.broadcast_to(w_ref, (n,))
-    u = np.asarray(u, float)
-    batched_u = u.ndim == 2
-    U = np.broadcast_to(np.atleast_2d(u), (n, u.shape[-1]))
-    h = (dt * w_ref)[:, None, None]
-    if hold == "zoh":
-        M = np.zeros((n, d + 1, d + 1))
-        M[:, :d, :d] = A
-        M[:, :d, d] = B
-        E = scipy.linalg.expm(M * h)
-        Phi, G0, G1 = E[:, :d, :d], E[:, :d, d], np.zeros((n, d))
-    else:
-        M = np.zeros((n, d + 2, d + 2))
-        M[:, :d, :d] = A
-        M[:, :d, d] = B
-        M[:, d, d + 1] = 1.0
-        E = scipy.linalg.expm(M * h)
-        Phi, F1, F2 = E[:, :d, :d], E[:, :d, d], E[:, :d, d + 1] / h[:, :, 0]
-        G0, G1 = F1 - F2, F2
-    m = U.shape[1]
-    y = np.empty((n, m))
-    x = np.zeros((n, d))
-    for k in range(m):
-        y[:, k] = np.einsum("ij,ij->i", C, x) + Dff * U[:, k]
-        nxt = U[:, k + 1] if k + 1 < m else U[:, k]
-        x = np.einsum("nij,nj->ni", Phi, x) + G0 * U[:, k:k + 1] + G1 * nxt[:, None]
-    batched = batched_u or max(np.ndim(np.asarray(c)) for c in list(H.num) + list(H.den)) == 1
-    return y if batched else y[0]
+# the time-domain simulation lives in model/simulate.py; kept importable from here
+from .simulate import simulate  # noqa: E402
