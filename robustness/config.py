@@ -19,7 +19,23 @@ the methods of :data:`METHOD_TABLE` (section 4 of the paper and beyond):
     loop's gain at the scan fundamental (not at DC, where eq. (4)'s
     positive-feedback loop has a static gain of 7.8);
 ``open_loop_raw``
-    the statically calibrated triangle on the open-loop tube (Fig. 5).
+    the statically calibrated triangle on the open-loop tube (Fig. 5);
+``robust_shaping``
+    a shaped input designed for the whole drifting family (issue 12,
+    :func:`tuning.shaping.design_shaping`), applied to the open-loop tube;
+``feedback_robust_shaping``
+    a robust shaped input designed for the sweep's own loop (design,
+    feedback sign, nominal tube), driving that loop;
+``tracking_loop``
+    the two-loop structure of issue 13 (:class:`model.twoloop.TrackingDesign`):
+    the damping loop on v2, an outer tracking loop on the tip sensor and the
+    nominal-inverse feedforward.
+
+The last three take data a sweep cannot make (robustness never imports
+tuning): the designed signals (:attr:`SweepConfig.feedforward`) and the
+two-loop design (:attr:`SweepConfig.tracking_design`), passed in by the
+caller as it passes the design. They are therefore not in the default
+:data:`METHODS` of a bare config; :data:`ALL_METHODS` lists every method.
 
 Calibration model. The uncertain parameters split into what a calibration
 at installation captures and what drifts afterwards (:data:`DRIFT_PARAMETERS`
@@ -41,7 +57,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from pmbc import model
@@ -50,7 +66,7 @@ from pmbc.model._checks import check_bool, check_choice, check_int, config_call
 
 from .uncertainty import SAMPLERS
 
-__all__ = ["METHODS", "FEEDBACK_METHODS", "METHOD_TABLE", "Method", "DRIFT_PARAMETERS",
+__all__ = ["METHODS", "ALL_METHODS", "FEEDFORWARD_METHODS", "TWO_LOOP_METHODS", "FEEDBACK_METHODS", "METHOD_TABLE", "Method", "DRIFT_PARAMETERS",
            "CALIBRATED_PARAMETERS", "SweepConfig", "config_hash"]
 
 #: Most samples per chunk: a chunk is one unit of work held in a worker's memory (all methods, harmonics).
@@ -67,10 +83,14 @@ class Method:
         The method's name in tables and configs.
     loop : bool
         Whether the controller closes the loop (margins and damping exist).
-    reference : {"shaped", "raw"}
-        Eq. (5) (``shaped``) or a calibrated triangle (``raw``).
-    inverse : {"model", "calibrated"} or None
-        For shaped references: what eq. (5) inverts (module notes).
+    reference : {"shaped", "raw", "designed", "two_loop"}
+        Eq. (5) (``shaped``), a calibrated triangle (``raw``), a designed
+        feedforward signal given as data (``designed``), or the two-loop
+        tracking structure with its own feedforward (``two_loop``).
+    inverse : {"model", "calibrated", "robust"} or None
+        For shaped references: what eq. (5) inverts (module notes);
+        ``robust`` for designed signals; ``model`` for the two-loop
+        structure (its feedforward inverts the nominal inner loop).
     calibration : {"dc", "fundamental"} or None
         For raw references: where the triangle's gain is calibrated
         (:func:`model.raw_reference`).
@@ -86,9 +106,15 @@ class Method:
     label: str = ""
 
     def __post_init__(self):
-        check_choice("reference", self.reference, ("shaped", "raw"))
+        check_choice("reference", self.reference, ("shaped", "raw", "designed", "two_loop"))
         if self.reference == "shaped":
             check_choice("inverse", self.inverse, ("model", "calibrated"))
+        elif self.reference == "designed":
+            check_choice("inverse", self.inverse, ("robust",))
+        elif self.reference == "two_loop":
+            check_choice("inverse", self.inverse, ("model",))
+            if not self.loop:
+                raise ValueError("a two_loop method closes the loop; set loop=True")
         else:
             check_choice("calibration", self.calibration, ("dc", "fundamental"))
 
@@ -105,10 +131,22 @@ METHOD_TABLE = (
            label="feedback, raw triangle"),
     Method("open_loop_raw", loop=False, reference="raw", calibration="dc",
            label="open loop, raw triangle"),
+    Method("robust_shaping", loop=False, reference="designed", inverse="robust",
+           label="robust input shaping (open loop)"),
+    Method("feedback_robust_shaping", loop=True, reference="designed", inverse="robust",
+           label="feedback + robust shaping"),
+    Method("tracking_loop", loop=True, reference="two_loop", inverse="model",
+           label="tracking loop (two loops + feedforward)"),
 )
 METHOD_BY_NAME = {m.name: m for m in METHOD_TABLE}
-#: Methods, in the order of the sample table.
-METHODS = tuple(m.name for m in METHOD_TABLE)
+#: Every method a sweep can evaluate, in the order of the sample table.
+ALL_METHODS = tuple(m.name for m in METHOD_TABLE)
+#: Methods that need a designed feedforward signal (:attr:`SweepConfig.feedforward`).
+FEEDFORWARD_METHODS = tuple(m.name for m in METHOD_TABLE if m.reference == "designed")
+#: Methods that need a two-loop design (:attr:`SweepConfig.tracking_design`).
+TWO_LOOP_METHODS = tuple(m.name for m in METHOD_TABLE if m.reference == "two_loop")
+#: The default methods of a sweep: those that need no data beyond the design.
+METHODS = tuple(m for m in ALL_METHODS if m not in FEEDFORWARD_METHODS + TWO_LOOP_METHODS)
 #: Methods that close the loop (their margins and damping exist).
 FEEDBACK_METHODS = tuple(m.name for m in METHOD_TABLE if m.loop)
 #: Uncertain parameters that drift in service (not seen by a calibration at installation).
@@ -159,7 +197,7 @@ class SweepConfig:
     scan : model.Scan
         The raster scan (default 40 Hz triangle, Figs. 5 and 10).
     methods : tuple of str
-        Subset of :data:`METHODS`, evaluated in that table order.
+        Subset of :data:`ALL_METHODS`, evaluated in that table order (default :data:`METHODS`).
     worst_case : bool
         Run the bounded worst-case search after the Monte-Carlo sweep.
     worst_case_budget : int
@@ -169,6 +207,14 @@ class SweepConfig:
         (:mod:`robustness.sensitivity`).
     sensitivity_samples : int
         Sobol base samples, a power of two >= 64 (``n (d + 2)`` evaluations).
+    feedforward : dict of str -> model.Feedforward
+        The designed signal of each :data:`FEEDFORWARD_METHODS` method listed
+        in ``methods`` (required for those, on this ``scan``). The signal of
+        ``feedback_robust_shaping`` must be designed for this config's
+        design, feedback sign and nominal tube.
+    tracking_design : model.twoloop.TrackingDesign or None
+        The two-loop design of ``tracking_loop`` (required when listed; its
+        sign must be ``feedback_sign``), built on the nominal ``tube``.
     """
 
     samples: int = 10_000
@@ -184,6 +230,8 @@ class SweepConfig:
     worst_case_budget: int = 1500
     sensitivity: bool = True
     sensitivity_samples: int = 512
+    feedforward: dict = field(default_factory=dict)
+    tracking_design: Any = None
 
     def __post_init__(self):
         check_int("samples", self.samples, lo=1, hi=10**10)
@@ -199,12 +247,13 @@ class SweepConfig:
             raise ValueError("tube must be a single nominal tube, not a batch")
         methods = (self.methods,) if isinstance(self.methods, str) else tuple(self.methods)
         if not methods:
-            raise ValueError(f"methods must name at least one of {', '.join(METHODS)}")
+            raise ValueError(f"methods must name at least one of {', '.join(ALL_METHODS)}")
         for m in methods:
-            check_choice("methods", m, METHODS)
+            check_choice("methods", m, ALL_METHODS)
         if len(set(methods)) != len(methods):
             raise ValueError(f"methods lists a method twice: {list(methods)}")
-        object.__setattr__(self, "methods", tuple(m for m in METHODS if m in methods))
+        object.__setattr__(self, "methods", tuple(m for m in ALL_METHODS if m in methods))
+        self._check_data()
         check_bool("worst_case", self.worst_case)
         check_int("worst_case_budget", self.worst_case_budget, lo=10, hi=10**7)
         check_bool("sensitivity", self.sensitivity)
@@ -212,6 +261,35 @@ class SweepConfig:
         n = self.sensitivity_samples
         if n & (n - 1):
             raise ValueError(f"sensitivity_samples = {n} is not allowed; it must be a power of two (e.g. 1024)")
+
+    def _check_data(self) -> None:
+        """The designed signals and the two-loop design that the listed methods need."""
+        if not isinstance(self.feedforward, dict):
+            raise ValueError(f"feedforward must be a dict of method name -> model.Feedforward, "
+                             f"got {type(self.feedforward).__name__}")
+        for name, ff in self.feedforward.items():
+            check_choice("feedforward", name, FEEDFORWARD_METHODS)
+            if not isinstance(ff, model.Feedforward):
+                raise ValueError(f"feedforward[{name!r}] must be a model.Feedforward, got {type(ff).__name__}")
+            if ff.scan != self.scan:
+                raise ValueError(f"feedforward[{name!r}] was designed for another scan ({ff.scan.to_dict()}); "
+                                 f"design it for this sweep's scan ({self.scan.to_dict()})")
+        for name in FEEDFORWARD_METHODS:
+            if name in self.methods and name not in self.feedforward:
+                raise ValueError(f"method {name} needs its designed signal: pass feedforward={{{name!r}: "
+                                 "model.Feedforward(...)}} (e.g. from tuning.shaping.design_shaping)")
+        object.__setattr__(self, "feedforward", {k: self.feedforward[k] for k in sorted(self.feedforward)})
+        td = self.tracking_design
+        if td is not None:
+            if not isinstance(td, model.TrackingDesign):
+                raise ValueError(f"tracking_design must be a model.TrackingDesign, got {type(td).__name__}")
+            if td.sign != self.feedback_sign:
+                raise ValueError(f"tracking_design.sign = {td.sign} differs from feedback_sign = "
+                                 f"{self.feedback_sign}; design the tracking loop with the sweep's sign")
+        for name in TWO_LOOP_METHODS:
+            if name in self.methods and td is None:
+                raise ValueError(f"method {name} needs tracking_design = model.TrackingDesign(...) "
+                                 "(e.g. tuning.cotune(...).design)")
 
     @property
     def n_chunks(self) -> int:
@@ -230,6 +308,8 @@ class SweepConfig:
             "scan": self.scan.to_dict(), "methods": list(self.methods),
             "worst_case": self.worst_case, "worst_case_budget": self.worst_case_budget,
             "sensitivity": self.sensitivity, "sensitivity_samples": self.sensitivity_samples,
+            "feedforward": {k: v.to_dict() for k, v in self.feedforward.items()},
+            "tracking_design": None if self.tracking_design is None else self.tracking_design.to_dict(),
         })
 
     @classmethod
@@ -250,7 +330,8 @@ class SweepConfig:
             For the first unknown key (with a did-you-mean hint) or bad value.
         """
         table = dict(table or {})
-        allowed = [f.name for f in fields(cls)]
+        # designed signals and two-loop designs are data made by tuning, never TOML keys
+        allowed = [f.name for f in fields(cls) if f.name not in ("feedforward", "tracking_design")]
         check_keys("sweep", table, allowed)
         kw: dict[str, Any] = {}
         if "design" in table:

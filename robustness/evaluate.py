@@ -21,8 +21,29 @@ feedthrough) and nominal drift factors -- what an FRF measured at
 installation contains. A calibration loop that is itself unstable has no
 FRF to measure: those rows are ``failed: calibration loop unstable``.
 
+Designed signals (``robust_shaping``, ``feedback_robust_shaping``) are
+data of the config (:attr:`SweepConfig.feedforward`), applied as they are:
+the open-loop one to ``G_dq`` of the perturbed tube (no charge column: the
+input *is* the charge), the feedback one to the perturbed loop's ``T_d``
+with its charge through ``S``, exactly as eq. (5) is evaluated.
+
+``tracking_loop`` evaluates :func:`model.tracking_samples` of the config's
+:class:`model.TrackingDesign` on the perturbed batch: ``stable`` and
+``max_real_pole`` of both loops closed, the tracking figures of the
+triangle through the two loops with the nominal-inverse feedforward,
+``damping_db`` of the inner (damping) loop alone, and the headline margin
+columns of the *outer* (tracking) loop broken with the inner one closed.
+``damping_v2_db`` and ``peak_gain_change_db`` are NaN (not defined for the
+two-loop structure). The columns of :data:`MULTILOOP_COLUMNS` (inner and
+outer modulus and phase margins, multi-loop disk margin) exist for it
+alone and are NaN for every other method. ``damping_db`` may be NaN for a
+stable two-loop row (an inner loop that is unstable alone, stabilised by
+the outer one), so the status check leaves it out for this method.
+
 Column ``inverse``: ``model`` or ``calibrated`` for shaping methods (what
-eq. (5) inverts), ``none`` for the raw ones.
+eq. (5) inverts), ``robust`` for designed signals, ``model`` for the
+two-loop structure (its feedforward inverts the nominal inner loop),
+``none`` for the raw ones.
 
 Tracking figures per method and sample: absolute ``rms_error`` /
 ``peak_error`` against the commanded triangle, ``gain_error = g* - 1`` (the
@@ -63,7 +84,7 @@ from pmbc import model
 from .config import FEEDBACK_METHODS, METHOD_BY_NAME, SweepConfig
 from .uncertainty import PARAMETERS, Perturbations
 
-__all__ = ["COLUMNS", "METRIC_COLUMNS", "STATUS_OK", "STATUS_UNSTABLE", "Evaluator", "evaluate"]
+__all__ = ["COLUMNS", "METRIC_COLUMNS", "MULTILOOP_COLUMNS", "STATUS_OK", "STATUS_UNSTABLE", "Evaluator", "evaluate"]
 
 #: Figures of the loop (NaN for open-loop methods and unstable loops); the
 #: first three come from model.LoopMetrics, the others from model.Margins.
@@ -72,7 +93,10 @@ LOOP_COLUMNS = ("damping_db", "damping_v2_db", "peak_gain_change_db", "gain_marg
 #: Tracking figures (NaN for unstable loops).
 TRACKING_COLUMNS = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "peak_charge",
                     "gain_error", "rms_shape_error", "peak_shape_error")
-METRIC_COLUMNS = ("max_real_pole",) + LOOP_COLUMNS + TRACKING_COLUMNS
+#: Figures of the two-loop structure only (NaN for the other methods).
+MULTILOOP_COLUMNS = ("inner_modulus_margin", "outer_modulus_margin", "inner_phase_margin_deg",
+                     "outer_phase_margin_deg", "disk_margin_multiloop")
+METRIC_COLUMNS = ("max_real_pole",) + LOOP_COLUMNS + TRACKING_COLUMNS + MULTILOOP_COLUMNS
 #: Columns of the sample table, in order (one row per sample and method).
 COLUMNS = ("sample", "method") + PARAMETERS + ("stable",) + METRIC_COLUMNS + ("inverse", "status")
 
@@ -126,7 +150,7 @@ class Evaluator:
         refs = {}
         for name in cfg.methods:
             spec = METHOD_BY_NAME[name]
-            refs[name] = _REFERENCES[(spec.reference, spec.inverse)](spec, nom[spec.loop], cfg.scan)
+            refs[name] = _REFERENCES[(spec.reference, spec.inverse)](spec, nom[spec.loop], cfg)
         object.__setattr__(self, "controller", K)
         object.__setattr__(self, "references", refs)
         object.__setattr__(self, "nominal_stable", bool(nominal.stable))
@@ -135,16 +159,25 @@ class Evaluator:
         return evaluate(self, pert)
 
 
-def _shaped_on_model(spec, H_nominal, scan):
-    return model.shaped_reference(H_nominal, scan)
+def _shaped_on_model(spec, H_nominal, cfg):
+    return model.shaped_reference(H_nominal, cfg.scan)
 
 
-def _raw(spec, H_nominal, scan):
-    return model.raw_reference(H_nominal, scan, calibration=spec.calibration)
+def _raw(spec, H_nominal, cfg):
+    return model.raw_reference(H_nominal, cfg.scan, calibration=spec.calibration)
 
 
-def _per_sample(spec, H_nominal, scan):
+def _per_sample(spec, H_nominal, cfg):
     return None
+
+
+def _designed(spec, H_nominal, cfg):
+    return cfg.feedforward[spec.name].coefficients
+
+
+def _two_loop(spec, H_nominal, cfg):
+    # what the structure applies at the tube's input besides its loops: F_k = 1/T_inner,nom(j w_k)
+    return cfg.tracking_design.feedforward_harmonics(cfg.tube, cfg.scan)
 
 
 #: Reference builder per (reference kind, inverse) of a config.Method: nominal
@@ -153,6 +186,8 @@ _REFERENCES = {
     ("shaped", "model"): _shaped_on_model,
     ("shaped", "calibrated"): _per_sample,
     ("raw", None): _raw,
+    ("designed", "robust"): _designed,
+    ("two_loop", "model"): _two_loop,
 }
 
 
@@ -214,8 +249,9 @@ def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: 
         feedthrough_factor=p.feedthrough_factor, piston_pole=p.piston_pole if piston_present else None)
     col = {m: j for j, m in enumerate(methods)}
     cal_failed = np.zeros((len(p), len(methods)), dtype=bool)
+    two_loop = [m for m in methods if METHOD_BY_NAME[m].reference == "two_loop"]
     open_methods = [m for m in methods if m not in FEEDBACK_METHODS]
-    fb_methods = [m for m in methods if m in FEEDBACK_METHODS]
+    fb_methods = [m for m in methods if m in FEEDBACK_METHODS and m not in two_loop]
     w = cfg.scan.harmonic_rad_s
     outputs = (("d", "S") if fb_methods else ()) + (("open_d",) if open_methods else ())
     loop = model.ClosedLoop(batch, ev.controller, cfg.feedback_sign) if fb_methods else None
@@ -252,13 +288,24 @@ def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: 
                 valid = valid & cal_ok
                 cal_failed[:, j] = ~cal_ok
             _tracking(ref, H["d"], H["S"], cfg.scan, valid, out, rows, j)
+    if two_loop:
+        tl = model.tracking_samples(cfg.tracking_design, cfg.tube, batch, cfg.scan)
+        for m in two_loop:
+            j = col[m]
+            for c in ("stable", "max_real_pole", "damping_db") + TRACKING_COLUMNS + MULTILOOP_COLUMNS:
+                out[c][rows, j] = tl[c]
+            for c in _MARGIN_FIELDS:  # the headline margins: the tracking loop's, the inner one closed
+                out[c][rows, j] = tl[f"outer_{c}"]
     # statuses: verdict from the poles, then any figure that should exist but does not
     sub = {c: out[c][rows] for c in METRIC_COLUMNS + ("stable",)}
     status = np.where(sub["stable"], STATUS_OK, STATUS_UNSTABLE).astype(object)
     status[~np.isfinite(sub["max_real_pole"])] = "failed: non-finite closed-loop poles"
     status[cal_failed & (status == STATUS_OK)] = STATUS_CALIBRATION_UNSTABLE
     for j, m in enumerate(methods):
-        expected = TRACKING_COLUMNS + (LOOP_COLUMNS if m in FEEDBACK_METHODS else ())
+        if m in two_loop:
+            expected = TRACKING_COLUMNS + _MARGIN_FIELDS + MULTILOOP_COLUMNS
+        else:
+            expected = TRACKING_COLUMNS + (LOOP_COLUMNS if m in FEEDBACK_METHODS else ())
         for c in expected:
             bad = sub["stable"][:, j] & np.isnan(sub[c][:, j]) & (status[:, j] == STATUS_OK)
             status[bad, j] = f"failed: {c} is NaN for a stable loop"

@@ -34,7 +34,8 @@ import pyarrow.parquet as pq
 from pmbc.model import json_safe
 
 from .config import FEEDBACK_METHODS, METHOD_BY_NAME, METHOD_TABLE, SweepConfig
-from .evaluate import LOOP_COLUMNS, STATUS_OK, STATUS_UNSTABLE, TRACKING_COLUMNS, Evaluator, evaluate
+from .evaluate import (LOOP_COLUMNS, MULTILOOP_COLUMNS, STATUS_OK, STATUS_UNSTABLE, TRACKING_COLUMNS, Evaluator,
+                       evaluate)
 from .sensitivity import sensitivity as sensitivity_analysis
 from .uncertainty import PARAMETERS, Perturbations, Uncertainty
 from .worst_case import worst_case_search
@@ -46,8 +47,10 @@ __all__ = ["QUANTILES", "ERROR_FIGURES", "PAIRED_FIGURES", "wilson_interval", "m
 QUANTILES = {"min": 0.0, "p01": 0.01, "p05": 0.05, "p25": 0.25, "median": 0.5, "p75": 0.75,
              "p95": 0.95, "p99": 0.99, "max": 1.0}
 _Z95 = 1.959963984540054
-#: Figures reported per method (loop figures only for feedback methods).
-FIGURES = LOOP_COLUMNS + TRACKING_COLUMNS
+#: Figures reported per method (loop figures only for feedback methods, multi-loop ones for two-loop methods).
+FIGURES = LOOP_COLUMNS + TRACKING_COLUMNS + MULTILOOP_COLUMNS
+#: Loop figures the two-loop structure does not define (always NaN for it).
+_NOT_TWO_LOOP = ("damping_v2_db", "peak_gain_change_db")
 #: Error figures (>= 0, larger is worse): their ``quantiles_all`` count an unstable loop as +inf.
 ERROR_FIGURES = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "rms_shape_error",
                  "peak_shape_error")
@@ -314,11 +317,27 @@ def _paired(a: str, b: str, figure: str, va: np.ndarray, vb: np.ndarray, sa: np.
             "median_diff": med, "median_diff_ci": [lo, hi]}
 
 
+def _has_figure(m: str, f: str) -> bool:
+    """Whether method ``m`` has figure ``f`` at all (module :data:`FIGURES`)."""
+    spec = METHOD_BY_NAME.get(m)
+    two_loop = spec is not None and spec.reference == "two_loop"
+    if f in MULTILOOP_COLUMNS:
+        return two_loop
+    if f in TRACKING_COLUMNS:
+        return True
+    return m in FEEDBACK_METHODS and not (two_loop and f in _NOT_TWO_LOOP)
+
+
 def _pairs(methods: tuple) -> list[tuple[str, str]]:
-    """Every method against pure shaping, and each calibrated variant against its model variant."""
+    """Every method against pure shaping, each calibrated variant against its model variant, and each
+    robust shaped input against eq. (5) on the same loop."""
     out = [(m, "shaping") for m in methods if m != "shaping" and "shaping" in methods]
     for m in methods:
         spec = METHOD_BY_NAME.get(m)
+        if spec is not None and spec.inverse == "robust":
+            twin = [t.name for t in METHOD_TABLE if t.loop == spec.loop and t.reference == "shaped"
+                    and t.inverse == "model" and t.name in methods]
+            out += [(m, t) for t in twin if (m, t) not in out]
         if spec is not None and spec.inverse == "calibrated":
             twin = [t.name for t in METHOD_TABLE if t.loop == spec.loop and t.reference == spec.reference
                     and t.inverse == "model" and t.name in methods]
@@ -335,7 +354,7 @@ def _figure_groups(methods: tuple, pairs: list) -> list[tuple[str, tuple]]:
     paired figure's groups arranged so that every pair shares a group."""
     out = []
     for f in FIGURES:
-        ms = [m for m in methods if m in FEEDBACK_METHODS or f in TRACKING_COLUMNS]
+        ms = [m for m in methods if _has_figure(m, f)]
         if not ms:
             continue
         if f in PAIRED_FIGURES and pairs:

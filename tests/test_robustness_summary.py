@@ -123,7 +123,7 @@ def paper():
 
 def test_paper_design_stability_flags_are_python_controls(paper):
     t, stable, _, _ = paper
-    for m in rb.FEEDBACK_METHODS:
+    for m in (x for x in rb.FEEDBACK_METHODS if x in PAPER_CFG.methods):
         np.testing.assert_array_equal(t.loc[t["method"] == m, "stable"].to_numpy(), stable)
 
 
