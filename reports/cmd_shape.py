@@ -39,24 +39,22 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from pmbc import model
-from pmbc.model import ConfigError, check_keys, json_safe
+from pmbc.model import ConfigError, check_keys
 from pmbc.model._checks import check_choice, check_int, config_call
-from pmbc.robustness import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty
+from pmbc.robustness import DEFAULT_UNCERTAINTY, Uncertainty
 from pmbc.tuning import DEFAULT_BOX, ScenarioBox
-from pmbc.tuning.shaping import ShapingError, ShapingSpec, design_shaping, verify_shaping
+from pmbc.tuning.shaping import ShapingError, ShapingSpec
 
 from .cmd_tune import plant_from_dict
 from .cli import out_dir
+from .shaping import SOURCES, shaping_document
 from .store import check_writable_dir, read_json, write_json
 from .tomlfile import located, read_toml
 
 HELP = "design a robust shaped input over a drifting tube family (cvxpy) and compare it with eq. (5)"
 
 TABLES = ("shaping", "plant", "uncertainty", "scenarios", "scan")
-SOURCES = ("draws", "box", "both")
 #: [shaping] keys that are not ShapingSpec fields
 RUN_KEYS = ("loop", "feedback_sign", "train", "fresh", "source", "seed")
 EXIT_NO_DESIGN = 2
@@ -118,90 +116,6 @@ def _design_from_file(path: Path) -> model.Design:
     if missing:
         raise ConfigError(f"{path}: the design needs {', '.join(missing)} (a design of tuning.json's 'designs')")
     return config_call(str(path), model.Design, **{k: data[k] for k in names if k in data})
-
-
-def _tubes(nominal: model.Tube, pert: Perturbations) -> list[model.Tube]:
-    """Perturbed tubes, one batch per plant structure (with and without the piston term)."""
-    out = []
-    present = ~np.isnan(pert.piston_pole)
-    for has_pole in (False, True):
-        idx = np.flatnonzero(present == has_pole)
-        if idx.size:
-            p = pert.take(idx)
-            out.append(nominal.perturbed(resonance_factor=p.resonance_factor, gain_factor=p.gain_factor,
-                                         damping_factor=p.damping_factor, feedthrough_factor=p.feedthrough_factor,
-                                         piston_pole=p.piston_pole if has_pole else None))
-    return out
-
-
-def _pair(z: complex) -> list[float]:
-    return [float(np.real(z)), float(np.imag(z))]
-
-
-def shaping_document(tube: model.Tube, scan: model.Scan, spec: ShapingSpec, *, design: model.Design | None = None,
-                     sign: int = 1, uncertainty: Uncertainty = DEFAULT_UNCERTAINTY, box: ScenarioBox = DEFAULT_BOX,
-                     source: str = "draws", n_train: int = 200, n_fresh: int = 2000,
-                     seed: int = 0) -> tuple[Any, dict[str, Any]]:
-    """Design, verify on fresh tubes and document one robust shaped input (the ``shaping.json`` contract).
-
-    Also what a study calls for its ``[shaping]`` table: the returned
-    result's ``signal`` (a :class:`model.Feedforward`) is what the sweep's
-    ``robust_shaping`` / ``feedback_robust_shaping`` methods take as data.
-
-    Parameters
-    ----------
-    tube : model.Tube
-        The nominal tube.
-    design : model.Design or None
-        The controller of the loop the input drives (None: open loop).
-    sign : {+1, -1}
-        Feedback sign of that loop.
-    source : {"draws", "box", "both"}
-        Training tubes: chunk 0 of ``seed`` from ``uncertainty``, the ``box``
-        grid, or both. The fresh tubes are chunk 1 of the same seed.
-
-    Returns
-    -------
-    (tuning.ShapingResult, dict)
-        The design and the JSON-safe document.
-
-    Raises
-    ------
-    tuning.ShapingError
-        The solve failed or the bounds are infeasible (status carried).
-    """
-    check_choice("source", source, SOURCES)
-    K = None if design is None else model.controller(design, tube.params)
-    size = max(n_train, n_fresh)
-    train_tubes: list[model.Tube] = []
-    if source in ("draws", "both"):
-        train_tubes += _tubes(tube, uncertainty.sample_chunk(0, 2 * size, size, seed).take(slice(0, n_train)))
-    if source in ("box", "both"):
-        train_tubes.append(box.build(tube).tubes)
-    fresh = _tubes(tube, uncertainty.sample_chunk(1, 2 * size, size, seed).take(slice(0, n_fresh)))
-    result = design_shaping(train_tubes, tube, scan, spec, controller=K, sign=sign)
-    ver = verify_shaping(result, fresh, controller=K, sign=sign)
-    a = model.triangle_harmonics(scan)
-    harmonics = [{"order": int(k), "freq_hz": float(f), "target": _pair(t), "nominal_inverse": _pair(c5),
-                  "robust": _pair(cr), "nominal_response": _pair(h)}
-                 for k, f, t, c5, cr, h in zip(scan.orders, result.signal.freq_hz, a, result.eq5.coefficients,
-                                               result.signal.coefficients, result.nominal_response)]
-    data = {
-        "scan": {"frequency_hz": scan.frequency_hz, "amplitude": scan.amplitude, "max_harmonic": scan.max_harmonic},
-        "loop": "open" if design is None else {**design.to_dict(), "feedback_sign": sign},
-        "objective": spec.objective, "error": spec.error, "beta": spec.beta,
-        "train": {"n": result.n_train + result.n_dropped_unstable, "n_used": result.n_train,
-                  "n_dropped_unstable": result.n_dropped_unstable, "source": source, "seed": seed},
-        "solver": {"name": result.solver, "status": result.status, "seconds": result.seconds},
-        "objective_value": result.objective_value, "objective_eq5": result.objective_eq5,
-        "harmonics": harmonics,
-        "constraints": [c.to_dict() for c in result.constraints],
-        "fresh": {"n": ver.n, "n_stable": ver.n_stable, "eq5": ver.eq5.to_dict(), "robust": ver.robust.to_dict(),
-                  "seconds": ver.seconds,
-                  "figures": {m: {k: d.to_dict() for k, d in v.items()} for m, v in ver.figures.items()}},
-        "plant": json_safe(tube.to_dict()),
-    }
-    return result, data
 
 
 def run(args: argparse.Namespace) -> int:

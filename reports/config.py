@@ -10,6 +10,8 @@ service, a 40 Hz triangle scan. Tables:
 ``[tuning]``       :class:`tuning.TuningSpec` (constraints, bounds, grids)
 ``[uncertainty]``  :class:`robustness.Uncertainty` (drift distributions)
 ``[sweep]``        Monte-Carlo settings of :class:`robustness.SweepConfig`
+``[shaping]``      robust input shaping (issue 12): :class:`tuning.shaping.ShapingSpec` and its training
+``[tracking]``     the two-loop tracking design (issue 13): co-tuning objective, Pareto points
 ``[scan]``         :class:`model.Scan` (the raster triangle)
 
 Every error is one line naming the file, the line and the key.
@@ -33,15 +35,21 @@ from pmbc.model._checks import check_bool, check_choice, check_int, check_name, 
 from pmbc.robustness import DEFAULT_UNCERTAINTY, SweepConfig, Uncertainty
 from pmbc.robustness.sweep import MAX_JOBS, resolve_jobs
 from pmbc.tuning import TuningSpec
+from pmbc.tuning.cotune import COTUNE_OBJECTIVES, CotuneSpec
+from pmbc.tuning.shaping import ShapingSpec
 
 from .frf_io import FRFLayout
 from .tomlfile import KeyLines, located, read_toml
 
-__all__ = ["StudyConfig", "PlantConfig", "DesignsConfig", "load_config", "defaults_toml", "TABLES"]
+__all__ = ["StudyConfig", "PlantConfig", "DesignsConfig", "ShapingConfig", "TrackingConfig", "load_config", "defaults_toml", "TABLES"]
 
-TABLES = ("study", "plant", "designs", "tuning", "uncertainty", "sweep", "scan")
+TABLES = ("study", "plant", "designs", "tuning", "uncertainty", "sweep", "shaping", "tracking", "scan")
+#: Where the shape stage's training tubes come from (reports.shaping.SOURCES).
+SHAPING_SOURCES = ("draws", "box", "both")
 BACKENDS = ("loky", "dask")
 BUILTIN_DESIGNS = ("paper", "nominal", "robust")
+#: Names the study gives its own outputs (the tracking design's sweep, the open loop's shaped input).
+RESERVED_NAMES = ("tracking", "open")
 #: Samples per design of the default study (issue 6: 3 designs x 20,000 in < 2 min).
 DEFAULT_SAMPLES = 20_000
 _SWEEP_OWNED = {  # keys of SweepConfig that the study sets from its own tables
@@ -50,6 +58,8 @@ _SWEEP_OWNED = {  # keys of SweepConfig that the study sets from its own tables
     "design": "list designs in [designs]",
     "tube": "give the tube in [plant]",
     "scan": "give the scan in [scan]",
+    "feedforward": "the study designs the shaped inputs from [shaping]",
+    "tracking_design": "the study co-tunes the tracking design from [tracking]",
 }
 
 
@@ -192,7 +202,7 @@ class DesignsConfig:
         names = [n for n, _ in self.custom]
         for n in names:
             check_name("custom design name", n)
-            if n in BUILTIN_DESIGNS:
+            if n in BUILTIN_DESIGNS + RESERVED_NAMES:
                 raise ValueError(f"custom design name {n!r} is taken by a built-in design; choose another")
             if names.count(n) > 1:
                 raise ValueError(f"custom design name {n!r} is used twice")
@@ -238,6 +248,97 @@ class DesignsConfig:
 
 
 @dataclass(frozen=True)
+class ShapingConfig:
+    """Robust input shaping (issue 12): one designed input for the open loop and one per feedback design.
+
+    The table's keys are these parameters and every field of
+    :class:`tuning.shaping.ShapingSpec` (objective, error, beta, bounds, solver).
+
+    Parameters
+    ----------
+    enabled : bool
+        Design robust shaped inputs and sweep them (methods robust_shaping and feedback_robust_shaping).
+    spec : tuning.shaping.ShapingSpec
+        What the design minimises and under which bounds.
+    train : int
+        Monte-Carlo training tubes drawn from [uncertainty] (source draws or both), >= 1.
+    fresh : int
+        Fresh tubes (never the training ones) on which the design is verified against eq. (5), >= 1.
+    source : {"draws", "box", "both"}
+        Training tubes: Monte-Carlo draws, the robust tuning's scenario tubes, or both.
+    seed : int
+        Seed of the training and fresh draws, >= 0.
+    """
+
+    enabled: bool = True
+    spec: ShapingSpec = field(default_factory=ShapingSpec)
+    train: int = 200
+    fresh: int = 2000
+    source: str = "draws"
+    seed: int = 0
+
+    def __post_init__(self):
+        check_bool("enabled", self.enabled)
+        if not isinstance(self.spec, ShapingSpec):
+            raise ValueError(f"spec must be a tuning.shaping.ShapingSpec, got {type(self.spec).__name__}")
+        check_int("train", self.train, lo=1, hi=10**6)
+        check_int("fresh", self.fresh, lo=1, hi=10**7)
+        check_choice("source", self.source, SHAPING_SOURCES)
+        check_int("seed", self.seed, lo=0)
+
+    @classmethod
+    def from_dict(cls, table: dict) -> ShapingConfig:
+        table = dict(table)
+        own = [f.name for f in fields(cls) if f.name != "spec"]
+        check_keys("shaping", table, own + [f.name for f in fields(ShapingSpec)])
+        kw = {k: table.pop(k) for k in own if k in table}
+        return _wrap("shaping", cls, spec=ShapingSpec.from_dict(table), **kw)
+
+    def to_dict(self) -> dict:
+        return json_safe({"enabled": self.enabled, **self.spec.to_dict(), "train": self.train,
+                          "fresh": self.fresh, "source": self.source, "seed": self.seed})
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """The two-loop tracking design (issue 13): co-tuned after the robust optimum and swept as "tracking".
+
+    Parameters
+    ----------
+    enabled : bool
+        Co-tune a tracking loop on the tip sensor with the damping loop and sweep it (method tracking_loop).
+    objective : {"tracking", "weighted", "damping"}
+        Co-tuning objective: worst-case rms tracking error, a weighted sum with damping, or damping.
+    pareto_points : int
+        Points per structure of the damping vs worst-case tracking front in pareto.json (0: off, else >= 2).
+    """
+
+    enabled: bool = True
+    objective: str = "tracking"
+    pareto_points: int = 0
+
+    def __post_init__(self):
+        check_bool("enabled", self.enabled)
+        check_choice("objective", self.objective, COTUNE_OBJECTIVES)
+        check_int("pareto_points", self.pareto_points, lo=0, hi=100)
+        if self.pareto_points == 1:
+            raise ValueError("pareto_points = 1 is not allowed; use 0 (off) or at least 2 points")
+        CotuneSpec(objective=self.objective)  # e.g. "damping" needs a tracking bound: say so here
+
+    def cotune_spec(self, feedback_sign: int) -> CotuneSpec:
+        """The co-tuning spec of the study's feedback sign."""
+        return CotuneSpec(objective=self.objective, feedback_sign=feedback_sign)
+
+    @classmethod
+    def from_dict(cls, table: dict) -> TrackingConfig:
+        check_keys("tracking", table, [f.name for f in fields(cls)])
+        return _wrap("tracking", cls, **table)
+
+    def to_dict(self) -> dict:
+        return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
+
+
+@dataclass(frozen=True)
 class StudyConfig:
     """A whole study (see the module docstring for the tables).
 
@@ -255,6 +356,10 @@ class StudyConfig:
         joblib's process pool on this machine, or a Dask cluster.
     scheduler : str
         Address of a dask.distributed scheduler; empty: start a local cluster.
+    shaping : ShapingConfig
+        The ``[shaping]`` table.
+    tracking : TrackingConfig
+        The ``[tracking]`` table.
     """
 
     name: str = "pmbc study of the paper's piezo tube"
@@ -269,6 +374,8 @@ class StudyConfig:
     uncertainty: Uncertainty = DEFAULT_UNCERTAINTY
     sweep: SweepConfig = field(default_factory=lambda: SweepConfig(samples=DEFAULT_SAMPLES))
     scan: Scan = model.PAPER_SCAN
+    shaping: ShapingConfig = field(default_factory=ShapingConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
     def __post_init__(self):
         for key in ("name", "out", "scheduler"):
@@ -293,10 +400,13 @@ class StudyConfig:
         """Workers of the sweeps (:func:`robustness.sweep.resolve_jobs`: -1 -> usable cores, capped)."""
         return resolve_jobs(self.jobs, remote=bool(self.scheduler))
 
-    def sweep_config(self, design: Design, tube: model.Tube, methods: tuple | None = None) -> SweepConfig:
-        """The full sweep of one design on the nominal tube."""
+    def sweep_config(self, design: Design, tube: model.Tube, methods: tuple | None = None, *,
+                     feedforward: dict | None = None, tracking_design: Any = None) -> SweepConfig:
+        """The full sweep of one design on the nominal tube (with the designed signals and two-loop design
+        its methods need)."""
         kw = dict(design=design, tube=tube, scan=self.scan, seed=self.seed,
-                  feedback_sign=self.designs.feedback_sign)
+                  feedback_sign=self.designs.feedback_sign, feedforward=feedforward or {},
+                  tracking_design=tracking_design)
         if methods is not None:
             kw["methods"] = methods
         return self.sweep.with_overrides(**kw)
@@ -319,6 +429,8 @@ class StudyConfig:
             "tuning": {k: v for k, v in self.tuning.to_dict().items() if k not in ("seed", "feedback_sign")},
             "uncertainty": self.uncertainty.to_dict(),
             "sweep": sweep,
+            "shaping": self.shaping.to_dict(),
+            "tracking": self.tracking.to_dict(),
             "scan": self.scan.to_dict(),
         })
 
@@ -351,8 +463,10 @@ class StudyConfig:
         scan_table = dict(data.get("scan", {}))
         check_keys("scan", scan_table, [f.name for f in fields(Scan)])
         scan = _wrap("scan", Scan, **scan_table)
+        shaping = ShapingConfig.from_dict(data.get("shaping", {}))
+        tracking = TrackingConfig.from_dict(data.get("tracking", {}))
         return _wrap("study", cls, plant=plant, designs=designs, tuning=tuning, uncertainty=uncertainty,
-                     sweep=sweep, scan=scan, **study)
+                     sweep=sweep, scan=scan, shaping=shaping, tracking=tracking, **study)
 
 
 def load_config(path: str | os.PathLike | None) -> StudyConfig:
@@ -464,6 +578,8 @@ def defaults_toml(config: StudyConfig | None = None) -> str:
         "study": _param_docs(StudyConfig), "plant": _param_docs(PlantConfig),
         "designs": _param_docs(DesignsConfig), "tuning": _param_docs(TuningSpec),
         "uncertainty": {}, "sweep": _param_docs(SweepConfig), "scan": _param_docs(Scan),
+        "shaping": {**_param_docs(ShapingSpec), **_param_docs(ShapingConfig)},
+        "tracking": _param_docs(TrackingConfig),
     }
     for name in TABLES:
         values = d[name]

@@ -38,6 +38,9 @@ METHOD_LABELS = {
     "feedback_shaping_calibrated": "feedback + shaping (calibrated inverse)",
     "feedback_raw": "feedback, raw triangle",
     "open_loop_raw": "open loop, raw triangle",
+    "robust_shaping": "robust input shaping (open loop)",
+    "feedback_robust_shaping": "feedback + robust shaping",
+    "tracking_loop": "tracking loop (two loops + feedforward)",
 }
 
 
@@ -367,9 +370,9 @@ def _tuning(run: _Run) -> dict:
                      _f(t.get("gain_margin_db")), _f(t.get("phase_margin_deg")), _f(t.get("modulus_margin")),
                      _f(t.get("disk_margin")), _f(t.get("dc_gain_change_db")), _f(t.get("controller_effort")),
                      _f(wc.get("damping_db")), _f(wc.get("modulus_margin")), _f(t.get("verified")),
-                     f"{t['solver'].get('status')}" + (f", {t['solver'].get('iterations')} it, "
-                                                       f"{_f(t['solver'].get('seconds'), 2)} s"
-                                                       if t["solver"].get("iterations") else "")
+                     f"{(t.get('solver') or {}).get('status')}" + (
+                         f", {t['solver'].get('iterations')} it, {_f(t['solver'].get('seconds'), 2)} s"
+                         if (t.get("solver") or {}).get("iterations") else "")
                      + (f" — {t['error']}" if t.get("error") else "")])
         if t.get("constraints"):
             constraints.append({"name": name, "table": _table(

@@ -21,8 +21,12 @@ Run directory::
     config.toml         the configuration, all defaults written out
     plant.json          the nominal tube (and identification.json when identified)
     reproduction.json   the paper, number by number (pmbc reproduce)
-    tuning.json         paper vs nominal vs robust optimum (pmbc tune)
-    sweeps/<design>/    Monte-Carlo run of each design (pmbc sweep), summary.json
+    tuning.json         paper vs nominal vs robust optimum and the tracking design (pmbc tune)
+    pareto.json         damping vs worst-case tracking front ([tracking] pareto_points >= 2)
+    shaping/open.json   robust shaped input for the open loop (pmbc shape), and
+    shaping/<design>.json  one for each feedback design's loop
+    sweeps/<design>/    Monte-Carlo run of each design (pmbc sweep), summary.json;
+                        sweeps/tracking/ the two-loop tracking design
     report.html         the self-contained report
 """
 
@@ -40,16 +44,23 @@ from typing import Any
 from pmbc import model
 from pmbc import robustness as rb
 from pmbc import tuning
+from pmbc.model import json_safe
 from pmbc.robustness.store import LOCK_NAME, RunStore, file_sha256, inside, package_versions, run_lock
+from pmbc.tuning.cotune import cotune
+from pmbc.tuning.shaping import ShapingError
 
 from .config import PlantConfig, StudyConfig, defaults_toml
 from .reproduce import reproduce
+from .shaping import feedforward_from_document, shaping_document
 from .store import read_json, write_json, write_text
 from .tuning_doc import tuning_document
 
-__all__ = ["run_study", "build_plant", "STAGES", "StudyError", "config_hash", "versions", "verify_study"]
+__all__ = ["run_study", "build_plant", "STAGES", "StudyError", "config_hash", "versions", "verify_study",
+           "designs_from", "tracking_design_from"]
 
-STAGES = ("plant", "reproduce", "tune", "sweep", "report")
+STAGES = ("plant", "reproduce", "tune", "shape", "sweep", "report")
+#: Name of the two-loop design in tuning.json and of its sweep.
+TRACKING = "tracking"
 MANIFEST = "study.json"
 
 
@@ -253,7 +264,8 @@ def _stage_tune(config: StudyConfig, run_dir: Path, tube: model.Tube, progress) 
     if d.paper:
         designs["paper"] = model.Design(model.PAPER_DESIGN.g, model.PAPER_DESIGN.r_c_over_r,
                                         model.PAPER_DESIGN.alpha, spec.c_t)
-    scen = scenarios_for(config, tube) if (d.robust or d.nominal) else None
+    tr = config.tracking
+    scen = scenarios_for(config, tube) if (d.robust or d.nominal or tr.enabled or tr.pareto_points) else None
     for name, fn in (("nominal", lambda: tuning.tune(tube, spec)),
                      ("robust", lambda: tuning.tune_robust(scen, spec, nominal=tube))):
         if not getattr(d, name):
@@ -267,41 +279,131 @@ def _stage_tune(config: StudyConfig, run_dir: Path, tube: model.Tube, progress) 
     for name, design in d.custom:
         designs[name] = design
     doc = tuning_document(tube, spec, designs, results, scen)
-    write_json(run_dir / "tuning.json", doc, root=run_dir)
-    return doc, ("tuning.json",)
+    robust = results.get("robust") if isinstance(results.get("robust"), tuning.TuningResult) else None
+    co_spec = tr.cotune_spec(d.feedback_sign)
+    if tr.enabled:
+        _say(progress, "  co-tuning the tracking loop with the damping loop ...")
+        try:
+            res = cotune(scen, co_spec, scan=config.scan, start=robust.design if robust else None)
+            doc["designs"][TRACKING] = res.design_entry()
+        except tuning.TuningError as exc:  # failure is data: the row says why, no tracking sweep
+            doc["designs"][TRACKING] = {"structure": TRACKING, "g": None, "verified": False, "error": str(exc)}
+    files = ("tuning.json",)
+    if tr.pareto_points:
+        _say(progress, f"  tracing the damping vs tracking front ({tr.pareto_points} points per structure) ...")
+        try:
+            front = [pt for structure in ("pmbc", TRACKING)
+                     for pt in tuning.pareto_front(scen, structure, tr.pareto_points, spec=co_spec,
+                                                   scan=config.scan, robust=robust).to_dict()]
+        except tuning.TuningError as exc:
+            raise StudyError(f"the Pareto front could not be traced ({exc}); set [tracking] pareto_points = 0 "
+                             "or relax the constraints") from None
+        write_json(run_dir / "pareto.json", front, root=run_dir)
+        files += ("pareto.json",)
+    write_json(run_dir / "tuning.json", json_safe(doc), root=run_dir)
+    return doc, files
 
 
 def designs_from(tuning_doc: dict) -> dict[str, model.Design]:
-    """The designs of the tuning stage (those that exist) by name, in order."""
+    """The PMBC designs of the tuning stage (those that exist) by name, in order (never the two-loop one)."""
     out = {}
     for name, row in tuning_doc["designs"].items():
-        if row.get("g") is not None:
+        if row.get("g") is not None and row.get("structure", "pmbc") != TRACKING:
             out[name] = model.Design(row["g"], row["r_c_over_r"], row["alpha"], row["c_t"])
     return out
 
 
+def tracking_design_from(tuning_doc: dict) -> model.TrackingDesign | None:
+    """The two-loop tracking design of the tuning stage (None when not tuned or not found)."""
+    row = tuning_doc["designs"].get(TRACKING)
+    if not row or row.get("structure") != TRACKING or row.get("g") is None:
+        return None
+    inner = model.Design(**{f: row[f] for f in ("g", "r_c_over_r", "alpha", "c_t", "integrator") if f in row})
+    outer = model.OuterLoop(row["outer"]["family"], **row["outer"]["params"])
+    return model.TrackingDesign(inner, outer, int(row["sign"]), row.get("feedforward", "nominal_inverse"))
+
+
+def _stage_shape(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: dict[str, model.Design],
+                 progress) -> tuple[dict, tuple]:
+    """One robust shaped input for the open loop (``shaping/open.json``) and one per feedback design.
+
+    Each feedback design's input is designed for that design's own loop on
+    the nominal tube with the study's feedback sign: the loop its sweep's
+    ``feedback_robust_shaping`` method drives.
+    """
+    sc = config.shaping
+    if not sc.enabled:
+        return {}, ()
+    box = scenarios_for(config, tube) if sc.source != "draws" else None
+    docs, files = {}, []
+    for name, design in (("open", None), *designs.items()):
+        _say(progress, f"  robust shaping for {'the open loop' if design is None else f'the {name} loop'} ...")
+        try:
+            _, doc = shaping_document(tube, config.scan, sc.spec, design=design, sign=config.designs.feedback_sign,
+                                      uncertainty=config.uncertainty, box=box, source=sc.source,
+                                      n_train=sc.train, n_fresh=sc.fresh, seed=sc.seed)
+        except ShapingError as exc:
+            raise StudyError(f"robust shaping for {name} failed: {exc} (status {exc.status}); relax the [shaping] "
+                             "bounds or set [shaping] enabled = false") from None
+        rel = f"shaping/{name}.json"
+        write_json(run_dir / rel, doc, root=run_dir)
+        docs[name] = doc
+        files.append(rel)
+    return docs, tuple(files)
+
+
+def _shaping_docs(run_dir: Path, record: dict) -> dict:
+    """The shape stage's documents by name, read back from the files its record lists."""
+    return {Path(f).stem: read_json(run_dir / f) for f in (record or {}).get("files", {})}
+
+
 def _stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: dict[str, model.Design],
-                 progress, resume: bool, force: bool, prior: dict) -> tuple[dict, tuple, dict]:
+                 progress, resume: bool, force: bool, prior: dict, shaping: dict | None = None,
+                 tracking: model.TrackingDesign | None = None) -> tuple[dict, tuple, dict]:
     """One sweep per design on the same samples; pure shaping (design-free) runs with the first.
+
+    ``shaping`` holds the shape stage's documents by name (``open`` and one per
+    design): the open-loop signal is swept as ``robust_shaping`` with the
+    first design (beside pure shaping), each design's own signal as its
+    ``feedback_robust_shaping``. A ``tracking`` design adds one sweep
+    ``sweeps/tracking/`` of ``tracking_loop`` beside pure shaping (so that it
+    is paired with shaping on the same tubes).
 
     With ``resume`` every sweep is verified chunk by chunk and only missing
     or damaged chunks are recomputed; a design's summary is reused when no
     chunk was recomputed and ``summary.json`` matches the hash ``prior``
     (the last sweep-stage record) holds, else recomputed from the chunks.
     """
+    shaping = shaping or {}
+    signals = {name: feedforward_from_document(doc) for name, doc in shaping.items()}
     summaries, records, files = {}, {}, []
     shaping_rows = None
+    runs: list[tuple[str, model.Design, tuple, dict, Any]] = []
     for name, design in designs.items():
-        methods = rb.METHODS if shaping_rows is None else rb.FEEDBACK_METHODS
-        cfg = config.sweep_config(design, tube, methods=methods)
+        ff = {}
+        if not runs:
+            methods = rb.METHODS
+            if "open" in signals:
+                methods += ("robust_shaping",)
+                ff["robust_shaping"] = signals["open"]
+        else:
+            methods = tuple(m for m in rb.METHODS if m in rb.FEEDBACK_METHODS)
+        if name in signals:
+            methods += ("feedback_robust_shaping",)
+            ff["feedback_robust_shaping"] = signals[name]
+        runs.append((name, design, methods, ff, None))
+    if tracking is not None:
+        runs.append((TRACKING, tracking.inner, ("shaping", "tracking_loop"), {}, tracking))
+    for i, (name, design, methods, ff, td) in enumerate(runs):
+        cfg = config.sweep_config(design, tube, methods=methods, feedforward=ff, tracking_design=td)
         out = inside(run_dir, run_dir / "sweeps" / name)
         rel = f"sweeps/{name}/summary.json"
-        _say(progress, f"  sweeping {name}: {cfg.samples} samples, methods {', '.join(methods)}")
+        _say(progress, f"  sweeping {name}: {cfg.samples} samples, methods {', '.join(cfg.methods)}")
         run = rb.run_sweep(cfg, config.uncertainty, out, n_jobs=config.n_jobs, backend=config.backend,
                            scheduler=config.scheduler or None, resume=resume, force=force,
                            progress=None if progress else False)
         table = run.table()
-        if shaping_rows is None:
+        if i == 0:
             shaping_rows = table[table["method"].astype(str) == "shaping"]
         old_sha = ((prior.get("files") or {}).get(rel) if resume else None)
         summary_path = out / "summary.json"
@@ -309,20 +411,21 @@ def _stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: 
             _say(progress, f"  {name}: chunks and summary verified, reused")
         else:
             summary = rb.summarise_run(run, cfg, config.uncertainty)
-            if methods != rb.METHODS:
+            if "shaping" not in cfg.methods and "feedback_shaping" in cfg.methods:
                 # the same seed and uncertainty give the same tubes, so sample i of every sweep is one tube
                 both = _concat(table[table["method"].astype(str) == "feedback_shaping"], shaping_rows)
-                pair_cfg = cfg.with_overrides(methods=("shaping", "feedback_shaping"))
+                pair_cfg = cfg.with_overrides(methods=("shaping", "feedback_shaping"), feedforward={})
                 summary["feedback_vs_shaping"] = rb.summarise(both, pair_cfg)["feedback_vs_shaping"]
             summary["design_name"] = name
             summary["run"] = run.run_info(config.backend, config.n_jobs)
-            _say(progress, f"  {name}: certifying the robust stability margin over the drift box")
-            summary["stability_margin"] = rb.margin_summary(design, config.uncertainty, tube=tube,
-                                                            sign=config.designs.feedback_sign)
+            if td is None:
+                _say(progress, f"  {name}: certifying the robust stability margin over the drift box")
+                summary["stability_margin"] = rb.margin_summary(design, config.uncertainty, tube=tube,
+                                                                sign=config.designs.feedback_sign)
             write_json(summary_path, summary, root=run_dir)
         files.append(rel)
         records[name] = {"config_hash": run.store.config_hash}
-        summaries[name] = {"samples": cfg.samples, "methods": list(methods), "seconds": run.seconds}
+        summaries[name] = {"samples": cfg.samples, "methods": list(cfg.methods), "seconds": run.seconds}
     return summaries, tuple(files), records
 
 
@@ -395,10 +498,14 @@ def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, pr
     tuning_doc = stage("tune", lambda: _stage_tune(config, run_dir, tube, progress),
                        lambda: read_json(run_dir / "tuning.json"))
     designs = designs_from(tuning_doc)
+    tracking = tracking_design_from(tuning_doc) if config.tracking.enabled else None
+    shaping = stage("shape", lambda: _stage_shape(config, run_dir, tube, designs, progress),
+                    lambda: _shaping_docs(run_dir, man.data["stages"].get("shape")))
     prior = dict(man.data["stages"].get("sweep") or {})
 
     def _sweep():
-        summaries, files, records = _stage_sweep(config, run_dir, tube, designs, progress, resume, force, prior)
+        summaries, files, records = _stage_sweep(config, run_dir, tube, designs, progress, resume, force, prior,
+                                                 shaping=shaping, tracking=tracking)
         return summaries, files, {"designs": records}
 
     stage("sweep", _sweep, lambda: None)
