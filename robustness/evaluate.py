@@ -256,7 +256,8 @@ def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: 
     outputs = (("d", "S") if fb_methods else ()) + (("open_d",) if open_methods else ())
     loop = model.ClosedLoop(batch, ev.controller, cfg.feedback_sign) if fb_methods else None
     plant = model.ClosedLoop(batch, _ZERO_K, cfg.feedback_sign) if open_methods else None  # K = 0: the tube alone
-    H = (loop or plant).freqresps(outputs, w)  # every response from one evaluation of the building blocks
+    # every response from one evaluation of the building blocks (none for a sweep of two-loop methods alone)
+    H = (loop or plant).freqresps(outputs, w) if outputs else {}
     if open_methods:
         ol_stable = np.asarray(plant.stable)
         ol_pole = np.max(np.asarray(plant.poles).real, axis=1)

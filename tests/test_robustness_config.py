@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from pmbc import model
@@ -81,3 +83,45 @@ def test_with_overrides_validates():
     with pytest.raises(ConfigError, match="samples = 0"):
         rb.SweepConfig().with_overrides(samples=0)
     assert rb.SweepConfig().with_overrides(samples=None) == rb.SweepConfig()
+
+
+def _ff(scan=model.PAPER_SCAN, scale=1.0):
+    return model.Feedforward(scan, scale * model.triangle_harmonics(scan).astype(complex) * 1e-6, "robust")
+
+
+_TD = model.TrackingDesign(model.PAPER_DESIGN, model.OuterLoop("integral", k_i=800.0), 1)
+
+
+def test_hash_covers_the_designed_signal_and_the_tracking_design():
+    src = rb.sweep.source_dict(rb.DEFAULT_UNCERTAINTY)
+    base = rb.SweepConfig(samples=100, methods=("robust_shaping", "tracking_loop"),
+                          feedforward={"robust_shaping": _ff()}, tracking_design=_TD)
+    h = rb.config_hash(base, src)
+    assert h == rb.config_hash(replace(base, feedforward={"robust_shaping": _ff()}), src)
+    assert rb.config_hash(replace(base, feedforward={"robust_shaping": _ff(scale=1 + 1e-9)}), src) != h
+    td2 = model.TrackingDesign(model.PAPER_DESIGN, model.OuterLoop("integral", k_i=801.0), 1)
+    assert rb.config_hash(replace(base, tracking_design=td2), src) != h
+    # the signal reads back from the dict that enters the hash
+    d = base.to_dict()["feedforward"]["robust_shaping"]
+    assert model.Feedforward.from_dict(d) == _ff()
+
+
+@pytest.mark.parametrize("kw, fragment", [
+    ({"methods": ("robust_shaping",)}, "needs its designed signal"),
+    ({"methods": ("feedback_robust_shaping",)}, "needs its designed signal"),
+    ({"methods": ("tracking_loop",)}, "needs tracking_design"),
+    ({"methods": ("robust_shaping",), "feedforward": {"robust_shaping": _ff(model.Scan(frequency_hz=20.0))}},
+     "another scan"),
+    ({"feedforward": {"shaping": _ff()}}, "feedforward"),
+    ({"feedforward": {"robust_shaping": model.triangle_harmonics(model.PAPER_SCAN)}}, "model.Feedforward"),
+    ({"methods": ("tracking_loop",), "tracking_design": _TD, "feedback_sign": -1}, "differs from feedback_sign"),
+    ({"tracking_design": model.PAPER_DESIGN}, "TrackingDesign"),
+])
+def test_data_methods_need_their_data(kw, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        rb.SweepConfig(**kw)
+
+
+def test_data_fields_are_not_toml_keys():
+    with pytest.raises(ConfigError):
+        rb.SweepConfig.from_dict({"tracking_design": {"g": 1.0}})

@@ -291,3 +291,162 @@ def test_open_loop_methods_report_the_tube_poles():
         want = max(np.max(control.poles(Gv).real), np.max(control.poles(Gd).real))
         assert tab["stable"][i]
         np.testing.assert_allclose(tab["max_real_pole"][i], want, rtol=1e-6)
+
+
+# ---------------------------------------------------------------------------
+# designed signals and the two-loop structure (issues 12 and 13), as data
+# ---------------------------------------------------------------------------
+# References: the tube from eqs. (3)-(4) (_plant above), python-control for the
+# loops (control.feedback once for the damping loop, twice for the tracking
+# loop) evaluated at the scan harmonics, the triangle's sine series a_k written
+# here, and Parseval for the whole-period rms error relative to the amplitude:
+# rms = sqrt(sum_k |y_k - a_k|^2 / 2) / A. Tolerance rtol 1e-8.
+
+TRACK = model.TrackingDesign(model.PAPER_DESIGN, model.OuterLoop("integral", k_i=800.0), SIGN)
+N_NEW = 6
+
+
+def _signal(scan, seed=3):
+    """A made-up shaped input (not eq. 5): the sweep must apply exactly these coefficients."""
+    a, *_ = _scan_reference(scan)
+    rng = np.random.default_rng(seed)
+    c = a * 2.0e-6 * (1 + 0.2 * rng.standard_normal(a.size)) * np.exp(0.3j * rng.standard_normal(a.size))
+    return model.Feedforward(scan, c, "robust")
+
+
+def _at(H, w):
+    return np.array([complex(control.evalfr(H, 1j * x)) for x in w])
+
+
+def _parseval_rms(y, a, amplitude):
+    return math.sqrt(0.5 * np.sum(np.abs(y - a) ** 2)) / amplitude
+
+
+@pytest.fixture(scope="module")
+def designed():
+    scan = model.PAPER_SCAN
+    ff_open, ff_fb = _signal(scan, 3), _signal(scan, 4)
+    cfg = rb.SweepConfig(methods=("shaping", "robust_shaping", "feedback_robust_shaping", "tracking_loop"),
+                         feedforward={"robust_shaping": ff_open, "feedback_robust_shaping": ff_fb},
+                         tracking_design=TRACK)
+    p = rb.Uncertainty(gain_factor=rb.Uniform(0.9, 1.1)).sample(N_NEW, seed=11)
+    pole = np.array(p.piston_pole)
+    pole[::3] = np.nan
+    p = rb.Perturbations(resonance_factor=p.resonance_factor, gain_factor=p.gain_factor,
+                         damping_factor=p.damping_factor, piston_pole=pole)
+    table = rb.evaluate(rb.Evaluator(cfg), p)
+    cols = {c: np.asarray(v).reshape(N_NEW, len(cfg.methods)) for c, v in table.items()}
+    return cfg, p, cols, ff_open, ff_fb
+
+
+def test_default_methods_need_no_data_and_data_methods_are_opt_in():
+    assert not set(rb.METHODS) & {"robust_shaping", "feedback_robust_shaping", "tracking_loop"}
+    assert rb.SweepConfig().methods == rb.METHODS
+
+
+def test_robust_shaping_column_is_the_harmonic_sum_on_the_open_loop(designed):
+    cfg, p, cols, ff_open, _ = designed
+    j = cfg.methods.index("robust_shaping")
+    a, w, *_ = _scan_reference(cfg.scan)
+    for i in range(N_NEW):
+        _, Gd = _plant(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i])
+        y = ff_open.coefficients * _at(Gd, w)
+        assert cols["rms_error"][i, j] == pytest.approx(_parseval_rms(y, a, cfg.scan.amplitude), rel=1e-8)
+        # the open-loop charge is the input itself
+        assert cols["peak_charge"][i, j] == pytest.approx(ff_open.peak, rel=1e-9)
+    assert np.all(cols["status"][:, j] == rb.STATUS_OK)
+    assert np.all(np.isnan(cols["damping_db"][:, j])) and np.all(cols["inverse"][:, j] == "robust")
+
+
+def test_robust_shaping_column_equals_evaluate_feedforward(designed):
+    cfg, p, cols, ff_open, ff_fb = designed
+    has = ~np.isnan(p.piston_pole)
+    for name, ff, loop in (("robust_shaping", ff_open, False), ("feedback_robust_shaping", ff_fb, True)):
+        j = cfg.methods.index(name)
+        for present in (False, True):
+            idx = np.flatnonzero(has == present)
+            q = p.take(idx)
+            batch = cfg.tube.perturbed(resonance_factor=q.resonance_factor, gain_factor=q.gain_factor,
+                                       damping_factor=q.damping_factor,
+                                       piston_pole=q.piston_pole if present else None)
+            K = model.controller(cfg.design, cfg.tube.params) if loop else model.Rational.of([0.0], [1.0])
+            cl = model.ClosedLoop(batch, K, SIGN)
+            w = cfg.scan.harmonic_rad_s
+            if loop:
+                tr = model.evaluate_feedforward(ff, cl.freqresp("d", w), cl.freqresp("S", w), valid=cl.stable)
+            else:
+                tr = model.evaluate_feedforward(ff, cl.freqresp("open_d", w))
+            for c in TRACKING_COLUMNS:
+                np.testing.assert_allclose(cols[c][idx, j], getattr(tr, c), rtol=1e-12, err_msg=f"{name} {c}")
+
+
+def test_feedback_robust_shaping_drives_the_sweeps_loop(designed):
+    cfg, p, cols, _, ff_fb = designed
+    j = cfg.methods.index("feedback_robust_shaping")
+    a, w, *_ = _scan_reference(cfg.scan)
+    K = model.controller(cfg.design, cfg.tube.params)
+    Kc = control.tf(np.asarray(K.num, float), np.asarray(K.den, float))
+    for i in range(N_NEW):
+        Gv, Gd = _plant(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i])
+        Sq = control.feedback(control.tf([1], [1]), Kc * Gv, sign=SIGN)  # r -> q, q = r + K v2
+        y = ff_fb.coefficients * _at(Gd * Sq, w)
+        assert cols["rms_error"][i, j] == pytest.approx(_parseval_rms(y, a, cfg.scan.amplitude), rel=1e-8)
+        assert bool(cols["stable"][i, j]) == bool(np.all(control.poles(Sq).real < 0))
+
+
+def test_tracking_loop_column_is_model_tracking_samples(designed):
+    cfg, p, cols, *_ = designed
+    j = cfg.methods.index("tracking_loop")
+    has = ~np.isnan(p.piston_pole)
+    for present in (False, True):
+        idx = np.flatnonzero(has == present)
+        q = p.take(idx)
+        batch = cfg.tube.perturbed(resonance_factor=q.resonance_factor, gain_factor=q.gain_factor,
+                                   damping_factor=q.damping_factor, piston_pole=q.piston_pole if present else None)
+        tl = model.tracking_samples(TRACK, cfg.tube, batch, cfg.scan)
+        for c in ("stable", "max_real_pole", "damping_db") + TRACKING_COLUMNS:
+            np.testing.assert_allclose(cols[c][idx, j].astype(float), np.asarray(tl[c], float), rtol=1e-12,
+                                       err_msg=c)
+        for c in ("modulus_margin", "gain_margin_db", "phase_margin_deg", "disk_margin", "delay_margin_s"):
+            np.testing.assert_allclose(cols[c][idx, j], tl[f"outer_{c}"], rtol=1e-12, err_msg=c)
+        for c in ("inner_modulus_margin", "outer_modulus_margin", "inner_phase_margin_deg",
+                  "outer_phase_margin_deg", "disk_margin_multiloop"):
+            np.testing.assert_allclose(cols[c][idx, j], tl[c], rtol=1e-12, err_msg=c)
+    assert np.all(np.isnan(cols["damping_v2_db"][:, j]))
+    # the multi-loop columns exist for the two-loop method alone
+    for m in ("shaping", "robust_shaping", "feedback_robust_shaping"):
+        assert np.all(np.isnan(cols["disk_margin_multiloop"][:, cfg.methods.index(m)]))
+
+
+def test_tracking_loop_rms_error_is_python_controls_two_loops(designed):
+    cfg, p, cols, *_ = designed
+    j = cfg.methods.index("tracking_loop")
+    a, w, *_ = _scan_reference(cfg.scan)
+    K = model.controller(TRACK.inner, cfg.tube.params)
+    Kc = control.tf(np.asarray(K.num, float), np.asarray(K.den, float))
+    Cc = control.tf([800.0], [1.0, 0.0])
+    one = control.tf([1], [1])
+    Gv0, Gd0 = _plant(1.0, 1.0, 1.0, np.nan if cfg.tube.piston_pole is None else cfg.tube.piston_pole)
+    F = 1.0 / _at(Gd0 * control.feedback(one, Kc * Gv0, sign=SIGN), w)  # F = 1/T_inner,nominal
+    checked = 0
+    for i in range(N_NEW):
+        Gv, Gd = _plant(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i])
+        Ti = Gd * control.feedback(one, Kc * Gv, sign=SIGN)   # first loop: u -> d with the damping loop closed
+        u_d = control.feedback(Ti, Cc)                         # second loop: the tracking loop on d
+        fd_d = control.feedback(Cc * Ti, one)
+        stable = bool(np.all(control.poles(control.feedback(Cc * Ti, one)).real < 0)
+                      and np.all(control.poles(control.feedback(one, Kc * Gv, sign=SIGN)).real < 0))
+        assert bool(cols["stable"][i, j]) == stable
+        if stable:
+            y = (_at(u_d, w) * F + _at(fd_d, w)) * a
+            assert cols["rms_error"][i, j] == pytest.approx(_parseval_rms(y, a, cfg.scan.amplitude), rel=1e-8)
+            checked += 1
+    assert checked >= 3
+
+
+def test_a_sweep_of_the_tracking_loop_alone_matches_the_mixed_sweep(designed):
+    cfg, p, cols, *_ = designed
+    alone = rb.evaluate(rb.Evaluator(rb.SweepConfig(methods=("tracking_loop",), tracking_design=TRACK)), p)
+    j = cfg.methods.index("tracking_loop")
+    np.testing.assert_allclose(alone["rms_error"], cols["rms_error"][:, j], rtol=1e-12)
+    assert list(alone["status"]) == list(cols["status"][:, j])
