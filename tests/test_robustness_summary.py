@@ -251,3 +251,65 @@ def test_median_interval_covers_the_median_at_the_stated_rate():
         hits += lo <= 0.0 <= hi
     # nominal 95 %: the binomial spread over 400 trials is about +-2.2 %
     assert 0.9 <= hits / 400 <= 0.99
+
+
+# ---------------------------------------------------------------------------
+# the data methods (robust shaping, tracking loop) in the summary
+# ---------------------------------------------------------------------------
+# Reference: the paired fraction and the quantiles recomputed here with numpy
+# from the sample table (inverted empirical CDF, strict a < b over the jointly
+# "ok" samples).
+
+_TD = model.TrackingDesign(model.PAPER_DESIGN, model.OuterLoop("integral", k_i=800.0), 1)
+
+
+@pytest.fixture(scope="module")
+def data_methods():
+    scan = model.PAPER_SCAN
+    K = model.controller(model.PAPER_DESIGN, model.PAPER_TUBE.params)
+    cl = model.ClosedLoop(model.PAPER_TUBE, K, 1)
+    # eq. (5) scaled by 1.01: a designed signal that differs from eq. (5) but not by much
+    ff_open = model.Feedforward(scan, 1.01 * model.shaped_reference(cl.transfer("open_d"), scan), "robust")
+    ff_fb = model.Feedforward(scan, 0.99 * model.shaped_reference(cl.transfer("d"), scan), "robust")
+    cfg = rb.SweepConfig(samples=200, chunk_size=100, seed=5, worst_case=False, sensitivity=False,
+                         methods=("shaping", "feedback_shaping", "robust_shaping", "feedback_robust_shaping",
+                                  "tracking_loop"),
+                         feedforward={"robust_shaping": ff_open, "feedback_robust_shaping": ff_fb},
+                         tracking_design=_TD)
+    run = rb.run_sweep(cfg, DRIFT)
+    return cfg, run.table(), rb.summarise(run, cfg, DRIFT)
+
+
+def _col(t, m, c):
+    return t.loc[t["method"].astype(str) == m].sort_values("sample")[c].to_numpy()
+
+
+@pytest.mark.parametrize("a, b", [("robust_shaping", "shaping"), ("feedback_robust_shaping", "shaping"),
+                                  ("tracking_loop", "shaping"), ("feedback_robust_shaping", "feedback_shaping")])
+def test_data_methods_are_paired_with_shaping_and_with_eq5(data_methods, a, b):
+    cfg, t, s = data_methods
+    entry = next(q for q in s["paired"] if q["a"] == a and q["b"] == b and q["figure"] == "rms_error"
+                 and q["sample_set"] == "stable")
+    ok = (_col(t, a, "status") == "ok") & (_col(t, b, "status") == "ok")
+    diff = _col(t, a, "rms_error")[ok] - _col(t, b, "rms_error")[ok]
+    assert entry["n"] == ok.sum()
+    assert entry["frac_a_better"] == pytest.approx(np.mean(diff < 0), abs=1e-12)
+    assert entry["median_diff"] == pytest.approx(np.quantile(diff, 0.5, method="inverted_cdf"), rel=1e-12)
+
+
+def test_data_methods_have_their_own_statistics(data_methods):
+    cfg, t, s = data_methods
+    pm = s["per_method"]
+    for m in ("robust_shaping", "feedback_robust_shaping", "tracking_loop"):
+        ok = _col(t, m, "status") == "ok"
+        v = _col(t, m, "rms_error")[ok]
+        assert pm[m]["quantiles"]["rms_error"]["p95"] == pytest.approx(
+            np.quantile(v, 0.95, method="inverted_cdf"), rel=1e-12)
+        assert pm[m]["n_unstable"] == int((_col(t, m, "status") == "unstable").sum())
+    tl = pm["tracking_loop"]["quantiles"]
+    ok = _col(t, "tracking_loop", "status") == "ok"
+    assert tl["disk_margin_multiloop"]["median"] == pytest.approx(
+        np.quantile(_col(t, "tracking_loop", "disk_margin_multiloop")[ok], 0.5, method="inverted_cdf"), rel=1e-12)
+    assert "disk_margin_multiloop" not in pm["feedback_robust_shaping"]["quantiles"]
+    assert "damping_db" not in pm["robust_shaping"]["quantiles"]
+    assert "damping_v2_db" not in tl
