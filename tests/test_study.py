@@ -44,7 +44,7 @@ def test_every_stage_wrote_its_output(study):
         assert (run_dir / name).is_file(), name
     man = json.loads((run_dir / "study.json").read_text())
     assert man["status"] == "complete"
-    assert set(man["stages"]) == {"plant", "reproduce", "tune", "sweep", "report"}
+    assert set(man["stages"]) == {"plant", "reproduce", "tune", "shape", "sweep", "report"}
     tun = json.loads((run_dir / "tuning.json").read_text())
     for name in ("paper", "nominal", "robust"):
         row = tun["designs"][name]
@@ -101,7 +101,7 @@ def test_resume_reuses_every_stage_and_refuses_without_it(study):
         run_study(cfg, progress=None)
     lines = []
     run_study(cfg, resume=True, progress=lines.append)
-    assert sum("reused" in line for line in lines) == 4
+    assert sum("reused" in line for line in lines) == 5
     with pytest.raises(StudyError, match="another configuration"):
         run_study(replace(cfg, seed=cfg.seed + 1), resume=True, progress=None)
 
@@ -153,7 +153,8 @@ def test_study_of_a_measured_frf_shows_the_fit(tmp_path):
     csv.write_text("freq_hz,re,im\n" + rows + "\n")
     cfg_file = tmp_path / "study.toml"
     cfg_file.write_text('[study]\nname = "measured tube"\n[plant.frf]\npath = "tube.csv"\n'
-                        "[designs]\nnominal = false\nrobust = false\n[sweep]\nsamples = 200\nworst_case = false\n")
+                        "[designs]\nnominal = false\nrobust = false\n[sweep]\nsamples = 200\nworst_case = false\n"
+                        "[tracking]\nenabled = false\n")
     cfg = load_config(cfg_file).with_overrides(out=str(tmp_path / "run"))
     run_dir = run_study(cfg, progress=None)
     plant = json.loads((run_dir / "plant.json").read_text())
@@ -164,3 +165,42 @@ def test_study_of_a_measured_frf_shows_the_fit(tmp_path):
     assert "Measured FRF and the identified eq. (4) model" in html
     assert "identified from tube.csv" in html
     assert np.isfinite(ident["std_errors"]["K"])
+
+
+def test_small_study_tunes_shapes_and_sweeps_the_new_methods_and_resumes_without_work(tmp_path):
+    """Issues 12 and 13 wired in: the tracking design in tuning.json, shaping/*.json, their sweeps."""
+    from pmbc import model
+    from pmbc.reports.config import load_config
+
+    cfg_file = tmp_path / "study.toml"
+    cfg_file.write_text("[designs]\nnominal = false\n[sweep]\nsamples = 64\nchunk_size = 32\nworst_case = false\n"
+                        "sensitivity = false\n[shaping]\ntrain = 30\nfresh = 50\n[tracking]\npareto_points = 0\n")
+    cfg = load_config(cfg_file).with_overrides(out=str(tmp_path / "run"))
+    run_dir = run_study(cfg, progress=None)
+    man = json.loads((run_dir / "study.json").read_text())
+    tun = json.loads((run_dir / "tuning.json").read_text())
+    tr = tun["designs"]["tracking"]
+    assert tr["structure"] == "tracking" and tr["outer"]["family"] == "integral" and tr["loops"]["outer"]["stable"]
+    assert set(man["stages"]["shape"]["files"]) == {"shaping/open.json", "shaping/paper.json", "shaping/robust.json"}
+    sweeps = man["stages"]["sweep"]["files"]
+    assert "sweeps/tracking/summary.json" in sweeps
+    for name, methods in (("paper", {"shaping", "robust_shaping", "feedback_robust_shaping"}),
+                          ("robust", {"feedback_robust_shaping"}), ("tracking", {"shaping", "tracking_loop"})):
+        s = json.loads((run_dir / "sweeps" / name / "summary.json").read_text())
+        assert methods <= set(s["methods"]), name
+    # the sweep applies exactly the signal of shaping/<design>.json, on the design's own loop
+    doc = json.loads((run_dir / "shaping" / "robust.json").read_text())
+    swept = json.loads((run_dir / "sweeps" / "robust" / "manifest.json").read_text())["config"]["sweep"]
+    ff = swept["feedforward"]["feedback_robust_shaping"]
+    assert [complex(*c) for c in ff["coefficients"]] == [complex(*h["robust"]) for h in doc["harmonics"]]
+    td = json.loads((run_dir / "sweeps" / "tracking" / "manifest.json").read_text())["config"]["sweep"]
+    assert td["tracking_design"]["outer"] == tr["outer"] and td["design"]["g"] == tr["g"]
+    assert doc["loop"]["g"] == tun["designs"]["robust"]["g"]
+    assert model.Scan(**doc["scan"]) == cfg.scan
+    mtimes = {p: p.stat().st_mtime_ns for p in run_dir.rglob("*") if p.is_file() and p.name != "report.html"
+              and p.name != "study.json"}
+    lines = []
+    run_study(cfg, resume=True, progress=lines.append)
+    assert sum("reused" in line for line in lines) == 5
+    assert not any("sweeping" in line or "tuning" in line or "shaping for" in line for line in lines)
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes

@@ -1,0 +1,88 @@
+"""The study's wiring of robust shaping (issue 12) and the tracking loop (issue 13), without running a study.
+
+References: the objects themselves round-tripped through the study's JSON
+files (a design read back must equal the design written), the shaping
+result's own signal, and the TOML tables written by ``--show-defaults``
+read back to the same configuration.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pmbc import model
+from pmbc.model import ConfigError
+from pmbc.reports.config import StudyConfig, defaults_toml, load_config
+from pmbc.reports.shaping import feedforward_from_document, shaping_document
+from pmbc.reports.study import config_hash, designs_from, tracking_design_from
+from pmbc.tuning.shaping import ShapingSpec
+
+TD = model.TrackingDesign(model.Design(g=4.7, r_c_over_r=150.0, alpha=3356.0),
+                          model.OuterLoop("pi", k_i=700.0, k_p=0.05, rolloff_rad_s=3e4), -1)
+
+
+def _doc():
+    entry = {**TD.to_dict(), "loops": {"inner": {"stable": True}, "outer": {"stable": True}}, "worst_case": {}}
+    return json.loads(json.dumps({"designs": {"paper": {**model.PAPER_DESIGN.to_dict()}, "tracking": entry}}))
+
+
+def test_designs_from_returns_only_pmbc_designs():
+    out = designs_from(_doc())
+    assert list(out) == ["paper"] and isinstance(out["paper"], model.Design)
+
+
+def test_tracking_design_reads_back_from_tuning_json():
+    assert tracking_design_from(_doc()) == TD
+    failed = {"designs": {"tracking": {"structure": "tracking", "g": None, "verified": False, "error": "x"}}}
+    assert tracking_design_from(failed) is None
+    assert tracking_design_from({"designs": {}}) is None
+
+
+def test_the_swept_signal_is_the_documented_robust_design():
+    result, doc = shaping_document(model.PAPER_TUBE, model.PAPER_SCAN, ShapingSpec(), n_train=20, n_fresh=20)
+    ff = feedforward_from_document(json.loads(json.dumps(doc)))
+    np.testing.assert_array_equal(ff.coefficients, result.signal.coefficients)
+    assert ff.scan == model.PAPER_SCAN
+    doc["harmonics"] = doc["harmonics"][:-1]
+    with pytest.raises(ValueError, match="orders"):
+        feedforward_from_document(doc)
+
+
+def test_default_study_shapes_and_tracks_and_documents_both_tables(tmp_path):
+    cfg = StudyConfig()
+    assert cfg.shaping.enabled and cfg.tracking.enabled
+    text = defaults_toml()
+    assert "\n[shaping]\n" in text and "\n[tracking]\n" in text and "pareto_points = 0" in text
+    f = tmp_path / "defaults.toml"
+    f.write_text(text)
+    assert config_hash(load_config(f)) == config_hash(cfg)
+
+
+@pytest.mark.parametrize("table, change", [
+    ("shaping", "train = 201"), ("shaping", "objective = \"mean\""), ("shaping", "max_charge = 6e-6"),
+    ("shaping", "source = \"both\""), ("shaping", "enabled = false"), ("tracking", "objective = \"weighted\""),
+    ("tracking", "pareto_points = 4"), ("tracking", "enabled = false"),
+])
+def test_the_new_tables_enter_the_study_hash(tmp_path, table, change):
+    f = tmp_path / "s.toml"
+    f.write_text(f"[{table}]\n{change}\n")
+    assert config_hash(load_config(f)) != config_hash(StudyConfig())
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("[shaping]\ntrian = 3\n", "trian"),
+    ("[shaping]\nsource = \"grid\"\n", "source"),
+    ("[shaping]\nobjective = \"best\"\n", "objective"),
+    ("[tracking]\npareto_points = 1\n", "pareto_points"),
+    ("[tracking]\nobjective = \"damping\"\n", "max_rms_error"),
+    ("[designs]\n[[designs.custom]]\nname = \"tracking\"\ng = 1\nr_c_over_r = 40\nalpha = 10\n", "taken"),
+])
+def test_bad_tables_give_one_clear_line(tmp_path, text, fragment):
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(f)
+    assert fragment in str(err.value) and "\n" not in str(err.value)
