@@ -23,7 +23,7 @@ import pytest
 
 from pmbc import model
 from pmbc.reports import figures
-from pmbc.reports.config import DesignsConfig, StudyConfig
+from pmbc.reports.config import DesignsConfig, ShapingConfig, StudyConfig, TrackingConfig
 from pmbc.reports.study import run_study
 
 GIVEN = model.Design(g=5.5, r_c_over_r=270.0, alpha=6300.0)
@@ -86,6 +86,7 @@ def study(tmp_path_factory):
     cfg = StudyConfig(name="tables", out=str(out), jobs=1).with_overrides(samples=40)
     cfg = replace(cfg, designs=DesignsConfig(paper=True, nominal=False, robust=False, custom=(("given", GIVEN),)))
     cfg = replace(cfg, sweep=replace(cfg.sweep, worst_case=False))
+    cfg = replace(cfg, tracking=TrackingConfig(enabled=False), shaping=ShapingConfig(enabled=False))  # no tuning
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(figures, "_svg", lambda fig: (figures.plt.close(fig), "<svg></svg>")[1])
         run_dir = run_study(cfg, progress=None)
