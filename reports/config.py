@@ -288,6 +288,7 @@ class ShapingConfig:
 
     @classmethod
     def from_dict(cls, table: dict) -> ShapingConfig:
+        """The ``[shaping]`` table: the parameters above and the ShapingSpec fields, in one flat table."""
         table = dict(table)
         own = [f.name for f in fields(cls) if f.name != "spec"]
         check_keys("shaping", table, own + [f.name for f in fields(ShapingSpec)])
@@ -295,6 +296,7 @@ class ShapingConfig:
         return _wrap("shaping", cls, spec=ShapingSpec.from_dict(table), **kw)
 
     def to_dict(self) -> dict:
+        """The flat ``[shaping]`` table (JSON-safe)."""
         return json_safe({"enabled": self.enabled, **self.spec.to_dict(), "train": self.train,
                           "fresh": self.fresh, "source": self.source, "seed": self.seed})
 
@@ -331,10 +333,12 @@ class TrackingConfig:
 
     @classmethod
     def from_dict(cls, table: dict) -> TrackingConfig:
+        """The ``[tracking]`` table (every key validated)."""
         check_keys("tracking", table, [f.name for f in fields(cls)])
         return _wrap("tracking", cls, **table)
 
     def to_dict(self) -> dict:
+        """The ``[tracking]`` table (JSON-safe)."""
         return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
 
 
