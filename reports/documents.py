@@ -19,7 +19,7 @@ from .store import read_json
 __all__ = ["StudyError", "STAGES", "MANIFEST", "stage_problem", "verify_study", "nominal_tube", "designs_from"]
 
 #: The study's stages in order; the report stage is recorded last.
-STAGES = ("plant", "reproduce", "tune", "sweep", "report")
+STAGES = ("plant", "reproduce", "tune", "shape", "sweep", "report")
 #: The study's manifest in the run directory.
 MANIFEST = "study.json"
 
@@ -113,7 +113,10 @@ def nominal_tube(plant_doc: dict) -> model.Tube:
 
 
 def designs_from(tuning_doc: dict) -> dict[str, model.Design]:
-    """The designs of the tuning stage (those that exist) by name, in order.
+    """The PMBC designs of the tuning stage (those that exist) by name, in order.
+
+    The two-loop tracking design (``structure: "tracking"``) is not one of
+    them: ``reports.study.tracking_design_from`` reads it.
 
     Parameters
     ----------
@@ -122,6 +125,6 @@ def designs_from(tuning_doc: dict) -> dict[str, model.Design]:
     """
     out = {}
     for name, row in tuning_doc["designs"].items():
-        if row.get("g") is not None:
+        if row.get("g") is not None and row.get("structure", "pmbc") != "tracking":
             out[name] = model.Design(row["g"], row["r_c_over_r"], row["alpha"], row["c_t"])
     return out

@@ -466,7 +466,7 @@ def _resume(d: Path) -> list[str]:
 
 def test_a_finished_study_is_complete_and_its_user_text_in_figures_is_plain(study_dir):
     man = json.loads((study_dir / "study.json").read_text())
-    assert man["status"] == "complete" and set(man["stages"]) == {"plant", "reproduce", "tune", "sweep", "report"}
+    assert man["status"] == "complete" and set(man["stages"]) == {"plant", "reproduce", "tune", "shape", "sweep", "report"}
     assert set(man["stages"]["sweep"]["files"]) == {"sweeps/paper/summary.json", "sweeps/mine/summary.json"}
 
 
@@ -491,7 +491,7 @@ def test_a_damaged_study_is_refused_by_report_and_repaired_by_resume(study_dir, 
     err = _one_line_exit_2(capsys, ["report", str(d)])
     assert "pmbc study --resume" in err
     lines = _resume(d)
-    assert [line.split("]")[0] for line in lines if "] reused" in line] == ["[plant", "[reproduce", "[tune"]
+    assert [line.split("]")[0] for line in lines if "] reused" in line] == ["[plant", "[reproduce", "[tune", "[shape"]
     for n in ("paper", "mine"):
         last = _manifest(d / "sweeps" / n)["runs"][-1]
         assert len(_manifest(d / "sweeps" / n)["runs"]) == runs_before[n] + 1

@@ -117,14 +117,15 @@ def tuning(run: Run) -> dict:
     ref_hf = (run.tuning["designs"].get("paper") or {}).get("hf_gain")
     for name, t in run.tuning["designs"].items():
         wc = t.get("worst_case") or {}
+        solver = t.get("solver") or {"status": "co-tuned (see the tracking loop)" if t.get("structure") else "—"}
         rows.append([name, num(t.get("g"), 4), num(t.get("r_c_over_r"), 4), num(t.get("alpha"), 4),
                      verdict_word(t.get("stable")) if t.get("stable") is not None else "—", num(t.get("damping_db")),
                      num(t.get("gain_margin_db")), num(t.get("phase_margin_deg")), num(t.get("modulus_margin")),
                      num(t.get("disk_margin")), num(t.get("dc_gain_change_db")), num(t.get("controller_effort")),
                      num(wc.get("damping_db")), num(wc.get("modulus_margin")), num(t.get("verified")),
-                     f"{t['solver'].get('status')}" + (f", {t['solver'].get('iterations')} it, "
-                                                       f"{num(t['solver'].get('seconds'), 2)} s"
-                                                       if t["solver"].get("iterations") else "")
+                     f"{solver.get('status')}" + (f", {solver.get('iterations')} it, "
+                                                  f"{num(solver.get('seconds'), 2)} s"
+                                                  if solver.get("iterations") else "")
                      + (f" — {t['error']}" if t.get("error") else "")])
         if t.get("constraints"):
             constraints.append({"name": name, "table": table(

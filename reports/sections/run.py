@@ -86,7 +86,8 @@ class Run:
         self.designs = designs_from(self.tuning)
         self.summaries: dict[str, dict] = {}
         self.stores: dict[str, RunStore] = {}
-        for name in self.designs:
+        # the PMBC designs' sweeps, then the two-loop design's ("tracking": no model.Design of its own)
+        for name in (*self.designs, *(["tracking"] if "tracking" not in self.designs else [])):
             d = self.dir / "sweeps" / name
             if (d / "summary.json").exists():
                 self.summaries[name] = read_json(d / "summary.json")
