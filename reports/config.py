@@ -313,23 +313,27 @@ class TrackingConfig:
         Co-tuning objective: worst-case rms tracking error, a weighted sum with damping, or damping.
     pareto_points : int
         Points per structure of the damping vs worst-case tracking front in pareto.json (0: off, else >= 2).
+    n_starts : int
+        Co-tuning starts; the first is the robust optimum (further starts are seeded random points).
     """
 
     enabled: bool = True
     objective: str = "tracking"
     pareto_points: int = 0
+    n_starts: int = 1
 
     def __post_init__(self):
         check_bool("enabled", self.enabled)
         check_choice("objective", self.objective, COTUNE_OBJECTIVES)
         check_int("pareto_points", self.pareto_points, lo=0, hi=100)
+        check_int("n_starts", self.n_starts, lo=1, hi=100)
         if self.pareto_points == 1:
             raise ValueError("pareto_points = 1 is not allowed; use 0 (off) or at least 2 points")
         CotuneSpec(objective=self.objective)  # e.g. "damping" needs a tracking bound: say so here
 
     def cotune_spec(self, feedback_sign: int) -> CotuneSpec:
         """The co-tuning spec of the study's feedback sign."""
-        return CotuneSpec(objective=self.objective, feedback_sign=feedback_sign)
+        return CotuneSpec(objective=self.objective, feedback_sign=feedback_sign, n_starts=self.n_starts)
 
     @classmethod
     def from_dict(cls, table: dict) -> TrackingConfig:

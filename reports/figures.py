@@ -33,9 +33,10 @@ __all__ = [
 ]
 
 #: Colour-blind-safe palette, best first: Okabe & Ito (2008) without yellow, then Paul Tol's "muted"
-#: scheme (2021); the two sets share no colour.
+#: scheme (2021), then a few of Tol's "dark" and "light" colours; the sets share no colour.
 PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9",
-           "#332288", "#882255", "#44AA99", "#999933", "#AA4499", "#CC6677", "#88CCEE", "#DDCC77", "#000000")
+           "#332288", "#882255", "#44AA99", "#999933", "#AA4499", "#CC6677", "#88CCEE", "#DDCC77", "#000000",
+           "#225555", "#663333", "#EE8866", "#44BB99", "#BBCC33", "#FFAABB")
 #: Colours of lines that are not schemes (never in :data:`PALETTE`).
 FIXED = {"open loop": "#7F7F7F", "desired": "#404040", "measured": "#404040", "fit": "#B2182B"}
 WIDTH_IN = 10.0  # every figure is drawn this wide; the page scales it to the column (CSS)
