@@ -20,32 +20,28 @@ Every error is one line naming the file, the line and the key.
 from __future__ import annotations
 
 import dataclasses
-import inspect
-import json
 import os
-import re
-import textwrap
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 from pmbc import model
 from pmbc.model import PAPER_EMPIRICAL, ConfigError, Design, Scan, check_keys, json_safe
-from pmbc.model._checks import check_bool, check_choice, check_int, check_name, check_real, config_call
+from pmbc.model._checks import check_bool, check_choice, check_int, check_name, check_real
 from pmbc.robustness import DEFAULT_UNCERTAINTY, SweepConfig, Uncertainty
 from pmbc.robustness.sweep import MAX_JOBS, resolve_jobs
 from pmbc.tuning import TuningSpec
-from pmbc.tuning.cotune import COTUNE_OBJECTIVES, CotuneSpec
 from pmbc.tuning.shaping import ShapingSpec
 
+from .config_doc import _param_docs, _table, _toml_value
+from .config_tables import ShapingConfig, TrackingConfig, _wrap
 from .frf_io import FRFLayout
-from .tomlfile import KeyLines, located, read_toml
+from .tomlfile import located, read_toml
 
 __all__ = ["StudyConfig", "PlantConfig", "DesignsConfig", "ShapingConfig", "TrackingConfig", "load_config", "defaults_toml", "TABLES"]
 
 TABLES = ("study", "plant", "designs", "tuning", "uncertainty", "sweep", "shaping", "tracking", "scan")
 #: Where the shape stage's training tubes come from (reports.shaping.SOURCES).
-SHAPING_SOURCES = ("draws", "box", "both")
 BACKENDS = ("loky", "dask")
 BUILTIN_DESIGNS = ("paper", "nominal", "robust")
 #: Names the study gives its own outputs (the tracking design's sweep, the open loop's shaped input).
@@ -61,10 +57,6 @@ _SWEEP_OWNED = {  # keys of SweepConfig that the study sets from its own tables
     "feedforward": "the study designs the shaped inputs from [shaping]",
     "tracking_design": "the study co-tunes the tracking design from [tracking]",
 }
-
-
-def _wrap(key: str, fn, *args, **kw):
-    return config_call(key, fn, *args, **kw)
 
 
 def _string(key: str, value: Any) -> str:
@@ -248,105 +240,6 @@ class DesignsConfig:
 
 
 @dataclass(frozen=True)
-class ShapingConfig:
-    """Robust input shaping (issue 12): one designed input for the open loop and one per feedback design.
-
-    The table's keys are these parameters and every field of
-    :class:`tuning.shaping.ShapingSpec` (objective, error, beta, bounds, solver).
-
-    Parameters
-    ----------
-    enabled : bool
-        Design robust shaped inputs and sweep them (methods robust_shaping and feedback_robust_shaping).
-    spec : tuning.shaping.ShapingSpec
-        What the design minimises and under which bounds.
-    train : int
-        Monte-Carlo training tubes drawn from [uncertainty] (source draws or both), >= 1.
-    fresh : int
-        Fresh tubes (never the training ones) on which the design is verified against eq. (5), >= 1.
-    source : {"draws", "box", "both"}
-        Training tubes: Monte-Carlo draws, the robust tuning's scenario tubes, or both.
-    seed : int
-        Seed of the training and fresh draws, >= 0.
-    """
-
-    enabled: bool = True
-    spec: ShapingSpec = field(default_factory=ShapingSpec)
-    train: int = 200
-    fresh: int = 2000
-    source: str = "draws"
-    seed: int = 0
-
-    def __post_init__(self):
-        check_bool("enabled", self.enabled)
-        if not isinstance(self.spec, ShapingSpec):
-            raise ValueError(f"spec must be a tuning.shaping.ShapingSpec, got {type(self.spec).__name__}")
-        check_int("train", self.train, lo=1, hi=10**6)
-        check_int("fresh", self.fresh, lo=1, hi=10**7)
-        check_choice("source", self.source, SHAPING_SOURCES)
-        check_int("seed", self.seed, lo=0)
-
-    @classmethod
-    def from_dict(cls, table: dict) -> ShapingConfig:
-        """The ``[shaping]`` table: the parameters above and the ShapingSpec fields, in one flat table."""
-        table = dict(table)
-        own = [f.name for f in fields(cls) if f.name != "spec"]
-        check_keys("shaping", table, own + [f.name for f in fields(ShapingSpec)])
-        kw = {k: table.pop(k) for k in own if k in table}
-        return _wrap("shaping", cls, spec=ShapingSpec.from_dict(table), **kw)
-
-    def to_dict(self) -> dict:
-        """The flat ``[shaping]`` table (JSON-safe)."""
-        return json_safe({"enabled": self.enabled, **self.spec.to_dict(), "train": self.train,
-                          "fresh": self.fresh, "source": self.source, "seed": self.seed})
-
-
-@dataclass(frozen=True)
-class TrackingConfig:
-    """The two-loop tracking design (issue 13): co-tuned after the robust optimum and swept as "tracking".
-
-    Parameters
-    ----------
-    enabled : bool
-        Co-tune a tracking loop on the tip sensor with the damping loop and sweep it (method tracking_loop).
-    objective : {"tracking", "weighted", "damping"}
-        Co-tuning objective: worst-case rms tracking error, a weighted sum with damping, or damping.
-    pareto_points : int
-        Points per structure of the damping vs worst-case tracking front in pareto.json (0: off, else >= 2).
-    n_starts : int
-        Co-tuning starts; the first is the robust optimum (further starts are seeded random points).
-    """
-
-    enabled: bool = True
-    objective: str = "tracking"
-    pareto_points: int = 0
-    n_starts: int = 1
-
-    def __post_init__(self):
-        check_bool("enabled", self.enabled)
-        check_choice("objective", self.objective, COTUNE_OBJECTIVES)
-        check_int("pareto_points", self.pareto_points, lo=0, hi=100)
-        check_int("n_starts", self.n_starts, lo=1, hi=100)
-        if self.pareto_points == 1:
-            raise ValueError("pareto_points = 1 is not allowed; use 0 (off) or at least 2 points")
-        CotuneSpec(objective=self.objective)  # e.g. "damping" needs a tracking bound: say so here
-
-    def cotune_spec(self, feedback_sign: int) -> CotuneSpec:
-        """The co-tuning spec of the study's feedback sign."""
-        return CotuneSpec(objective=self.objective, feedback_sign=feedback_sign, n_starts=self.n_starts)
-
-    @classmethod
-    def from_dict(cls, table: dict) -> TrackingConfig:
-        """The ``[tracking]`` table (every key validated)."""
-        check_keys("tracking", table, [f.name for f in fields(cls)])
-        return _wrap("tracking", cls, **table)
-
-    def to_dict(self) -> dict:
-        """The ``[tracking]`` table (JSON-safe)."""
-        return json_safe({f.name: getattr(self, f.name) for f in fields(self)})
-
-
-@dataclass(frozen=True)
 class StudyConfig:
     """A whole study (see the module docstring for the tables).
 
@@ -492,84 +385,6 @@ def load_config(path: str | os.PathLike | None) -> StudyConfig:
 # ---------------------------------------------------------------------------
 # pmbc config --show-defaults
 # ---------------------------------------------------------------------------
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v) if v == v and v not in (float("inf"), float("-inf")) else ("inf" if v > 0 else "-inf" if v < 0 else "nan")
-    if isinstance(v, str):
-        # a TOML basic string: JSON's escapes (\\, \", \n, \uXXXX for control characters) are TOML's,
-        # except that TOML wants DEL escaped too
-        return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} as TOML")
-
-
-def _param_docs(cls) -> dict[str, str]:
-    """First sentence of each parameter's description in a numpydoc docstring."""
-    doc = inspect.getdoc(cls) or ""
-    m = re.search(r"Parameters\n-+\n(.*?)(\n\n[A-Z][a-z]+\n-+|\Z)", doc, re.S)
-    out: dict[str, str] = {}
-    if not m:
-        return out
-    current: list[str] = []
-    for line in m.group(1).splitlines():
-        head = re.match(r"^([\w, ]+?)\s*:\s*(.*)$", line)
-        if head and not line.startswith(" "):
-            current = [n.strip() for n in head.group(1).split(",")]
-            continue
-        text = line.strip()
-        if text and current:
-            for n in current:
-                if n not in out:
-                    out[n] = text
-                elif not out[n].endswith("."):
-                    out[n] += " " + text
-    return {k: _first_sentence(v) for k, v in out.items()}
-
-
-_ABBREV = re.compile(r"(\b(?:eqs?|Figs?|e\.g|i\.e|approx|vs))\.$", re.I)
-
-
-def _first_sentence(text: str) -> str:
-    text = text.replace("``", "").replace(":data:", "").replace(":class:", "")
-    parts = re.split(r"(?<=\.)\s+(?=[A-Z(])", text)
-    out = parts[0]
-    for p in parts[1:]:
-        if not _ABBREV.search(out):
-            break
-        out = f"{out} {p}"
-    return out if out.endswith(".") else out + "."
-
-
-def _table(lines: list[str], header: str, values: dict, docs: dict[str, str]) -> None:
-    lines.append(f"\n[{header}]")
-    subtables = []
-    for key, v in values.items():
-        if isinstance(v, dict):
-            subtables.append((key, v))
-            continue
-        if key in docs:
-            lines.extend(f"# {line}" for line in textwrap.wrap(docs[key], 86))
-        if v is None:
-            lines.append(f"# {key} = (not set)")
-        elif isinstance(v, list) and v and isinstance(v[0], dict):
-            subtables.append((key, v))
-        else:
-            lines.append(f"{key} = {_toml_value(v)}")
-    for key, v in subtables:
-        if isinstance(v, list):
-            for entry in v:
-                lines.append(f"\n[[{header}.{key}]]")
-                lines.extend(f"{k} = {_toml_value(x)}" for k, x in entry.items() if x is not None)
-        else:
-            lines.append(f"\n[{header}.{key}]")
-            lines.extend(f"{k} = {_toml_value(x)}" for k, x in v.items() if x is not None)
 
 
 def defaults_toml(config: StudyConfig | None = None) -> str:
