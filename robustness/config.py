@@ -293,6 +293,7 @@ class SweepConfig:
 
     @property
     def n_chunks(self) -> int:
+        """Chunks the samples split into (the last may be partial)."""
         return -(-self.samples // self.chunk_size)
 
     def with_overrides(self, **kw: Any) -> SweepConfig:
@@ -301,6 +302,7 @@ class SweepConfig:
         return _wrap("sweep", replace, self, **kw) if kw else self
 
     def to_dict(self) -> dict:
+        """JSON-safe dict of every field (the input of the config hash and of the manifest)."""
         return json_safe({
             "samples": self.samples, "seed": self.seed, "chunk_size": self.chunk_size,
             "sampler": self.sampler, "feedback_sign": self.feedback_sign,
