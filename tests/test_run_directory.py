@@ -433,14 +433,16 @@ def test_a_newline_in_a_string_is_written_as_valid_toml(tmp_path, capsys):
 
 def _quick_study_config(out: Path):
     from pmbc import model
-    from pmbc.reports.config import DesignsConfig, StudyConfig
+    from pmbc.reports.config import DesignsConfig, ShapingConfig, StudyConfig, TrackingConfig
 
     p = model.PAPER_DESIGN
     designs = DesignsConfig(nominal=False, robust=False,
                             custom=(("mine", model.Design(p.g * 0.8, p.r_c_over_r, p.alpha, p.c_t)),))
     cfg = StudyConfig(name="quick $\\frac{$ study", out=str(out), jobs=1, designs=designs)
     cfg = cfg.with_overrides(samples=120)
-    return replace(cfg, sweep=cfg.sweep.with_overrides(chunk_size=40, worst_case=False))
+    # the run-directory rules are the subject here: no co-tuning, no robust shaping (they have their own tests)
+    return replace(cfg, sweep=cfg.sweep.with_overrides(chunk_size=40, worst_case=False),
+                   tracking=TrackingConfig(enabled=False), shaping=ShapingConfig(enabled=False))
 
 
 @pytest.fixture(scope="module")

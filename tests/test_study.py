@@ -197,7 +197,7 @@ def test_small_study_tunes_shapes_and_sweeps_the_new_methods_and_resumes_without
     assert td["tracking_design"]["outer"] == tr["outer"] and td["design"]["g"] == tr["g"]
     assert doc["loop"]["g"] == tun["designs"]["robust"]["g"]
     assert model.Scan(**doc["scan"]) == cfg.scan
-    rewritten = {"report.html", "study.json", "config.toml", ".pmbc-lock"}  # by every run, by design
+    rewritten = {"report.html", "verdict.json", "study.json", "config.toml", ".pmbc-lock"}  # by every run, by design
     mtimes = {p: p.stat().st_mtime_ns for p in run_dir.rglob("*") if p.is_file() and p.name not in rewritten}
     lines = []
     run_study(cfg, resume=True, progress=lines.append)
