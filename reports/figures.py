@@ -165,7 +165,7 @@ def frf_fit(freq_hz: np.ndarray, measured: np.ndarray, fitted: np.ndarray, title
 def magnitudes(freq_hz: np.ndarray, panels: Mapping[str, Mapping[str, np.ndarray]],
                bounds: Mapping[str, tuple[float, str]] | None = None, styles: Mapping | None = None,
                title: str = "") -> str:
-    """Stacked magnitude plots (dB), one panel per transfer (e.g. |S|, |T|, |KS|), with bounds.
+    """Stacked magnitude plots (dB), one panel per transfer (e.g. ``|S|``, ``|T|``, ``|KS|``), with bounds.
 
     Parameters
     ----------

@@ -34,7 +34,7 @@ def _stable_loops(run: Run) -> tuple[dict, list]:
 
 
 def loops(run: Run) -> dict:
-    """Bode plots of the tube, the closed loops and K; |S|, |T|, |KS| with bounds; Nyquist; poles; crossovers."""
+    """Bode plots of the tube, the closed loops and K; ``|S|``, ``|T|``, ``|KS|`` with bounds; Nyquist; poles; crossovers."""
     f = frequency_grid(float(run.plant["resonance_hz"]))
     w = 2 * np.pi * f
     styles = {"open loop": {"color": figures.FIXED["open loop"]}, **run.design_styles()}
