@@ -245,7 +245,7 @@ def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
             out.append(sent + ".")
         elif s.stability_margin is not None and s.stability_margin >= 1:
             out.append(f"{who} is certified stable over the whole drift box (robust stability margin "
-                       f"{s.stability_margin:.3g} ≥ 1), not only on the sampled tubes.")
+                       f"k* ≥ {s.stability_margin:.3g}, a certified lower bound), not only on the sampled tubes.")
     out += _gain_sentences(ranking, varying)
     out += _cause_sentences(ranking, sensitivity, varying)
     if paired:

@@ -151,6 +151,6 @@ def ranking_table(verdict: Verdict, hf_factor: float = 10.0) -> dict:
                      num(e.get("gain_margin_db")), num(e.get("phase_margin_deg")), num(e.get("controller_effort")),
                      num(e.get("hf_gain"))])
     return table(["rank", "scheme", "p95 rms error", "median rms error", "p95 shape error", "median |gain error|",
-                  "P(unstable) [95 %]", "certified margin k*", "damping (dB)", "modulus margin",
+                  "P(unstable) [95 %]", "certified k* (lower bound)", "damping (dB)", "modulus margin",
                   "gain margin (dB)", "phase margin (deg)", "effort max|KS| (C/V)", f"|K| at {hf_factor:g}× resonance (C/V)"],
                  rows, (1,), nowrap=(1, 2, 3, 4, 5, 6))
