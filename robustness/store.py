@@ -281,7 +281,7 @@ class RunStore:
         blob, meta = encode_chunk(chunk, columns, methods, self.config_hash)
         return self.write_chunk_blob(chunk, blob, meta)
 
-    def write_chunk_blob(self, chunk: int, blob: bytes, meta: dict) -> Path:
+    def write_chunk_blob(self, chunk: int, blob: bytes, meta: dict, *, manifest: bool = True) -> Path:
         """Write a chunk already encoded by :func:`encode_chunk` (in a sweep worker) and record it.
 
         Parameters
@@ -292,6 +292,13 @@ class RunStore:
             The Parquet file's bytes.
         meta : dict
             ``start``, ``stop``, ``rows`` and ``sha256`` of ``blob``, as :func:`encode_chunk` gives.
+        manifest : bool
+            Rewrite the manifest now (default). A sweep passes False between
+            its periodic manifest writes: rewriting and syncing a manifest
+            that lists every chunk after each one is quadratic in the chunk
+            count. A chunk on disk that the manifest does not list yet is
+            still found by a resume, verified from its embedded metadata
+            (:meth:`finished_chunks`).
 
         Returns
         -------
@@ -303,7 +310,8 @@ class RunStore:
         target = self.chunk_path(chunk)
         atomic_write(target, lambda f: f.write(blob), root=self.path)
         self.manifest.setdefault("chunks", {})[str(chunk)] = {k: meta[k] for k in ("start", "stop", "rows", "sha256")}
-        self.write_manifest()
+        if manifest:
+            self.write_manifest()
         return target
 
     @staticmethod
@@ -397,8 +405,14 @@ class RunStore:
         return {c: (c * size, min((c + 1) * size, samples), (min((c + 1) * size, samples) - c * size) * n_methods)
                 for c in range(n)}
 
-    def check_complete(self) -> None:
+    def check_complete(self, written: Iterable[int] = ()) -> None:
         """Verify every chunk against the manifest (range, rows, SHA-256, config hash).
+
+        Chunks in ``written`` were encoded and written by this process in
+        this run (:meth:`write_chunk_blob` checked their bytes against their
+        SHA-256 before writing): their file's SHA-256 is checked against the
+        record, without decoding the Parquet file again. Every other chunk
+        is decoded and checked whole (:meth:`chunk_problem`).
 
         Raises
         ------
@@ -411,9 +425,17 @@ class RunStore:
                                 f"in its manifest but its config needs {len(expected)} chunks; "
                                 "run it again with --resume")
         records = self.manifest.get("chunks") or {}
+        written = set(written)
         bad = {}
         for c, spec in expected.items():
-            why = "it has no manifest record" if str(c) not in records else self.chunk_problem(c, spec)
+            if str(c) not in records:
+                why = "it has no manifest record"
+            elif c in written:
+                p = self.chunk_path(c)
+                ok = p.is_file() and not p.is_symlink() and file_sha256(p) == records[str(c)].get("sha256")
+                why = None if ok else "its file differs from the bytes written"
+            else:
+                why = self.chunk_problem(c, spec)
             if why:
                 bad[c] = why
         if bad:

@@ -6,8 +6,10 @@ else enters its numbers. So the sample table is bit-identical whatever
 ``n_jobs``, the order in which chunks complete, and the backend:
 
 ``loky`` (default)
-    joblib's process pool on this machine (``n_jobs`` workers; ``n_jobs=1``
-    runs in this process).
+    this process and ``n_jobs - 1`` workers of joblib's process pool on this
+    machine, taking chunks from one queue (:mod:`robustness.pool`: the
+    caller computes while the workers start); ``n_jobs=1`` runs in this
+    process alone.
 ``dask``
     joblib's Dask backend (``joblib.parallel_config(backend="dask")``) on a
     ``dask.distributed`` scheduler at ``scheduler`` (e.g.
@@ -24,6 +26,7 @@ numpy arrays; only this process writes files (through
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import sys
 import time
@@ -40,6 +43,7 @@ from pmbc.model._checks import check_choice, check_int
 
 from .config import SweepConfig, config_hash
 from .evaluate import Evaluator, evaluate
+from .pool import shared_results
 from .store import RunStore, arrow_to_columns, encode_chunk, now_iso, run_lock, to_arrow
 from .uncertainty import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty, chunk_bounds
 from .summary import summarise_run  # i10: SweepRun.summary()  # noqa: I001
@@ -48,6 +52,9 @@ __all__ = ["BACKENDS", "MAX_JOBS", "ChunkResult", "SweepRun", "compute_chunk", "
            "resolve_jobs", "usable_cores"]
 
 BACKENDS = ("loky", "dask")
+#: Longest time between two manifest writes of a running sweep (chunks written
+#: since the last one are found by a resume from their embedded metadata).
+MANIFEST_SECONDS = 1.0
 #: Hard upper limit of ``n_jobs`` (above it is a typo, not a machine).
 MAX_JOBS = 1024
 
@@ -277,12 +284,13 @@ def _results(config, source, todo: list[int], n_jobs: int, backend: str, schedul
         for c in todo:
             yield compute_chunk(config, source, c, encode_hash)
         return
+    if backend == "loky":  # this process is one of the n_jobs streams (robustness.pool)
+        yield from shared_results(todo, n_jobs, functools.partial(compute_chunk, config, source,
+                                                                  encode_hash=encode_hash))
+        return
     from joblib import Parallel, delayed, parallel_config
 
     tasks = (delayed(compute_chunk)(config, source, c, encode_hash) for c in todo)
-    if backend == "loky":
-        yield from Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(tasks)
-        return
     with _dask_client(scheduler, n_jobs), parallel_config(backend="dask"):
         yield from Parallel(return_as="generator_unordered")(tasks)
 
@@ -413,9 +421,14 @@ def _run(config, source, out, n_jobs, backend, scheduler, resume, force, progres
     status = "failed"
     try:
         encode_hash = None if store is None else store.config_hash
+        last_manifest = time.monotonic()
         for res in _results(config, source, todo, n_jobs, backend, scheduler, encode_hash):
             if store is not None:
-                store.write_chunk_blob(res.chunk, res.blob, res.meta)
+                # the manifest is rewritten at most every MANIFEST_SECONDS (and at the end, below)
+                due = time.monotonic() - last_manifest >= MANIFEST_SECONDS
+                store.write_chunk_blob(res.chunk, res.blob, res.meta, manifest=due)
+                if due:
+                    last_manifest = time.monotonic()
             else:
                 run._memory[res.chunk] = res.columns
             run.computed.append(res.chunk)
@@ -423,7 +436,7 @@ def _run(config, source, out, n_jobs, backend, scheduler, resume, force, progres
             if on_chunk is not None:
                 on_chunk(res)
         if run.complete and store is not None:
-            store.check_complete()  # status last: complete only once every chunk verifies
+            store.check_complete(run.computed)  # status last: complete only once every chunk verifies
         status = "complete" if run.complete else "partial"
     except KeyboardInterrupt:
         status = "interrupted"

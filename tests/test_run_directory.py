@@ -115,6 +115,17 @@ def test_damage_is_detected_and_resume_recomputes_exactly_it(finished, tmp_path,
     assert_identical(ref_table, again.table())
 
 
+@pytest.mark.parametrize("damage", ["deleted", "truncated", "rewritten_other_values"])
+def test_chunks_written_in_this_run_are_verified_by_their_hash(finished, tmp_path, damage):
+    # the end-of-run check skips re-decoding the chunks it wrote, never their SHA-256
+    ref_dir, _ = finished
+    d = _copy(ref_dir, tmp_path)
+    RunStore.read(d).check_complete(written=[0, 1, 2])
+    DAMAGE[damage][0](d, d / "chunks" / f"chunk_{VICTIM:06d}.parquet")
+    with pytest.raises(IncompleteRun, match=f"chunk {VICTIM} "):
+        RunStore.read(d).check_complete(written=[0, 1, 2])
+
+
 @pytest.mark.parametrize("loss", ["deleted", "truncated", "not_json"])
 def test_lost_manifest_is_rebuilt_from_the_chunks_without_recomputing(finished, tmp_path, loss):
     ref_dir, ref_table = finished

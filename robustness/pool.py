@@ -1,0 +1,124 @@
+"""Work sharing between this process and joblib's loky workers: ``n_jobs`` streams, no idle caller.
+
+With ``n_jobs = N >= 2`` on one machine a sweep used to start ``N`` loky
+workers while this process only waited for their results and wrote them.
+Each worker pays its start-up (a fresh interpreter importing numpy, scipy,
+pyarrow and pmbc, and loading the compiled kernels from numba's cache:
+about 1.5-4 s on a loaded 2-core machine) before its first chunk, and the
+caller's core idled through it: measured on 1e5 samples, ``--jobs 2`` took
+38.1 s against 37.2 s for ``--jobs 1`` (0.98x), its first chunk arriving
+after 10.6 s.
+
+Here the caller is one of the ``N`` streams: it computes chunks from the
+first moment (its imports and kernels are already loaded), while ``N - 1``
+loky workers start and join in. Both take chunks from one shared queue, one
+at a time, so neither waits for the other and the tail is at most one chunk
+per worker. Results reach the caller's consumer in completion order; chunk
+``i``'s numbers depend on ``i`` alone (its seeded generator), so the table
+is bit-identical to ``n_jobs = 1`` whichever stream computed which chunk.
+Only the caller writes files.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures
+import queue
+import threading
+from typing import Callable, Iterator
+
+__all__ = ["ChunkQueue", "shared_results"]
+
+
+class ChunkQueue:
+    """Chunks left to compute, handed out one at a time under a lock (two threads take from it)."""
+
+    def __init__(self, chunks):
+        self._left = collections.deque(chunks)
+        self._lock = threading.Lock()
+
+    def take(self) -> int | None:
+        """The next chunk, or None when none is left."""
+        with self._lock:
+            return self._left.popleft() if self._left else None
+
+    def drain(self) -> None:
+        """Hand out nothing more (on an error or an interrupt)."""
+        with self._lock:
+            self._left.clear()
+
+
+def shared_results(todo: list[int], n_jobs: int, compute: Callable[[int], object]) -> Iterator:
+    """Yield ``compute(chunk)`` for every chunk of ``todo``, computed by this process and ``n_jobs - 1`` loky workers.
+
+    Parameters
+    ----------
+    todo : list of int
+        Chunks to compute (any order; each is computed exactly once).
+    n_jobs : int
+        Streams, this process included (``>= 2``; 1 is a plain loop).
+    compute : callable
+        ``compute(chunk)``, picklable (a module-level function or a
+        ``functools.partial`` of one) for the workers.
+
+    Yields
+    ------
+    object
+        Each chunk's result, in completion order, in this (the calling) thread.
+    """
+    # joblib's Parallel runs n_jobs = 1 sequentially in the calling thread, so the
+    # n_jobs - 1 workers come from the loky executor behind it, used directly
+    from joblib.externals.loky import get_reusable_executor
+
+    left = ChunkQueue(todo)
+    done: queue.Queue = queue.Queue()
+    stop = threading.Event()
+
+    def from_workers():
+        try:
+            pool = get_reusable_executor(max_workers=n_jobs - 1)
+            running = set()
+            while True:
+                # each worker holds one chunk at a time: the rest stay in the queue for the caller
+                while len(running) < n_jobs - 1 and not stop.is_set() and (chunk := left.take()) is not None:
+                    running.add(pool.submit(compute, chunk))
+                if not running:
+                    break
+                finished, running = concurrent.futures.wait(running, return_when="FIRST_COMPLETED")
+                for fut in finished:
+                    done.put(("result", fut.result()))
+        except BaseException as exc:  # handed to the caller's thread, raised there
+            left.drain()
+            done.put(("error", exc))
+        finally:
+            done.put(("end", None))
+
+    thread = threading.Thread(target=from_workers, name="pmbc-sweep-workers", daemon=True)
+    thread.start()
+    workers_done = False
+
+    def handed(block: bool):
+        nonlocal workers_done
+        while not workers_done:
+            try:
+                kind, item = done.get(timeout=0.5) if block else done.get_nowait()
+            except queue.Empty:
+                if block:
+                    continue
+                return
+            if kind == "end":
+                workers_done = True
+            elif kind == "error":
+                raise item
+            else:
+                yield item
+
+    try:
+        while (chunk := left.take()) is not None:
+            yield compute(chunk)
+            yield from handed(block=False)
+        yield from handed(block=True)
+    finally:
+        # an error or interrupt here, or a consumer that stopped early: dispatch nothing more
+        left.drain()
+        stop.set()

@@ -1,0 +1,57 @@
+"""robustness.pool: the calling process and loky workers share one queue of chunks.
+
+References: the chunk set itself (each chunk computed exactly once, by some
+process), the process ids that computed them (both streams take part), and
+the exception a chunk raises (it reaches the caller, and nothing more is
+dispatched after it).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+from pmbc.robustness.pool import ChunkQueue, shared_results
+
+
+def _square(c: int) -> tuple[int, int, int]:
+    time.sleep(0.02)  # long enough that the worker, once started, takes a share
+    return c, c * c, os.getpid()
+
+
+def _fail_on_seven(c: int) -> int:
+    if c == 7:
+        raise ZeroDivisionError("chunk 7 is bad")
+    time.sleep(0.01)
+    return c
+
+
+def test_every_chunk_is_computed_exactly_once_by_both_streams():
+    todo = list(range(300))
+    got = list(shared_results(todo, 2, _square))
+    assert sorted(c for c, _, _ in got) == todo
+    assert all(sq == c * c for c, sq, _ in got)
+    pids = {pid for _, _, pid in got}
+    assert os.getpid() in pids, "the calling process computed nothing"
+    assert len(pids) == 2, "the loky worker computed nothing in 6 s of work"
+
+
+def test_a_failing_chunk_reaches_the_caller():
+    with pytest.raises(ZeroDivisionError, match="chunk 7"):
+        list(shared_results(list(range(40)), 2, _fail_on_seven))
+
+
+def test_a_consumer_that_stops_early_dispatches_nothing_more():
+    gen = shared_results(list(range(1000)), 2, _square)
+    first = [next(gen) for _ in range(3)]
+    gen.close()  # runs the generator's cleanup: the queue is drained
+    assert len(first) == 3
+
+
+def test_chunk_queue_hands_out_each_chunk_once_and_drains():
+    q = ChunkQueue([3, 1, 2])
+    assert [q.take(), q.take()] == [3, 1]
+    q.drain()
+    assert q.take() is None
