@@ -6,6 +6,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .. import kernels, kernels_twoloop
 from ..poly import polyval_rows
 
 if TYPE_CHECKING:
@@ -67,6 +68,8 @@ def multiloop_disk_margin(loop: TwoLoop, poles: np.ndarray | None = None,
     with np.errstate(invalid="ignore"):
         wp = np.abs(P.imag) / w_ref[:, None]
     wp = np.where(np.isfinite(wp) & (wp > 0), wp, 1.0)
+    if kernels.ENABLED:
+        return kernels_twoloop.multiloop_disk_margin(p, loop.sign, wp, _MU_GRID, iterations, _GOLDEN)
     nu = np.concatenate([np.broadcast_to(_MU_GRID, (p["n"], _MU_GRID.size)), wp], axis=1)
     nu.sort(axis=1)
     vals = _mu_sq(loop, nu * w_ref[:, None])
