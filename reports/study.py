@@ -345,7 +345,7 @@ def _stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: 
                 extra.append("the sensitivity analysis")
             _say(progress, f"  {name}: summarising" + (" with " + " and ".join(extra) if extra else "") + " ...")
             t_sum = time.perf_counter()
-            summary = rb.summarise_run(run, cfg, config.uncertainty)
+            summary = rb.summarise_run(run, cfg, config.uncertainty, n_jobs=config.n_jobs)
             _say(progress, f"  {name}: summary done in {time.perf_counter() - t_sum:.1f} s")
             if "shaping" not in cfg.methods and "feedback_shaping" in cfg.methods:
                 # the same seed and uncertainty give the same tubes, so sample i of every sweep is one tube

@@ -32,6 +32,7 @@ Both are computed from fresh, deterministic evaluations
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from dataclasses import dataclass, replace
@@ -44,6 +45,7 @@ from pmbc.model import json_safe
 
 from .config import FEEDBACK_METHODS, SweepConfig
 from .evaluate import STATUS_OK, STATUS_UNSTABLE, Evaluator, evaluate
+from .pool import shared_results
 from .uncertainty import PARAMETERS, Perturbations, Uncertainty
 
 __all__ = ["UNSTABLE_ERROR", "SOBOL_FIGURES", "SobolIndices", "sobol", "one_at_a_time", "sobol_analysis",
@@ -54,7 +56,9 @@ UNSTABLE_ERROR = 1.0
 #: Figures attributed by the Sobol analysis (``unstable``: the instability indicator).
 SOBOL_FIGURES = ("rms_error", "rms_shape_error", "unstable")
 _OAT_FIGURES = ("rms_error", "rms_shape_error", "gain_error", "peak_error")
-_BLOCK = 8192
+#: Rows per evaluation block (fixed: the figures must not depend on how many processes share them).
+_BLOCK = 2048
+_KEEP = ("rms_error", "rms_shape_error", "gain_error", "peak_error", "status")
 
 
 @dataclass(frozen=True)
@@ -158,19 +162,28 @@ def _medians(unc: Uncertainty) -> dict[str, float]:
     return out
 
 
-def _evaluate_columns(config: SweepConfig, cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Evaluate explicit parameter columns in blocks; figures reshaped to ``(n, n_methods)``."""
-    ev = Evaluator(config)
-    n = next(iter(cols.values())).size
+def _evaluate_block(config: SweepConfig, cols: dict[str, np.ndarray], lo: int) -> tuple[int, dict]:
+    """The figures of rows ``[lo, lo + _BLOCK)`` of ``cols`` (one task of :func:`_evaluate_columns`)."""
     n_m = len(config.methods)
-    keep = ("rms_error", "rms_shape_error", "gain_error", "peak_error", "status")
-    out = {k: [] for k in keep}
-    for lo in range(0, n, _BLOCK):
-        p = Perturbations(**{k: v[lo:lo + _BLOCK] for k, v in cols.items()})
-        t = evaluate(ev, p)
-        for k in keep:
-            out[k].append(np.asarray(t[k]).reshape(-1, n_m))
-    return {k: np.concatenate(v) for k, v in out.items()}
+    t = evaluate(Evaluator(config), Perturbations(**{k: v[lo:lo + _BLOCK] for k, v in cols.items()}))
+    return lo, {k: np.asarray(t[k]).reshape(-1, n_m) for k in _KEEP}
+
+
+def _evaluate_columns(config: SweepConfig, cols: dict[str, np.ndarray], n_jobs: int = 1) -> dict[str, np.ndarray]:
+    """Evaluate explicit parameter columns in fixed blocks; figures reshaped to ``(n, n_methods)``.
+
+    The blocks do not depend on ``n_jobs``, so neither do the figures; with
+    ``n_jobs > 1`` this process and loky workers share them
+    (:func:`robustness.pool.shared_results`).
+    """
+    n = next(iter(cols.values())).size
+    starts = list(range(0, n, _BLOCK))
+    task = functools.partial(_evaluate_block, config, cols)
+    if n_jobs > 1 and len(starts) > 1:
+        done = dict(shared_results(starts, min(n_jobs, len(starts)), task))
+    else:
+        done = dict(task(lo) for lo in starts)
+    return {k: np.concatenate([done[lo][k] for lo in starts]) for k in _KEEP}
 
 
 def one_at_a_time(config: SweepConfig, uncertainty: Uncertainty, n_points: int = 17) -> dict:
@@ -226,7 +239,7 @@ def one_at_a_time(config: SweepConfig, uncertainty: Uncertainty, n_points: int =
 
 
 def sobol_analysis(config: SweepConfig, uncertainty: Uncertainty, n: int = 1024, *, seed: int = 0,
-                   n_resamples: int = 200) -> dict:
+                   n_resamples: int = 200, n_jobs: int = 1) -> dict:
     """First-order and total Sobol indices of each method's errors and of ``P(unstable)``.
 
     Parameters
@@ -240,6 +253,8 @@ def sobol_analysis(config: SweepConfig, uncertainty: Uncertainty, n: int = 1024,
         Seed of the scrambled Sobol design and of the bootstrap.
     n_resamples : int
         Bootstrap resamples of the 95 % intervals.
+    n_jobs : int
+        Processes for the evaluations (the indices do not depend on it).
 
     Returns
     -------
@@ -259,7 +274,7 @@ def sobol_analysis(config: SweepConfig, uncertainty: Uncertainty, n: int = 1024,
 
     def func(x):
         cols = {k: (x[names.index(k)] if k in names else np.full(x.shape[1], med[k])) for k in PARAMETERS}
-        r = _evaluate_columns(config, cols)
+        r = _evaluate_columns(config, cols, n_jobs)
         status = r["status"]
         uns = status == STATUS_UNSTABLE
         bad = ~((status == STATUS_OK) | uns)
@@ -292,7 +307,7 @@ def sobol_analysis(config: SweepConfig, uncertainty: Uncertainty, n: int = 1024,
 
 
 def sensitivity(config: SweepConfig, uncertainty: Uncertainty, *, n_points: int = 17, n_sobol: int = 1024,
-                seed: int | None = None) -> dict:
+                seed: int | None = None, n_jobs: int = 1) -> dict:
     """Both attributions of a sweep's figures to its uncertain parameters, for ``summary.json``.
 
     Parameters
@@ -307,6 +322,9 @@ def sensitivity(config: SweepConfig, uncertainty: Uncertainty, *, n_points: int 
         Sobol base samples, a power of two (:func:`sobol_analysis`; ``n (d + 2)`` evaluations).
     seed : int, optional
         Seed of the Sobol design and bootstrap (default: the sweep's seed).
+    n_jobs : int
+        Processes for the Sobol evaluations (:func:`robustness.pool.shared_results`;
+        the result does not depend on it).
 
     Returns
     -------
@@ -315,4 +333,5 @@ def sensitivity(config: SweepConfig, uncertainty: Uncertainty, *, n_points: int 
     """
     cfg = replace(config, worst_case=False)
     return {"one_at_a_time": one_at_a_time(cfg, uncertainty, n_points),
-            "sobol": sobol_analysis(cfg, uncertainty, n_sobol, seed=config.seed if seed is None else seed)}
+            "sobol": sobol_analysis(cfg, uncertainty, n_sobol, seed=config.seed if seed is None else seed,
+                                    n_jobs=n_jobs)}

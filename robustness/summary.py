@@ -417,7 +417,8 @@ def _binned(tab: _Table, methods: tuple, st: dict, source, n_bins) -> dict:
 
 
 def summarise_run(data, config: SweepConfig, source: Uncertainty | Perturbations | None = None, *,
-                  worst_case: bool | None = None, sensitivity: bool | None = None, n_bins: int = 10) -> dict:
+                  worst_case: bool | None = None, sensitivity: bool | None = None, n_bins: int = 10,
+                  n_jobs: int = 1) -> dict:
     """:func:`summarise` plus the worst-case search and the sensitivity analysis.
 
     Parameters
@@ -432,6 +433,9 @@ def summarise_run(data, config: SweepConfig, source: Uncertainty | Perturbations
         Override the config's switches.
     n_bins : int
         Bins per perturbation parameter.
+    n_jobs : int
+        Processes for the worst-case search and the Sobol evaluations
+        (:mod:`robustness.pool`); the document does not depend on it.
 
     Returns
     -------
@@ -452,11 +456,13 @@ def summarise_run(data, config: SweepConfig, source: Uncertainty | Perturbations
     out = summarise(data, config, source, n_bins=n_bins)
     worst_case = config.worst_case if worst_case is None else worst_case
     if worst_case and isinstance(source, Uncertainty):
-        results = [w.to_dict() for w in worst_case_search(config, source, monte_carlo=out["per_method"])]
+        results = [w.to_dict() for w in worst_case_search(config, source, monte_carlo=out["per_method"],
+                                                                    n_jobs=n_jobs)]
         out["worst_case"] = results
         for r in results:
             out["per_method"][r["method"]].setdefault("worst_case", {})[r["figure"]] = r
     sensitivity = config.sensitivity if sensitivity is None else sensitivity
     if sensitivity and isinstance(source, Uncertainty) and source.random_parameters:
-        out["sensitivity"] = sensitivity_analysis(config, source, n_sobol=config.sensitivity_samples)
+        out["sensitivity"] = sensitivity_analysis(config, source, n_sobol=config.sensitivity_samples,
+                                                  n_jobs=n_jobs)
     return out

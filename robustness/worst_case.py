@@ -22,6 +22,7 @@ when one is given, so the search can only improve on sampling.
 
 from __future__ import annotations
 
+import functools
 import inspect
 import math
 from dataclasses import dataclass, replace
@@ -34,6 +35,7 @@ from pmbc.model import json_safe
 
 from .config import FEEDBACK_METHODS, SweepConfig
 from .evaluate import STATUS_OK, STATUS_UNSTABLE, Evaluator, evaluate
+from .pool import shared_results
 from .uncertainty import PARAMETERS, Perturbations, Uncertainty
 
 __all__ = ["WorstCase", "OBJECTIVES", "worst_case_search"]
@@ -132,7 +134,8 @@ def _objective(ev: Evaluator, box: _Box, figure: str, sense: str):
 
 
 def worst_case_search(config: SweepConfig, uncertainty: Uncertainty, *, budget: int | None = None,
-                      seed: int | None = None, monte_carlo: dict | None = None) -> list[WorstCase]:
+                      seed: int | None = None, monte_carlo: dict | None = None,
+                      n_jobs: int = 1) -> list[WorstCase]:
     """Search the uncertainty box for the worst damping, margin and tracking error.
 
     Parameters
@@ -148,6 +151,11 @@ def worst_case_search(config: SweepConfig, uncertainty: Uncertainty, *, budget: 
     monte_carlo : dict, optional
         ``summary["per_method"]`` of the sweep: its worst samples seed the
         search and its extremes are reported beside the result.
+    n_jobs : int
+        Processes for the objectives (this one and ``n_jobs - 1`` loky
+        workers, :func:`robustness.pool.shared_results`); every objective is
+        seeded by ``(seed, its index)`` alone, so the result does not depend
+        on ``n_jobs``.
 
     Returns
     -------
@@ -161,9 +169,6 @@ def worst_case_search(config: SweepConfig, uncertainty: Uncertainty, *, budget: 
         return []
     budget = config.worst_case_budget if budget is None else budget
     seed = config.seed if seed is None else seed
-    d = len(box.names)
-    popsize = _POP
-    maxiter = max(1, budget // (popsize * d) - 1)
     jobs: list[tuple[str, str, tuple]] = []
     fb = [m for m in config.methods if m in FEEDBACK_METHODS]
     if fb:
@@ -171,34 +176,48 @@ def worst_case_search(config: SweepConfig, uncertainty: Uncertainty, *, budget: 
             jobs.append((fb[0], figure, tuple(fb)))
     for m in config.methods:
         jobs.append((m, "rms_error", (m,)))
-    out = []
-    for k, (method, figure, report_as) in enumerate(jobs):
-        sense = OBJECTIVES[figure]
-        ev = Evaluator(replace(config, methods=(method,)))
-        f, counter = _objective(ev, box, figure, sense)
-        mc = (monte_carlo or {}).get(method, {})
-        x0 = None
-        start = (mc.get("worst_samples") or {}).get(figure)
-        unstable_start = (mc.get("worst_samples") or {}).get("most_unstable")
-        if figure != "rms_error" and unstable_start:
-            start = unstable_start
-        if start:
-            x0 = box.from_point(start)
-        res = differential_evolution(
-            f, box.bounds, popsize=popsize, maxiter=maxiter, tol=1e-8, polish=False, updating="deferred",
-            vectorized=True, x0=x0, **_rng_kw(np.random.SeedSequence([seed, k])))
-        z = np.asarray(res.x, float)[:, None]
-        tab = evaluate(ev, _perturbations(box, z))
-        point = {p: float(tab[p][0]) for p in PARAMETERS}
-        status = str(tab["status"][0])
-        value = float(tab[figure][0]) if status == STATUS_OK else math.nan
-        q = (mc.get("quantiles") or {}).get(figure) or {}
-        mc_ext = q.get("min" if sense == "min" else "max")
-        if mc.get("n_unstable"):
-            mc_ext = "unstable"
-        for m in report_as:
-            out.append(WorstCase(m, figure, sense, value, status, point, counter["n"], mc_ext))
-    return out
+    search = functools.partial(_search_one, config, uncertainty, jobs, budget, seed, monte_carlo or {})
+    found = {}
+    if n_jobs > 1 and len(jobs) > 1:  # objectives are independent: this process and loky workers share them
+        for k, cases in shared_results(list(range(len(jobs))), min(n_jobs, len(jobs)), search):
+            found[k] = cases
+    else:
+        found = dict(search(k) for k in range(len(jobs)))
+    return [c for k in range(len(jobs)) for c in found[k]]
+
+
+def _search_one(config: SweepConfig, uncertainty: Uncertainty, jobs: list, budget: int, seed: int,
+                monte_carlo: dict, k: int) -> tuple[int, list[WorstCase]]:
+    """Differential evolution for objective ``k`` of ``jobs`` (seeded by ``(seed, k)`` alone)."""
+    box = _Box(uncertainty)
+    d = len(box.names)
+    popsize = _POP
+    maxiter = max(1, budget // (popsize * d) - 1)
+    method, figure, report_as = jobs[k]
+    sense = OBJECTIVES[figure]
+    ev = Evaluator(replace(config, methods=(method,)))
+    f, counter = _objective(ev, box, figure, sense)
+    mc = monte_carlo.get(method, {})
+    x0 = None
+    start = (mc.get("worst_samples") or {}).get(figure)
+    unstable_start = (mc.get("worst_samples") or {}).get("most_unstable")
+    if figure != "rms_error" and unstable_start:
+        start = unstable_start
+    if start:
+        x0 = box.from_point(start)
+    res = differential_evolution(
+        f, box.bounds, popsize=popsize, maxiter=maxiter, tol=1e-8, polish=False, updating="deferred",
+        vectorized=True, x0=x0, **_rng_kw(np.random.SeedSequence([seed, k])))
+    z = np.asarray(res.x, float)[:, None]
+    tab = evaluate(ev, _perturbations(box, z))
+    point = {p: float(tab[p][0]) for p in PARAMETERS}
+    status = str(tab["status"][0])
+    value = float(tab[figure][0]) if status == STATUS_OK else math.nan
+    q = (mc.get("quantiles") or {}).get(figure) or {}
+    mc_ext = q.get("min" if sense == "min" else "max")
+    if mc.get("n_unstable"):
+        mc_ext = "unstable"
+    return k, [WorstCase(m, figure, sense, value, status, point, counter["n"], mc_ext) for m in report_as]
 
 
 def _perturbations(box: _Box, z: np.ndarray) -> Perturbations:

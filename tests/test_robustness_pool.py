@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import time
 
+import numpy as np
 import pytest
 
 from pmbc.robustness.pool import ChunkQueue, shared_results
@@ -55,3 +56,21 @@ def test_chunk_queue_hands_out_each_chunk_once_and_drains():
     assert [q.take(), q.take()] == [3, 1]
     q.drain()
     assert q.take() is None
+
+
+def test_worst_case_search_and_sobol_do_not_depend_on_n_jobs():
+    # the shared pool only changes who computes: every objective is seeded by its index,
+    # every Sobol block is a fixed slice, so the documents are identical
+    from pmbc import robustness as rb
+    from pmbc.robustness.sensitivity import _BLOCK, _evaluate_columns
+
+    cfg = rb.SweepConfig(samples=64, chunk_size=64, methods=("shaping", "feedback_shaping"), worst_case_budget=120)
+    one = [w.to_dict() for w in rb.worst_case_search(cfg, rb.DEFAULT_UNCERTAINTY, n_jobs=1)]
+    two = [w.to_dict() for w in rb.worst_case_search(cfg, rb.DEFAULT_UNCERTAINTY, n_jobs=2)]
+    assert len(one) == 4 and repr(one) == repr(two)
+    p = rb.DEFAULT_UNCERTAINTY.sample(_BLOCK + 300, seed=5)
+    cols = {k: getattr(p, k) for k in rb.PARAMETERS}
+    a, b = _evaluate_columns(cfg, cols, 1), _evaluate_columns(cfg, cols, 2)
+    assert a["rms_error"].shape == (_BLOCK + 300, 2)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
