@@ -9,7 +9,8 @@ figures of the four methods from the responses at the scan harmonics (one
 inverse FFT per waveform). That is the "obvious" way to get the same table.
 
 pmbc: :func:`robustness.evaluate` on whole chunks (one numpy pass per
-method), and :func:`robustness.run_sweep` with ``--jobs`` loky workers into
+method), and :func:`robustness.run_sweep` with ``--jobs`` streams (this
+process and ``--jobs - 1`` loky workers, :mod:`robustness.pool`) into
 a Parquet run directory, in a subprocess whose process tree is sampled for
 its peak resident memory (psutil; ``ru_maxrss`` of the largest process as a
 cross-check).
@@ -240,8 +241,10 @@ def main(argv=None) -> int:
     ap.add_argument("--chunk-size", type=int, default=2048)
     ap.add_argument("--baseline-samples", type=int, default=40, help="python-control subset (default 40)")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--scaling", type=int, default=1, help="interleaved --jobs 1 / --jobs N sweep pairs of "
-                    "--samples for the scaling ratio (0 skips; default 1)")
+    ap.add_argument("--scaling", type=int, default=1, help="interleaved --jobs 1 / --jobs N sweep pairs "
+                    "for the scaling ratio (0 skips; default 1)")
+    ap.add_argument("--scaling-samples", type=int, default=None, help="samples of each scaling sweep "
+                    "(default --samples)")
     ap.add_argument("--profile", action="store_true", help="print where the time goes in one chunk")
     ap.add_argument("--methods", default=",".join(rb.METHODS), help="comma-separated methods of the "
                     "evaluate timing (default all)")
@@ -268,11 +271,12 @@ def main(argv=None) -> int:
         print(profile_chunk(args.chunk_size))
     if args.scaling:
         walls = {1: [], args.jobs: []}
+        n_scal = args.scaling_samples or args.samples
         for _ in range(args.scaling):
             for j in walls:
-                walls[j].append(sweep_subprocess(args.samples, j, args.chunk_size)["sweep_seconds"])
+                walls[j].append(sweep_subprocess(n_scal, j, args.chunk_size)["sweep_seconds"])
         w1, wj = statistics.median(walls[1]), statistics.median(walls[args.jobs])
-        print(f"scaling, {args.samples:.0e} samples, median of {args.scaling} interleaved: --jobs 1 {w1:.1f} s, "
+        print(f"scaling, {n_scal:.0e} samples, median of {args.scaling} interleaved: --jobs 1 {w1:.1f} s, "
               f"--jobs {args.jobs} {wj:.1f} s; ratio {w1 / wj:.2f}x (target >= 1.8)")
     runs = [args.samples] + ([args.big] if args.big else [])
     for n in runs:
