@@ -18,7 +18,7 @@ from pmbc.model import kernels
 from pmbc.model.twoloop import TwoLoop
 from pmbc.model.twoloop.margin import multiloop_disk_margin
 
-from test_twoloop import _control_parts, _mu_bruteforce, _random_loops, _tube
+from .test_twoloop import _control_parts, _mu_bruteforce, _random_loops, _tube
 
 pytestmark = pytest.mark.skipif(kernels.numba is None, reason="numba not installed")
 
