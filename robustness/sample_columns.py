@@ -1,4 +1,15 @@
-"""Reading a sweep's sample table one figure column at a time, in bounded memory (for the summary)."""
+"""Reading a sweep's sample table in passes over its parts, in bounded memory (for the summary).
+
+A stored table is a list of Parquet chunk files; the summary never holds it.
+:class:`_Table` keeps one byte per row (each method's status code, plus the
+"every method ok" flag per sample) and reads the figure columns in passes:
+a pass opens every part once, reads the columns its collectors need, hands
+each collector the part, and drops the part. A collector keeps only what its
+statistic needs (the selected values of one figure of one method, a paired
+difference, a running extreme), so what a pass holds is the sum of its
+collectors' buffers; :meth:`_Table.run` packs collectors into passes under a
+byte budget (at least one collector per pass).
+"""
 
 from __future__ import annotations
 
@@ -17,20 +28,19 @@ FIGURES = LOOP_COLUMNS + TRACKING_COLUMNS + MULTILOOP_COLUMNS
 
 
 class _Table:
-    """Bounded-memory access to a sample table, one figure column at a time.
+    """Bounded-memory access to a sample table: status codes at once, figure columns in passes.
 
     The table is read part by part: one Parquet chunk file at a time for a
     stored run (a :class:`SweepRun` with a store, or a :class:`RunStore`),
-    the whole table for an in-memory run or a DataFrame. What stays in memory
-    for the whole summary is one byte per row (method and status codes) and,
-    while a figure is processed, that figure's values split by method (eight
-    bytes per row): never the whole table, never a Python string per row.
-    Within each method, rows are in sample order (chunk files are sample
-    major; a DataFrame is sorted), so the same position in two methods'
-    arrays is the same tube.
+    the whole table for an in-memory run or a DataFrame. Within each method,
+    rows are in sample order (chunk files are sample major; a DataFrame is
+    sorted), so the same position in two methods' sample order is the same
+    tube. ``ranges[p]``: ``(count, min, max)`` of the finite values of each
+    parameter in ``parameters`` (first method's rows), read in the same first
+    pass as the status.
     """
 
-    def __init__(self, data, methods: tuple):
+    def __init__(self, data, methods: tuple, parameters: tuple = ()):
         self._data = data
         self.methods = tuple(methods)
         store = getattr(data, "store", None) if not hasattr(data, "read_arrow") else data
@@ -38,12 +48,13 @@ class _Table:
         if self._files is not None and not self._files:
             raise FileNotFoundError(f"the sweep in {str(store.path)!r} has no finished chunks")
         self._sizes: list[int] = []  # rows per method in each part
-        self._parts = []  # per part: (per-method row indices, status codes per method, failure strings)
+        self._parts = []  # per part: per-method row indices (a slice for a chunk file)
         status_parts = {m: [] for m in self.methods}
         self.failures = {m: {} for m in self.methods}
         self.n_samples = 0
+        lows = {p: [] for p in parameters}
         for k in range(self._n_parts()):
-            cols = self._read(k, ("sample", "method", "status"))
+            cols = self._read(k, ("sample", "method", "status") + tuple(parameters))
             code = _codes(cols["method"], self.methods)
             sample = np.asarray(cols["sample"])
             n_m = len(self.methods)
@@ -71,19 +82,37 @@ class _Table:
                 status_parts[m].append(kind[c])
                 for f, cnt in zip(*np.unique(c[kind[c] == 2], return_counts=True)):
                     self.failures[m][st_names[f]] = self.failures[m].get(st_names[f], 0) + int(cnt)
+            for p in parameters:
+                v = _numeric(cols[p])[idx[0]] if idx else np.zeros(0)
+                fin = v[np.isfinite(v)]
+                lows[p].append((fin.size, fin.min() if fin.size else None, fin.max() if fin.size else None))
             self._parts.append(idx)
             self._sizes.append(int(ref.size) if ref is not None else 0)
-        #: per method: 0 ok, 1 unstable, 2 failed (int8, in sample order)
-        self.status = {m: np.concatenate(v) if v else np.zeros(0, np.int8) for m, v in status_parts.items()}
+        self._starts = np.concatenate([[0], np.cumsum(self._sizes)]).astype(int)
+        #: per method: 0 ok, 1 unstable, 2 failed (int8, in sample order); one method at a time so that
+        #: the parts and the whole are never both held for every method
+        self.status = {}
+        for m in self.methods:
+            self.status[m] = np.concatenate(status_parts.pop(m)) if self._sizes else np.zeros(0, np.int8)
+        #: per sample: every method ok (the jointly stable set)
+        self.jointly = np.logical_and.reduce([self.status[m] == 0 for m in self.methods])
         self.n_rows = int(sum(v.size for v in self.status.values()))
+        self.ranges = {}
+        for p, parts in lows.items():
+            found = [(lo, hi) for n, lo, hi in parts if n]
+            self.ranges[p] = (sum(n for n, _, _ in parts), min(lo for lo, _ in found) if found else None,
+                              max(hi for _, hi in found) if found else None)
 
     def _n_parts(self) -> int:
         return len(self._files) if self._files is not None else 1
 
     def _read(self, k: int, columns) -> dict:
-        cols = list(columns)
+        cols = list(dict.fromkeys(columns))
         if self._files is not None:
-            t = pq.read_table(self._files[k], columns=cols)
+            # one file handle per read, no pre-buffering, no thread pool: the cheapest read of a few
+            # columns of a small file (measured: about half the time of pq.read_table)
+            with pq.ParquetFile(self._files[k], pre_buffer=False) as f:
+                t = f.read(columns=cols, use_threads=False)
             return {c: t.column(c) for c in cols}
         d = self._data
         if hasattr(d, "arrow"):  # SweepRun in memory
@@ -91,25 +120,44 @@ class _Table:
             return {c: t.column(c) for c in cols}
         return {c: d[c] for c in cols}  # pandas DataFrame
 
-    def values(self, name: str, methods=None) -> dict[str, np.ndarray]:
-        """Column ``name`` split by method (float arrays in sample order)."""
-        methods = self.methods if methods is None else tuple(methods)
-        out = {m: np.empty(sum(self._sizes)) for m in methods}
-        pos = 0
+    def run(self, collectors: list, finish, budget: int) -> None:
+        """Feed ``collectors`` every part, in passes of at most ``budget`` bytes of buffers.
+
+        Consecutive collectors share a pass while their ``nbytes`` add up to
+        at most ``budget`` (a collector larger than the budget has a pass of
+        its own). After each pass ``finish(collector)`` is called for each of
+        its collectors in order, and the collector's buffers are released
+        before the next pass starts.
+        """
+        batch: list = []
+        size = 0
+        for c in collectors:
+            if batch and size + c.nbytes > budget:
+                self._pass(batch, finish)
+                batch, size = [], 0
+            batch.append(c)
+            size += c.nbytes
+        if batch:
+            self._pass(batch, finish)
+
+    def _pass(self, batch: list, finish) -> None:
+        columns = [c for col in batch for c in col.columns]
         for k in range(self._n_parts()):
-            v = _numeric(self._read(k, (name,))[name])
-            for m in methods:
-                out[m][pos:pos + self._sizes[k]] = v[self._parts[k][self.methods.index(m)]]
-            pos += self._sizes[k]
-            del v
-        return out
+            if self._sizes[k] == 0:
+                continue
+            part = _Part(self, k, self._read(k, columns))
+            for c in batch:
+                c.add(part)
+            del part
+        for c in batch:
+            finish(c)
+            c.release()
 
     def rows(self, wanted: list[tuple[str, int]]) -> list[dict]:
         """Full table rows at (method, position-in-method) pairs (for the worst samples)."""
         if not wanted:
             return []
-        sizes = np.array(self._sizes)
-        starts = np.concatenate([[0], np.cumsum(sizes)])
+        starts = self._starts
         out: list[dict] = [{} for _ in wanted]
         cols = ("sample",) + PARAMETERS + ("stable", "max_real_pole") + FIGURES + ("status",)
         by_part: dict[int, list[int]] = {}
@@ -128,6 +176,190 @@ class _Table:
                         x = _numeric(data[c])[r]
                         out[i][c] = bool(x) if c == "stable" else x.item()
         return out
+
+
+class _Part:
+    """One part of the table during a pass: each method's values of the pass's columns, in sample order.
+
+    ``start:stop`` is the part's slice of every method's sample order (of
+    :attr:`_Table.status` and :attr:`_Table.jointly`).
+    """
+
+    def __init__(self, table: _Table, k: int, cols: dict):
+        self._table, self._k, self._cols = table, k, cols
+        self.start, self.stop = int(table._starts[k]), int(table._starts[k + 1])
+        self._cache: dict = {}
+
+    def values(self, column: str, method: str) -> np.ndarray:
+        """Float values of ``column`` for ``method``'s rows of this part (sample order)."""
+        key = (column, method)
+        if key not in self._cache:
+            if column not in self._cache:
+                self._cache[column] = _numeric(self._cols[column])
+            self._cache[key] = self._cache[column][self._table._parts[self._k][self._table.methods.index(method)]]
+        return self._cache[key]
+
+    def status(self, method: str) -> np.ndarray:
+        """Status codes (0 ok, 1 unstable, 2 failed) of ``method`` in this part."""
+        return self._table.status[method][self.start:self.stop]
+
+    @property
+    def jointly(self) -> np.ndarray:
+        """Whether every method is ok, per sample of this part."""
+        return self._table.jointly[self.start:self.stop]
+
+    def bins(self, parameter: str, edges: np.ndarray) -> np.ndarray:
+        """Bin index of each sample's ``parameter`` value (``len(edges) - 1`` if not finite)."""
+        key = ("bins", parameter)
+        if key not in self._cache:
+            v = self.values(parameter, self._table.methods[0])  # the same tube in every method
+            n_bins = len(edges) - 1
+            b = np.clip(np.searchsorted(edges, v, side="right") - 1, 0, n_bins - 1).astype(np.int16)
+            b[~np.isfinite(v)] = n_bins  # an extra bin, dropped by the statistics
+            self._cache[key] = b
+        return self._cache[key]
+
+
+class _Gather:
+    """Collector: the values of one figure of one method over its ``ok`` samples, NaN dropped, in sample order.
+
+    Besides the values: which of them are jointly stable (every method
+    ``ok``: ``joint``, one byte each, so that the jointly stable subset is
+    taken from them instead of gathered apart), room for ``extra`` more
+    values after them (the summary's ``+inf`` for unstable loops), the worst
+    sample (``worst="min"`` or ``"max"``; ``pos`` is its position in the
+    method's sample order, the first one on ties, as ``numpy.argmin``) and,
+    per parameter of ``bins`` (name -> edges), each kept value's bin and per
+    bin the counts of all, evaluated and unstable samples and of the ``ok``
+    samples whose value is NaN.
+    """
+
+    def __init__(self, table: _Table, column: str, method: str, *, extra: int = 0, worst: str | None = None,
+                 bins: dict | None = None):
+        self.column, self.method, self.worst = column, method, worst
+        self.bins = dict(bins or {})
+        self.columns = (column,) + tuple(self.bins)
+        n = int(np.count_nonzero(table.status[method] == 0))
+        self.extra = int(extra)
+        self._n, self._cap = n, n + self.extra
+        n_bins = max((len(e) - 1 for e in self.bins.values()), default=0)
+        self._code = np.uint8 if n_bins < 255 else np.int16
+        self.nbytes = 8 * self._cap + n + np.dtype(self._code).itemsize * n * len(self.bins)
+        self._buf = None
+        self.k = 0
+        self.best = self.pos = None
+
+    def add(self, part: _Part) -> None:
+        """Gather this part's values (the buffers are allocated at the first part of the pass)."""
+        if self._buf is None:
+            self._buf = np.empty(self._cap)
+            self.joint = np.empty(self._n, bool)
+            self.codes = {p: np.empty(self._n, self._code) for p in self.bins}
+            self.counts = {p: np.zeros((4, len(e) - 1), np.int64) for p, e in self.bins.items()}
+        v, s = part.values(self.column, self.method), part.status(self.method)
+        ok, nan = s == 0, np.isnan(v)
+        keep = ok & ~nan
+        x = v[keep]
+        self._buf[self.k:self.k + x.size] = x
+        self.joint[self.k:self.k + x.size] = part.jointly[keep]
+        for p, edges in self.bins.items():
+            b, n_bins = part.bins(p, edges), len(edges) - 1
+            self.codes[p][self.k:self.k + x.size] = b[keep]
+            for row, rows in enumerate((None, s != 2, s == 1, ok & nan)):
+                self.counts[p][row] += np.bincount(b if rows is None else b[rows], minlength=n_bins + 1)[:n_bins]
+        if self.worst is not None and v.size:
+            fill = np.inf if self.worst == "min" else -np.inf
+            masked = np.where(ok, v, fill)
+            masked[nan] = fill
+            j = int(np.argmin(masked) if self.worst == "min" else np.argmax(masked))
+            if self.best is None or (masked[j] < self.best if self.worst == "min" else masked[j] > self.best):
+                self.best, self.pos = masked[j], part.start + j
+        self.k += x.size
+
+    @property
+    def values(self) -> np.ndarray:
+        """The gathered values (a view of the buffer: the statistics may reorder it in place)."""
+        return self._buf[:self.k] if self._buf is not None else np.zeros(0)
+
+    @property
+    def buffer(self) -> np.ndarray:
+        """The gathered values followed by the ``extra`` free places."""
+        return self._buf[:self.k + self.extra] if self._buf is not None else np.zeros(self.extra)
+
+    @property
+    def jointly(self) -> np.ndarray:
+        """The gathered values of the jointly stable samples (a copy, in sample order)."""
+        return self._buf[:self.k][self.joint[:self.k]] if self._buf is not None else np.zeros(0)
+
+    def release(self) -> None:
+        """Drop the buffers (the counts and the worst sample stay)."""
+        self._buf = self.joint = self.codes = None
+
+
+class _Diff:
+    """Collector: per-sample differences ``a - b`` of one figure where both methods are ``ok`` (NaN dropped).
+
+    ``ties`` holds, per constant difference, how many samples take it over
+    the "all" sample set: ``0`` where both loops are unstable, ``+inf`` where
+    only ``a``'s is, ``-inf`` where only ``b``'s is (the buffer has room for
+    them after the gathered values).
+    """
+
+    def __init__(self, table: _Table, column: str, a: str, b: str):
+        self.column, self.a, self.b = column, a, b
+        self.columns = (column,)
+        sa, sb = table.status[a], table.status[b]
+        n = int(np.count_nonzero((sa == 0) & (sb == 0)))
+        self.ties = {0.0: int(np.count_nonzero((sa == 1) & (sb == 1))),
+                     np.inf: int(np.count_nonzero((sa == 1) & (sb == 0))),
+                     -np.inf: int(np.count_nonzero((sa == 0) & (sb == 1)))}
+        self._cap = n + sum(self.ties.values())
+        self.nbytes = 8 * self._cap
+        self._buf = None
+        self.k = 0
+
+    def add(self, part: _Part) -> None:
+        """Gather this part's differences."""
+        if self._buf is None:
+            self._buf = np.empty(self._cap)
+        both = (part.status(self.a) == 0) & (part.status(self.b) == 0)
+        with np.errstate(invalid="ignore"):
+            d = part.values(self.column, self.a)[both] - part.values(self.column, self.b)[both]
+        d = d[~np.isnan(d)]
+        self._buf[self.k:self.k + d.size] = d
+        self.k += d.size
+
+    @property
+    def buffer(self) -> np.ndarray:
+        """The whole buffer: the gathered differences, then room for the ties."""
+        return self._buf if self._buf is not None else np.zeros(self._cap)
+
+    def release(self) -> None:
+        """Drop the buffer."""
+        self._buf = None
+
+
+class _MostUnstable:
+    """Collector: the first sample of the largest ``max_real_pole`` among ``method``'s unstable samples."""
+
+    columns = ("max_real_pole",)
+    nbytes = 0
+
+    def __init__(self, method: str):
+        self.method = method
+        self.best = self.pos = None
+
+    def add(self, part: _Part) -> None:
+        """Keep the running maximum (strictly larger wins, so the first one stays)."""
+        w = np.where(part.status(self.method) == 1, part.values("max_real_pole", self.method), np.nan)
+        if np.isnan(w).all():
+            return
+        j = int(np.nanargmax(w))
+        if self.best is None or w[j] > self.best:
+            self.best, self.pos = w[j], part.start + j
+
+    def release(self) -> None:
+        """Nothing to drop."""
 
 
 def _categories(col) -> tuple[list, np.ndarray]:

@@ -33,7 +33,7 @@ from pmbc.model import json_safe
 from .config import FEEDBACK_METHODS, METHOD_BY_NAME, METHOD_TABLE, SweepConfig
 from .evaluate import (MULTILOOP_COLUMNS, TRACKING_COLUMNS, Evaluator,
                        evaluate)
-from .sample_columns import FIGURES, _Table
+from .sample_columns import FIGURES, _Diff, _Gather, _MostUnstable, _Table
 from .sensitivity import sensitivity as sensitivity_analysis
 from .uncertainty import PARAMETERS, Perturbations, Uncertainty
 from .worst_case import worst_case_search
@@ -89,10 +89,8 @@ def _proportion(k: int, n: int) -> dict:
     return {"k": int(k), "n": int(n), "estimate": (k / n if n else math.nan), "wilson95": [lo, hi]}
 
 
-def _quantiles(v: np.ndarray, select: np.ndarray | None = None) -> dict:
-    keep = ~np.isnan(v) if select is None else (select & ~np.isnan(v))
-    v = v[keep]  # the one copy: the quantiles below partition it in place
-    del keep
+def _order_stats(v: np.ndarray) -> dict:
+    """Quantiles and mean of gathered values (no NaN); ``v`` is scratch, reordered in place."""
     out: dict[str, Any] = {"n": int(v.size)}
     if v.size == 0:
         out.update({k: None for k in QUANTILES})
@@ -100,16 +98,16 @@ def _quantiles(v: np.ndarray, select: np.ndarray | None = None) -> dict:
         return out
     qs = np.quantile(v, list(QUANTILES.values()), method="inverted_cdf", overwrite_input=True)
     out.update(dict(zip(QUANTILES, (float(q) for q in qs))))
-    fin = v[np.isfinite(v)]
+    finite = np.isfinite(v)
+    fin = v if finite.all() else v[finite]  # the mean in the order the partition left (no copy if all finite)
     out["mean"] = float(np.mean(fin)) if fin.size else None
     return out
 
 
-def _bin_edges(values: np.ndarray, dist, n_bins: int) -> tuple[np.ndarray, str]:
+def _bin_edges(lo_fin: float, hi_fin: float, dist, n_bins: int) -> tuple[np.ndarray, str]:
+    """Bin edges over the distribution's support, widened to the finite sampled range ``lo_fin..hi_fin``."""
     lo, hi = dist.support
-    fin = values[np.isfinite(values)]
-    if fin.size:
-        lo, hi = min(lo, float(fin.min())), max(hi, float(fin.max()))
+    lo, hi = min(lo, float(lo_fin)), max(hi, float(hi_fin))
     if dist.log_scale and lo > 0:
         return np.geomspace(lo, hi, n_bins + 1), "log"
     return np.linspace(lo, hi, n_bins + 1), "linear"
@@ -129,13 +127,9 @@ def nominal_figures(config: SweepConfig) -> dict:
     return json_safe(out)
 
 
-def _quantiles_all(v: np.ndarray, status: np.ndarray) -> dict:
-    """Quantiles over every evaluated sample, an unstable one counted as ``+inf`` error."""
-    keep = (status == 1) | ((status != 2) & ~np.isnan(v))
-    x = v[keep]  # one copy; unstable rows (NaN figures) become +inf in place
-    x[status[keep] == 1] = np.inf
-    del keep
-    out: dict[str, Any] = {"n": int(x.size), "n_unstable": int((status == 1).sum())}
+def _all_stats(x: np.ndarray, n_unstable: int) -> dict:
+    """Quantiles over every evaluated sample: ``x`` holds the ``ok`` values and one ``+inf`` per unstable one."""
+    out: dict[str, Any] = {"n": int(x.size), "n_unstable": int(n_unstable)}
     if x.size == 0:
         out.update({k: None for k in QUANTILES})
         return out
@@ -164,29 +158,28 @@ def median_interval(x: np.ndarray, z: float = _Z95, overwrite: bool = False) -> 
     return (float(part[lo]), float(part[hi]))
 
 
-def _paired(a: str, b: str, figure: str, va: np.ndarray, vb: np.ndarray, sa: np.ndarray,
-            sb: np.ndarray, sample_set: str) -> dict:
-    """Paired comparison of methods ``a`` and ``b`` on one figure over one sample set.
+def _paired(c: _Diff, sample_set: str) -> dict:
+    """Paired comparison ``c.a`` against ``c.b`` on ``c.column`` over one sample set.
 
     ``all``: every sample where both were evaluated, an unstable loop's error
     ``+inf`` (two unstable loops tie: difference 0); ``stable``: both ``ok``.
+    Every statistic is an order statistic or a count, so the differences may
+    be in any order: ``all`` is the ``stable`` differences followed by the
+    constant ones (:attr:`_Diff.ties`), in the collector's buffer.
     """
-    with np.errstate(invalid="ignore"):
-        diff = va - vb
     if sample_set == "all":
-        ua, ub = sa == 1, sb == 1
-        diff[ua & ub] = 0.0
-        diff[ua & ~ub] = np.inf
-        diff[~ua & ub] = -np.inf
-        keep = (sa != 2) & (sb != 2)
+        pos = c.k
+        for value, count in c.ties.items():
+            c.buffer[pos:pos + count] = value
+            pos += count
+        diff = c.buffer[:pos]
     else:
-        keep = (sa == 0) & (sb == 0)
-    diff = diff[keep & ~np.isnan(diff)]
+        diff = c.buffer[:c.k]
     n = int(diff.size)
     better = int(np.count_nonzero(diff < 0))
     lo, hi = median_interval(diff, overwrite=True)
     med = float(np.quantile(diff, 0.5, method="inverted_cdf", overwrite_input=True)) if n else math.nan
-    return {"a": a, "b": b, "figure": figure, "sample_set": sample_set, "n": n,
+    return {"a": c.a, "b": c.b, "figure": c.column, "sample_set": sample_set, "n": n,
             "frac_a_better": (better / n if n else math.nan), "ci": list(wilson_interval(better, n)),
             "median_diff": med, "median_diff_ci": [lo, hi]}
 
@@ -219,33 +212,31 @@ def _pairs(methods: tuple) -> list[tuple[str, str]]:
     return out
 
 
-#: Methods whose figure columns are held at once (memory: 8 bytes per sample each).
-_GROUP = 3
+def _listing_order(pairs: list) -> list[tuple[str, str]]:
+    """The pairs in the order ``summary["paired"]`` lists them (per figure).
 
-
-def _figure_groups(methods: tuple, pairs: list) -> list[tuple[str, tuple]]:
-    """(figure, methods read together) in order: at most :data:`_GROUP` methods at a time, each
-    paired figure's groups arranged so that every pair shares a group."""
-    out = []
-    for f in FIGURES:
-        ms = [m for m in methods if _has_figure(m, f)]
-        if not ms:
-            continue
-        if f in PAIRED_FIGURES and pairs:
-            todo = list(pairs)
-            while todo:
-                group = list(todo.pop(0))
-                for a, b in list(todo):
-                    new = [x for x in (a, b) if x not in group]
-                    if len(group) + len(new) <= max(_GROUP, 2):
-                        group += new
-                        todo.remove((a, b))
-                out.append((f, tuple(group)))
-            rest = [m for m in ms if not any(m in g for ff, g in out if ff == f)]
-        else:
-            rest = ms
-        out += [(f, tuple(rest[i:i + _GROUP])) for i in range(0, len(rest), _GROUP)]
+    Kept from earlier summaries, which read three methods at a time: pairs
+    are merged greedily into groups of at most three methods, and each group
+    lists the pairs (in :func:`_pairs` order) it holds both methods of.
+    """
+    todo, groups = list(pairs), []
+    while todo:
+        group = list(todo.pop(0))
+        for a, b in list(todo):
+            new = [x for x in (a, b) if x not in group]
+            if len(group) + len(new) <= 3:
+                group += new
+                todo.remove((a, b))
+        groups.append(group)
+    out: list = []
+    for g in groups:
+        out += [(a, b) for a, b in pairs if a in g and b in g and (a, b) not in out]
     return out
+
+
+#: Bytes of gathered values a pass over the table may hold (exact quantiles need a figure's values):
+#: with 10^6 samples one pass holds about four method-figure columns, with 10^5 every one of a figure.
+_BUDGET = 32 * 2**20
 
 
 def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | None = None, *,
@@ -284,12 +275,10 @@ def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | N
     n_bins : int
         Bins per perturbation parameter.
     """
-    tab = _Table(data, config.methods)
-    st = tab.status
-    jointly = np.logical_and.reduce([st[m] == 0 for m in config.methods])
+    names = tuple(source.random_parameters if isinstance(source, Uncertainty) else PARAMETERS)
+    tab = _Table(data, config.methods, names)
+    st, jointly = tab.status, tab.jointly
     per_method: dict[str, Any] = {}
-    wanted: list[tuple[dict, str, str, int]] = []
-    paired: list[dict] = []
     for m in config.methods:
         s_m = st[m]
         n, n_fail, n_uns = int(s_m.size), int((s_m == 2).sum()), int((s_m == 1).sum())
@@ -300,38 +289,48 @@ def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | N
             "quantiles": {}, "quantiles_all": {}, "quantiles_stable": {}, "n_stable": int(jointly.sum()),
             "worst_samples": {},
         }
-    pairs = _pairs(config.methods)
-    for f, ms in _figure_groups(config.methods, pairs):
-        vals = tab.values(f, ms)
-        for m in (x for x in ms if f not in per_method[x]["quantiles"]):
-            v, s_m, entry = vals[m], st[m], per_method[m]
-            ok = s_m == 0
-            entry["quantiles"][f] = _quantiles(v, ok)
-            entry["quantiles_stable"][f] = _quantiles(v, jointly)
-            if f in ERROR_FIGURES:
-                entry["quantiles_all"][f] = _quantiles_all(v, s_m)
-            if f in _WORST and entry["quantiles"][f]["n"]:
-                masked = np.where(ok, v, np.inf if _WORST[f] == "min" else -np.inf)
-                masked[np.isnan(masked)] = np.inf if _WORST[f] == "min" else -np.inf
-                pos = int(np.argmin(masked) if _WORST[f] == "min" else np.argmax(masked))
-                del masked
-                wanted.append((entry["worst_samples"], f, m, pos))
+    specs = _bin_specs(tab, names, source, n_bins)
+    edges = {p: e for p, (e, _) in specs.items()}
+    versus = "shaping" in config.methods and "feedback_shaping" in config.methods
+    collectors: list = []  # in the order their results are listed
+    for f in FIGURES:
+        for m in (x for x in config.methods if _has_figure(x, f)):
+            n_uns = per_method[m]["n_unstable"] if f in ERROR_FIGURES else 0
+            collectors.append(_Gather(tab, f, m, extra=n_uns, worst=_WORST.get(f),
+                                      bins=edges if f == "rms_error" else None))
         if f in PAIRED_FIGURES:
-            for a, b in pairs:
-                if a in vals and b in vals and not any(q["a"] == a and q["b"] == b and q["figure"] == f
-                                                       for q in paired):
-                    for sample_set in ("all", "stable"):
-                        paired.append(_paired(a, b, f, vals[a], vals[b], st[a], st[b], sample_set))
-        del vals
-    unstable_methods = tuple(m for m in config.methods if (st[m] == 1).any())
-    for g in range(0, len(unstable_methods), _GROUP):
-        rp = tab.values("max_real_pole", unstable_methods[g:g + _GROUP])
-        for m, v in rp.items():
-            pos = int(np.nanargmax(np.where(st[m] == 1, v, np.nan)))
-            wanted.append((per_method[m]["worst_samples"], "most_unstable", m, pos))
-        del rp
-    for (target, key, _, _), row in zip(wanted, tab.rows([(m, pos) for _, _, m, pos in wanted])):
-        target[key] = row
+            collectors += [_Diff(tab, f, a, b) for a, b in _listing_order(_pairs(config.methods))]
+        if f == "rms_error" and versus:
+            collectors.append(_Versus(tab))
+    collectors += [_MostUnstable(m) for m in config.methods if (st[m] == 1).any()]
+    paired: list[dict] = []
+    binned: dict[str, dict] = {p: {"edges": e.tolist(), "scale": s, "methods": {}} for p, (e, s) in specs.items()}
+    found: dict = {}
+
+    def finish(c) -> None:
+        if isinstance(c, _Gather):
+            entry = per_method[c.method]
+            entry["quantiles_stable"][c.column] = _order_stats(c.jointly)  # a copy, freed here
+            for p, stats in _binned(c).items():  # before the values are reordered
+                binned[p]["methods"][c.method] = stats
+            entry["quantiles"][c.column] = _order_stats(c.values)
+            if c.column in ERROR_FIGURES:
+                c.buffer[c.k:] = np.inf  # the unstable loops' errors
+                entry["quantiles_all"][c.column] = _all_stats(c.buffer, c.extra)
+            if c.worst is not None and c.k:
+                found[(c.method, c.column)] = c.pos
+        elif isinstance(c, _Diff):
+            stable = _paired(c, "stable")  # first: "all" appends the ties after the stable differences
+            paired.extend([_paired(c, "all"), stable])
+        elif isinstance(c, _Versus):
+            found["versus"] = c.result()
+        elif c.pos is not None:
+            found[(c.method, "most_unstable")] = c.pos
+
+    tab.run(collectors, finish, _BUDGET)
+    wanted = [(m, key) for m in config.methods for key in tuple(_WORST) + ("most_unstable",) if (m, key) in found]
+    for (m, key), row in zip(wanted, tab.rows([(m, found[(m, key)]) for m, key in wanted])):
+        per_method[m]["worst_samples"][key] = row
     out: dict[str, Any] = {
         "samples": tab.n_samples, "rows": tab.n_rows, "methods": list(config.methods),
         "feedback_sign": config.feedback_sign, "design": config.design.to_dict(),
@@ -339,80 +338,108 @@ def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | N
         "n_jointly_stable": int(jointly.sum()),
     }
     out["paired"] = paired
-    if "shaping" in config.methods and "feedback_shaping" in config.methods:
-        out["feedback_vs_shaping"] = _versus(tab, st)
-    out["binned"] = _binned(tab, config.methods, st, source, n_bins)
+    if versus:
+        out["feedback_vs_shaping"] = found["versus"]
+    for p in binned:  # methods in table order
+        binned[p]["methods"] = {m: binned[p]["methods"][m] for m in config.methods}
+    out["binned"] = binned
     return json_safe(out)
 
 
-def _versus(tab: _Table, st: dict) -> dict:
-    """Per-sample comparison of feedback_shaping against shaping (tracking RMS), as before.
+class _Versus:
+    """Collector: per-sample comparison of feedback_shaping against shaping (tracking RMS), as before.
 
     Kept for the report; :func:`summarise`'s ``paired`` entries state the
     same comparison over both sample sets with the shape error as well.
     """
-    vals = tab.values("rms_error", ("feedback_shaping", "shaping"))
-    r_fb, r_sh = vals["feedback_shaping"], vals["shaping"]
-    s_fb, s_sh = st["feedback_shaping"], st["shaping"]
-    evaluated = (s_fb != 2) & (s_sh != 2)
-    fb_ok, sh_ok = evaluated & (s_fb == 0), evaluated & (s_sh == 0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        fb_better = fb_ok & (~sh_ok | (r_fb < r_sh))
-        sh_better = sh_ok & (~fb_ok | (r_sh < r_fb))
-        ratio = np.where(fb_ok & sh_ok, r_fb / r_sh, np.nan)
-    n = int(evaluated.sum())
-    return {
-        "criterion": "rms_error over the whole period; an unstable loop loses",
-        "n_pairs": n,
-        "feedback_better": _proportion(int(fb_better.sum()), n),
-        "shaping_better": _proportion(int(sh_better.sum()), n),
-        "n_feedback_unstable": int((evaluated & (s_fb == 1)).sum()),
-        "rms_ratio_feedback_over_shaping": _quantiles(ratio),
-    }
+
+    columns = ("rms_error",)
+
+    def __init__(self, tab: _Table):
+        s_fb, s_sh = tab.status["feedback_shaping"], tab.status["shaping"]
+        self._cap = int(np.count_nonzero((s_fb == 0) & (s_sh == 0)))
+        self.nbytes = 8 * self._cap
+        self._buf = None
+        self.k = self.n = self.fb = self.sh = self.fb_unstable = 0
+
+    def add(self, part) -> None:
+        """Count this part's pairs and gather its ratios ``r_fb / r_sh`` (both ``ok``, NaN dropped)."""
+        if self._buf is None:
+            self._buf = np.empty(self._cap)
+        r_fb, r_sh = part.values("rms_error", "feedback_shaping"), part.values("rms_error", "shaping")
+        s_fb, s_sh = part.status("feedback_shaping"), part.status("shaping")
+        evaluated = (s_fb != 2) & (s_sh != 2)
+        fb_ok, sh_ok = evaluated & (s_fb == 0), evaluated & (s_sh == 0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fb_better = fb_ok & (~sh_ok | (r_fb < r_sh))
+            sh_better = sh_ok & (~fb_ok | (r_sh < r_fb))
+            both = fb_ok & sh_ok
+            ratio = r_fb[both] / r_sh[both]
+        ratio = ratio[~np.isnan(ratio)]
+        self._buf[self.k:self.k + ratio.size] = ratio
+        self.k += ratio.size
+        self.n += int(evaluated.sum())
+        self.fb += int(fb_better.sum())
+        self.sh += int(sh_better.sum())
+        self.fb_unstable += int((evaluated & (s_fb == 1)).sum())
+
+    def result(self) -> dict:
+        """The ``feedback_vs_shaping`` entry (reorders the gathered ratios)."""
+        ratios = self._buf[:self.k] if self._buf is not None else np.zeros(0)
+        return {
+            "criterion": "rms_error over the whole period; an unstable loop loses",
+            "n_pairs": self.n,
+            "feedback_better": _proportion(self.fb, self.n),
+            "shaping_better": _proportion(self.sh, self.n),
+            "n_feedback_unstable": self.fb_unstable,
+            "rms_ratio_feedback_over_shaping": _order_stats(ratios),
+        }
+
+    def release(self) -> None:
+        """Drop the buffer."""
+        self._buf = None
 
 
-def _binned(tab: _Table, methods: tuple, st: dict, source, n_bins) -> dict:
-    """Median/p95 rms error and P(unstable) per bin of each parameter (rms read a few methods at a time)."""
-    names = (source.random_parameters if isinstance(source, Uncertainty) else PARAMETERS)
-    first = methods[0]
-    bins, out = {}, {}
+def _bin_specs(tab: _Table, names: tuple, source, n_bins: int) -> dict:
+    """``{parameter: (edges, scale)}`` of every binned parameter (its finite values not all equal)."""
+    out = {}
     for p in names:
-        values = tab.values(p, (first,))[first]  # the same tube in every method
-        fin = values[np.isfinite(values)]
-        if fin.size == 0 or fin.min() == fin.max():
+        n, lo, hi = tab.ranges[p]
+        if n == 0 or lo == hi:
             continue
         if isinstance(source, Uncertainty):
-            edges, scale = _bin_edges(values, getattr(source, p), n_bins)
+            out[p] = _bin_edges(lo, hi, getattr(source, p), n_bins)
         else:
-            edges, scale = np.linspace(fin.min(), fin.max(), n_bins + 1), "linear"
-        # bin index per sample in int16 (n_bins is small): two bytes per sample, no sort
-        b = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, n_bins - 1).astype(np.int16)
-        b[~np.isfinite(values)] = n_bins  # an extra bin, dropped below
-        bins[p] = b
-        out[p] = {"edges": edges.tolist(), "scale": scale, "methods": {}}
-    if not bins:
-        return out
-    for g in range(0, len(methods), _GROUP):
-        group = methods[g:g + _GROUP]
-        rms = tab.values("rms_error", group)
-        for p, b_m in bins.items():
-            for m in group:
-                s_m, r_m = st[m], rms[m]
-                n_all = np.bincount(b_m, minlength=n_bins + 1)[:n_bins]
-                n_eval = np.bincount(b_m, weights=(s_m != 2), minlength=n_bins + 1)[:n_bins].astype(int)
-                n_uns = np.bincount(b_m, weights=(s_m == 1), minlength=n_bins + 1)[:n_bins].astype(int)
-                ok_m = s_m == 0
-                groups = [r_m[ok_m & (b_m == i)] for i in range(n_bins)]
-                out[p]["methods"][m] = {
-                    "n": n_all.tolist(),
-                    "p_unstable": [(int(k) / int(e) if e else None) for k, e in zip(n_uns, n_eval)],
-                    "rms_error_median": [float(np.median(x)) if x.size else None for x in groups],
-                    "rms_error_p95": [float(np.quantile(x, 0.95, method="inverted_cdf")) if x.size else None
-                                      for x in groups],
-                }
-        del rms
-    for p in out:  # methods in table order
-        out[p]["methods"] = {m: out[p]["methods"][m] for m in methods}
+            out[p] = (np.linspace(lo, hi, n_bins + 1), "linear")
+    return out
+
+
+def _binned(c: _Gather) -> dict:
+    """Per bin of each parameter: counts, P(unstable), median and p95 rms error of ``c.method``'s ok samples.
+
+    Called before the gathered values are reordered; a bin whose ``ok``
+    samples include a NaN error has NaN statistics (as ``numpy.median``).
+    """
+    out = {}
+    v = c.values
+    for p, edges in c.bins.items():
+        n_all, n_eval, n_uns, n_nan = c.counts[p]
+        med, p95 = [], []
+        for i in range(len(edges) - 1):
+            x = v[c.codes[p] == i]
+            if n_nan[i]:
+                med.append(math.nan)
+                p95.append(math.nan)
+            elif x.size:
+                med.append(float(np.median(x)))
+                p95.append(float(np.quantile(x, 0.95, method="inverted_cdf")))
+            else:
+                med.append(None)
+                p95.append(None)
+            del x
+        out[p] = {"n": n_all.tolist(),
+                  "p_unstable": [(int(k) / int(e) if e else None) for k, e in zip(n_uns, n_eval)],
+                  "rms_error_median": med, "rms_error_p95": p95}
     return out
 
 
