@@ -1,4 +1,4 @@
-"""Memory of the sweep summary (10^5 against 10^6 samples) and the time of the Sobol analysis.
+"""Memory and time of the sweep summary (10^5 against 10^6 samples) and the time of the Sobol analysis.
 
 Summary memory. A stored sweep of ``n`` samples is made by evaluating one
 real chunk of 2048 samples (:func:`robustness.evaluate`, the default config
@@ -8,8 +8,14 @@ from a real run; computing 10^6 samples would only add minutes). The
 summary (:func:`robustness.summarise`, exact quantiles, paired statistics,
 worst samples, bins) then runs in a fresh subprocess; its peak resident
 memory (``ru_maxrss``) is compared with the same process's RSS after the
-imports and before the summary, at both sizes. Named baseline: the summary
-of 10^5 samples; the target (issue 9) is a peak within +-20 % of it at 10^6.
+imports and before the summary ("growth" is the difference), and timed
+(wall and CPU seconds of the summary alone). Named baseline: the summary of
+10^5 samples; the target (issue 9) is a peak within +-20 % of it at 10^6.
+
+With ``--baseline-tree DIR`` (another checkout of pmbc, e.g. ``git archive
+REV | tar -x -C DIR``), the same chunk files are also summarised by that
+tree's code, in a subprocess of its own, so that before and after are
+measured in one run on the same files.
 
 Sobol. :func:`robustness.sensitivity.sobol_analysis` for the 4 random
 parameters of the default drift at N = 4096 base samples (N (d + 2) =
@@ -19,8 +25,10 @@ through :func:`robustness.evaluate` alone.
 
 Run::
 
-    python benchmarks/bench_summary.py                # both
-    python benchmarks/bench_summary.py --sobol 0      # memory only
+    python benchmarks/bench_summary.py                        # both
+    python benchmarks/bench_summary.py --sobol 0              # memory only
+    python benchmarks/bench_summary.py --sobol 0 --sizes 100000 1000000 3000000
+    python benchmarks/bench_summary.py --sobol 0 --baseline-tree /tmp/pmbc-old
 """
 
 from __future__ import annotations
@@ -41,7 +49,7 @@ from pmbc import robustness as rb
 from pmbc.robustness.store import to_arrow
 
 _CHILD = r"""
-import json, resource, sys
+import json, resource, sys, time
 from pathlib import Path
 from pmbc import robustness as rb
 import psutil
@@ -57,9 +65,12 @@ class Chunks:
 
 cfg = rb.SweepConfig(worst_case=False)
 before = psutil.Process().memory_info().rss
+t0, c0 = time.perf_counter(), time.process_time()
 s = rb.summarise(Chunks(sys.argv[1]), cfg, rb.DEFAULT_UNCERTAINTY)
+wall, cpu = time.perf_counter() - t0, time.process_time() - c0
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"before": before, "peak": peak, "samples": s["samples"], "rows": s["rows"]}))
+print(json.dumps({"before": before, "peak": peak, "samples": s["samples"], "rows": s["rows"], "wall": wall,
+                  "cpu": cpu, "code": str(Path(rb.__file__).parent)}))
 """
 
 
@@ -75,15 +86,35 @@ def write_chunks(path: Path, samples: int, chunk: int = 2048) -> None:
         pq.write_table(to_arrow(part, cfg.methods), path / f"chunk-{k:06d}.parquet")
 
 
-def summary_memory(samples: int) -> dict:
+def _shim(tree: Path, where: Path) -> Path:
+    """A folder where ``import pmbc`` finds the checkout ``tree`` (its root folders under one namespace)."""
+    pkg = where / "pmbc"
+    pkg.mkdir()
+    (pkg / "__init__.py").symlink_to(tree / "src" / "pmbc" / "__init__.py")
+    for sub in ("model", "tuning", "robustness", "reports"):
+        (pkg / sub).symlink_to(tree / sub, target_is_directory=True)
+    return where
+
+
+def _child(chunks: Path, pythonpath: Path | None) -> dict:
+    env = dict(os.environ)
+    if pythonpath is not None:  # before the editable install's finder
+        env["PYTHONPATH"] = os.pathsep.join([str(pythonpath)] + [p for p in [env.get("PYTHONPATH")] if p])
+    out = subprocess.run([sys.executable, "-c", _CHILD, str(chunks)], capture_output=True, text=True, check=True,
+                         env=env)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def summary_memory(samples: int, trees: dict) -> dict:
+    """``{name: child result}``: the summary of ``samples`` stored samples by each code tree (None: this one)."""
     with tempfile.TemporaryDirectory(prefix="pmbc-bench-summary-") as tmp:
-        write_chunks(Path(tmp), samples)
-        t0 = time.perf_counter()
-        out = subprocess.run([sys.executable, "-c", _CHILD, tmp], capture_output=True, text=True, check=True)
-        res = json.loads(out.stdout.strip().splitlines()[-1])
-        res["seconds"] = time.perf_counter() - t0
-    if res["samples"] != samples:
-        raise RuntimeError(f"the summary saw {res['samples']} samples, not {samples}")
+        chunks = Path(tmp) / "chunks"
+        chunks.mkdir()
+        write_chunks(chunks, samples)
+        res = {name: _child(chunks, path) for name, path in trees.items()}
+    for name, r in res.items():
+        if r["samples"] != samples:
+            raise RuntimeError(f"the summary ({name}) saw {r['samples']} samples, not {samples}")
     return res
 
 
@@ -105,23 +136,31 @@ def sobol_seconds(n: int) -> tuple[float, float]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--small", type=int, default=100_000)
-    ap.add_argument("--big", type=int, default=1_000_000)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000],
+                    help="sample counts; the first is the named baseline")
+    ap.add_argument("--baseline-tree", type=Path, help="another pmbc checkout to summarise the same files with")
     ap.add_argument("--sobol", type=int, default=4096, help="Sobol base samples (0 skips)")
     args = ap.parse_args(argv)
     print(f"pmbc summary benchmark: {os.cpu_count()} cores")
-    base = None
-    for n in (args.small, args.big):
-        r = summary_memory(n)
-        mb = {k: r[k] / 2**20 for k in ("before", "peak")}
-        line = (f"summary of {n:.0e} samples ({r['rows']} rows): RSS after imports {mb['before']:.0f} MB, "
-                f"peak {mb['peak']:.0f} MB, {r['seconds']:.1f} s (incl. start-up)")
-        if base is None:
-            base = r["peak"]
-        else:
-            ratio = r["peak"] / base
-            line += f"; peak ratio vs {args.small:.0e}: {ratio:.3f} ({'within' if abs(ratio - 1) <= 0.2 else 'outside'} +-20 %)"
-        print(line)
+    with tempfile.TemporaryDirectory(prefix="pmbc-bench-shim-") as shim:
+        trees = {"this tree": None}
+        if args.baseline_tree is not None:
+            trees = {"baseline tree": _shim(args.baseline_tree.resolve(), Path(shim)), **trees}
+        summary_memory(2048, trees)  # warm-up: each tree's compiled kernels are cached before anything is measured
+        base: dict = {}
+        for n in args.sizes:
+            for name, r in summary_memory(n, trees).items():
+                mb = {k: r[k] / 2**20 for k in ("before", "peak")}
+                line = (f"[{name}] summary of {n:.0e} samples ({r['rows']} rows): RSS after imports "
+                        f"{mb['before']:.0f} MB, peak {mb['peak']:.0f} MB (growth {mb['peak'] - mb['before']:.0f} MB), "
+                        f"{r['wall']:.1f} s wall, {r['cpu']:.1f} s CPU")
+                if name not in base:
+                    base[name] = r["peak"]
+                else:
+                    ratio = r["peak"] / base[name]
+                    line += (f"; peak ratio vs {args.sizes[0]:.0e}: {ratio:.3f} "
+                             f"({'within' if abs(ratio - 1) <= 0.2 else 'outside'} +-20 %)")
+                print(line, flush=True)
     if args.sobol:
         t_s, t_e = sobol_seconds(args.sobol)
         d = len(rb.DEFAULT_UNCERTAINTY.random_parameters)

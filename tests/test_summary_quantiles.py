@@ -10,6 +10,8 @@ table the summary was made from. Equality is exact: both sides pick a sample.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -99,3 +101,104 @@ def test_binned_median_and_p95_are_numpys(swept):
                     continue
                 assert p95 == float(np.quantile(g, 0.95, method="inverted_cdf")), (p, m, i)
                 assert med == pytest.approx(float(np.median(g)), rel=1e-15), (p, m, i)
+
+
+# --------------------------------------------------------------------------- a stored run, read in passes
+# The summary reads a stored table chunk file by chunk file, in passes that each hold a budget of gathered
+# values. The references below are numpy on the whole table, with the sample sets written out here
+# (robustness/summary.py notes): "stable" = every method ok, "all" = not failed, an unstable loop's error +inf.
+
+ERRORS = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "rms_shape_error",
+          "peak_shape_error")
+
+
+@pytest.fixture(scope="module")
+def stored(tmp_path_factory):
+    """12 chunk files, about half of the feedback loops unstable; summarised with the default pass budget
+    and with one collector per pass."""
+    unc = rb.Uncertainty(gain_factor=rb.Uniform(0.5, 2.5), resonance_factor=rb.Uniform(0.95, 1.05))
+    cfg = rb.SweepConfig(samples=360, chunk_size=30, seed=4, worst_case=False, sensitivity=False)
+    run = rb.run_sweep(cfg, unc, out=tmp_path_factory.mktemp("stored"))
+    assert len(run.store.chunk_files()) == 12
+    s = rb.summarise(run, cfg, unc)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(rb.summary, "_BUDGET", 1)
+        one = rb.summarise(run, cfg, unc)
+    return cfg, unc, run.table(), s, one
+
+
+def _by_method(t, m, column):
+    sub = t[t["method"].astype(str) == m].sort_values("sample")
+    return sub[column].to_numpy(float), sub["status"].astype(str).to_numpy()
+
+
+def test_the_summary_does_not_depend_on_how_the_table_is_read(stored):
+    cfg, unc, t, s, one = stored
+    assert json.dumps(one) == json.dumps(s)  # one pass per collector: identical, order included
+    shuffled = t.sample(frac=1.0, random_state=1).reset_index(drop=True)  # one part, rows in any order
+    assert json.dumps(rb.summarise(shuffled, cfg, unc)) == json.dumps(s)
+
+
+def test_stable_and_all_sample_quantiles_are_numpys(stored):
+    cfg, _, t, s, _ = stored
+    status = {m: _by_method(t, m, "rms_error")[1] for m in cfg.methods}
+    jointly = np.logical_and.reduce([status[m] == "ok" for m in cfg.methods])
+    assert 0 < jointly.sum() < 300 and any((status[m] == "unstable").sum() > 100 for m in cfg.methods)
+    checked = 0
+    for m in cfg.methods:
+        e = s["per_method"][m]
+        for fig, q in e["quantiles_stable"].items():
+            v = _by_method(t, m, fig)[0][jointly]
+            v = v[~np.isnan(v)]
+            assert q["n"] == v.size, (m, fig)
+            if v.size:
+                ref = _ref(v)
+                assert all(_same(q[k], ref[k]) for k in LEVELS), (m, fig)
+                fin = v[np.isfinite(v)]
+                assert q["mean"] == pytest.approx(float(np.mean(fin)), rel=1e-12), (m, fig)
+                checked += 1
+        for fig in ERRORS:
+            v, st = _by_method(t, m, fig)
+            x = np.where(st == "unstable", np.inf, v)[(st == "unstable") | ((st == "ok") & ~np.isnan(v))]
+            q = e["quantiles_all"][fig]
+            assert (q["n"], q["n_unstable"]) == (x.size, int((st == "unstable").sum())), (m, fig)
+            ref = _ref(x)
+            assert all(_same(q[k], ref[k]) for k in LEVELS), (m, fig, q, ref)
+            checked += 1
+    assert checked >= 60
+
+
+def test_paired_statistics_are_numpys(stored):
+    cfg, _, t, s, _ = stored
+    seen = set()
+    for p in s["paired"]:
+        va, sa = _by_method(t, p["a"], p["figure"])
+        vb, sb = _by_method(t, p["b"], p["figure"])
+        with np.errstate(invalid="ignore"):
+            d = va - vb
+        if p["sample_set"] == "all":
+            d = np.where((sa == "unstable") & (sb == "unstable"), 0.0,
+                         np.where(sa == "unstable", np.inf, np.where(sb == "unstable", -np.inf, d)))
+            keep = (sa != "failed") & (sb != "failed")
+        else:
+            keep = (sa == "ok") & (sb == "ok")
+        d = d[keep & ~np.isnan(d)]
+        assert p["n"] == d.size
+        assert p["frac_a_better"] == pytest.approx(np.mean(d < 0), abs=1e-15)
+        assert _same(p["median_diff"], float(np.quantile(d, 0.5, method="inverted_cdf")))
+        seen.add((p["a"], p["b"], p["figure"], p["sample_set"]))
+    assert ("feedback_shaping", "shaping", "rms_shape_error", "all") in seen and len(seen) == len(s["paired"])
+
+
+def test_worst_samples_are_the_extremes(stored):
+    cfg, _, t, s, _ = stored
+    for m in cfg.methods:
+        w = s["per_method"][m]["worst_samples"]
+        v, st = _by_method(t, m, "rms_error")
+        samples = np.sort(t[t["method"].astype(str) == m]["sample"].to_numpy())
+        assert w["rms_error"]["sample"] == samples[np.argmax(np.where((st == "ok") & ~np.isnan(v), v, -np.inf))]
+        pole = _by_method(t, m, "max_real_pole")[0]
+        if (st == "unstable").any():
+            assert w["most_unstable"]["sample"] == samples[np.nanargmax(np.where(st == "unstable", pole, np.nan))]
+        else:
+            assert "most_unstable" not in w
