@@ -19,7 +19,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .evaluate import LOOP_COLUMNS, MULTILOOP_COLUMNS, STATUS_OK, STATUS_UNSTABLE, TRACKING_COLUMNS
-from .uncertainty import PARAMETERS
+from .uncertainty import PARAMETERS, Uncertainty
 
 __all__ = ["FIGURES"]
 
@@ -361,6 +361,28 @@ class _MostUnstable:
     def release(self) -> None:
         """Nothing to drop."""
 
+
+def _bin_specs(tab: _Table, names: tuple, source, n_bins: int) -> dict:
+    """``{parameter: (edges, scale)}`` of every binned parameter (its finite values not all equal)."""
+    out = {}
+    for p in names:
+        n, lo, hi = tab.ranges[p]
+        if n == 0 or lo == hi:
+            continue
+        if isinstance(source, Uncertainty):
+            out[p] = _bin_edges(lo, hi, getattr(source, p), n_bins)
+        else:
+            out[p] = (np.linspace(lo, hi, n_bins + 1), "linear")
+    return out
+
+
+def _bin_edges(lo_fin: float, hi_fin: float, dist, n_bins: int) -> tuple[np.ndarray, str]:
+    """Bin edges over the distribution's support, widened to the finite sampled range ``lo_fin..hi_fin``."""
+    lo, hi = dist.support
+    lo, hi = min(lo, float(lo_fin)), max(hi, float(hi_fin))
+    if dist.log_scale and lo > 0:
+        return np.geomspace(lo, hi, n_bins + 1), "log"
+    return np.linspace(lo, hi, n_bins + 1), "linear"
 
 def _categories(col) -> tuple[list, np.ndarray]:
     """(names, codes) of a string column (Arrow dictionary, Arrow string, pandas or numpy)."""

@@ -33,7 +33,7 @@ from pmbc.model import json_safe
 from .config import FEEDBACK_METHODS, METHOD_BY_NAME, METHOD_TABLE, SweepConfig
 from .evaluate import (MULTILOOP_COLUMNS, TRACKING_COLUMNS, Evaluator,
                        evaluate)
-from .sample_columns import FIGURES, _Diff, _Gather, _MostUnstable, _Table
+from .sample_columns import FIGURES, _bin_specs, _Diff, _Gather, _MostUnstable, _Table
 from .sensitivity import sensitivity as sensitivity_analysis
 from .uncertainty import PARAMETERS, Perturbations, Uncertainty
 from .worst_case import worst_case_search
@@ -102,15 +102,6 @@ def _order_stats(v: np.ndarray) -> dict:
     fin = v if finite.all() else v[finite]  # the mean in the order the partition left (no copy if all finite)
     out["mean"] = float(np.mean(fin)) if fin.size else None
     return out
-
-
-def _bin_edges(lo_fin: float, hi_fin: float, dist, n_bins: int) -> tuple[np.ndarray, str]:
-    """Bin edges over the distribution's support, widened to the finite sampled range ``lo_fin..hi_fin``."""
-    lo, hi = dist.support
-    lo, hi = min(lo, float(lo_fin)), max(hi, float(hi_fin))
-    if dist.log_scale and lo > 0:
-        return np.geomspace(lo, hi, n_bins + 1), "log"
-    return np.linspace(lo, hi, n_bins + 1), "linear"
 
 
 def nominal_figures(config: SweepConfig) -> dict:
@@ -234,9 +225,12 @@ def _listing_order(pairs: list) -> list[tuple[str, str]]:
     return out
 
 
-#: Bytes of gathered values a pass over the table may hold (exact quantiles need a figure's values):
-#: with 10^6 samples one pass holds about four method-figure columns, with 10^5 every one of a figure.
-_BUDGET = 32 * 2**20
+#: Bytes of gathered values one pass over the table may hold. Exact quantiles need one figure's values of
+#: one method (9 bytes per sample with its jointly-stable flag); 48 MiB holds one figure of five methods
+#: at 10^6 samples (one read of each column but ``rms_error``), a few figures per pass at 10^5 samples,
+#: and one method-figure per pass above about 5 10^6 samples (measured at 10^6: 16 passes, 11 s CPU;
+#: 32 MiB: 26 passes, 13 s; 128 MiB: 6 passes, 9 s and 85 MB more).
+_BUDGET = 48 * 2**20
 
 
 def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | None = None, *,
@@ -259,9 +253,15 @@ def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | N
     ``ci`` is its Wilson 95 % interval, ``median_diff`` the median of
     ``a - b`` with its order-statistic 95 % interval (:func:`median_interval`).
 
-    Memory: one column at a time (:class:`_Table`), so the summary of 10^6
-    samples holds a few bytes per row, not the table. Quantiles are exact
-    (order statistics of the whole column, inverted empirical CDF).
+    Memory: the table is read in passes (:meth:`_Table.run`), each pass
+    over every chunk file with only the columns it needs; what a pass keeps
+    is at most :data:`_BUDGET` bytes of gathered values (one collector per
+    pass if a single one is larger), plus one byte per row for the status
+    codes for the whole summary. Never the whole table, never a Python
+    string per row, never a column of every method at once unless it fits.
+    Quantiles are exact (order statistics of the whole column, inverted
+    empirical CDF): one figure of one method (8 bytes per sample) is the
+    least they need, and the only part that still grows with the samples.
 
     Parameters
     ----------
@@ -398,20 +398,6 @@ class _Versus:
     def release(self) -> None:
         """Drop the buffer."""
         self._buf = None
-
-
-def _bin_specs(tab: _Table, names: tuple, source, n_bins: int) -> dict:
-    """``{parameter: (edges, scale)}`` of every binned parameter (its finite values not all equal)."""
-    out = {}
-    for p in names:
-        n, lo, hi = tab.ranges[p]
-        if n == 0 or lo == hi:
-            continue
-        if isinstance(source, Uncertainty):
-            out[p] = _bin_edges(lo, hi, getattr(source, p), n_bins)
-        else:
-            out[p] = (np.linspace(lo, hi, n_bins + 1), "linear")
-    return out
 
 
 def _binned(c: _Gather) -> dict:
