@@ -27,7 +27,7 @@ Run::
 
     python benchmarks/bench_summary.py                        # both
     python benchmarks/bench_summary.py --sobol 0              # memory only
-    python benchmarks/bench_summary.py --sobol 0 --sizes 100000 1000000 3000000
+    python benchmarks/bench_summary.py --sobol 0 --sizes 100000 1000000 3000000 --repeat 1
     python benchmarks/bench_summary.py --sobol 0 --baseline-tree /tmp/pmbc-old
 """
 
@@ -105,16 +105,24 @@ def _child(chunks: Path, pythonpath: Path | None) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def summary_memory(samples: int, trees: dict) -> dict:
-    """``{name: child result}``: the summary of ``samples`` stored samples by each code tree (None: this one)."""
+def summary_memory(samples: int, trees: dict, repeat: int = 1) -> dict:
+    """``{name: child result}``: the summary of ``samples`` stored samples by each code tree (None: this one).
+
+    With ``repeat`` > 1 the trees take turns and each figure is the median
+    over the repeats (the peak varies by some 10 MB from run to run: numpy
+    asks for transparent huge pages, which the kernel grants or not).
+    """
     with tempfile.TemporaryDirectory(prefix="pmbc-bench-summary-") as tmp:
         chunks = Path(tmp) / "chunks"
         chunks.mkdir()
         write_chunks(chunks, samples)
-        res = {name: _child(chunks, path) for name, path in trees.items()}
-    for name, r in res.items():
-        if r["samples"] != samples:
-            raise RuntimeError(f"the summary ({name}) saw {r['samples']} samples, not {samples}")
+        runs = [{name: _child(chunks, path) for name, path in trees.items()} for _ in range(repeat)]
+    res = {}
+    for name in trees:
+        rs = [r[name] for r in runs]
+        if any(r["samples"] != samples for r in rs):
+            raise RuntimeError(f"the summary ({name}) did not see {samples} samples")
+        res[name] = {**rs[0], **{k: float(np.median([r[k] for r in rs])) for k in ("before", "peak", "wall", "cpu")}}
     return res
 
 
@@ -139,9 +147,10 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000],
                     help="sample counts; the first is the named baseline")
     ap.add_argument("--baseline-tree", type=Path, help="another pmbc checkout to summarise the same files with")
+    ap.add_argument("--repeat", type=int, default=3, help="summaries per size and tree (medians)")
     ap.add_argument("--sobol", type=int, default=4096, help="Sobol base samples (0 skips)")
     args = ap.parse_args(argv)
-    print(f"pmbc summary benchmark: {os.cpu_count()} cores")
+    print(f"pmbc summary benchmark: {os.cpu_count()} cores, medians of {args.repeat} runs")
     with tempfile.TemporaryDirectory(prefix="pmbc-bench-shim-") as shim:
         trees = {"this tree": None}
         if args.baseline_tree is not None:
@@ -149,7 +158,7 @@ def main(argv=None) -> int:
         summary_memory(2048, trees)  # warm-up: each tree's compiled kernels are cached before anything is measured
         base: dict = {}
         for n in args.sizes:
-            for name, r in summary_memory(n, trees).items():
+            for name, r in summary_memory(n, trees, args.repeat).items():
                 mb = {k: r[k] / 2**20 for k in ("before", "peak")}
                 line = (f"[{name}] summary of {n:.0e} samples ({r['rows']} rows): RSS after imports "
                         f"{mb['before']:.0f} MB, peak {mb['peak']:.0f} MB (growth {mb['peak'] - mb['before']:.0f} MB), "

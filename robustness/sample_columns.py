@@ -262,11 +262,14 @@ class _Gather:
         x = v[keep]
         self._buf[self.k:self.k + x.size] = x
         self.joint[self.k:self.k + x.size] = part.jointly[keep]
+        if self.bins:
+            cls = 2 * s.astype(np.intp) + nan  # (status, value is NaN) of each row: one count per bin and class
         for p, edges in self.bins.items():
             b, n_bins = part.bins(p, edges), len(edges) - 1
             self.codes[p][self.k:self.k + x.size] = b[keep]
-            for row, rows in enumerate((None, s != 2, s == 1, ok & nan)):
-                self.counts[p][row] += np.bincount(b if rows is None else b[rows], minlength=n_bins + 1)[:n_bins]
+            n = np.bincount(6 * b.astype(np.intp) + cls, minlength=6 * (n_bins + 1)).reshape(n_bins + 1, 6)[:n_bins]
+            # rows: all, evaluated (ok or unstable), unstable, ok with a NaN value
+            self.counts[p] += np.stack([n.sum(axis=1), n[:, :4].sum(axis=1), n[:, 2:4].sum(axis=1), n[:, 1]])
         if self.worst is not None and v.size:
             fill = np.inf if self.worst == "min" else -np.inf
             masked = np.where(ok, v, fill)

@@ -310,10 +310,14 @@ def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | N
     def finish(c) -> None:
         if isinstance(c, _Gather):
             entry = per_method[c.method]
-            entry["quantiles_stable"][c.column] = _order_stats(c.jointly)  # a copy, freed here
+            same = bool(c.joint[:c.k].all())  # jointly stable = own ok samples: the same statistics, once
+            if not same:
+                entry["quantiles_stable"][c.column] = _order_stats(c.jointly)  # a copy, freed here
             for p, stats in _binned(c).items():  # before the values are reordered
                 binned[p]["methods"][c.method] = stats
             entry["quantiles"][c.column] = _order_stats(c.values)
+            if same:
+                entry["quantiles_stable"][c.column] = dict(entry["quantiles"][c.column])
             if c.column in ERROR_FIGURES:
                 c.buffer[c.k:] = np.inf  # the unstable loops' errors
                 entry["quantiles_all"][c.column] = _all_stats(c.buffer, c.extra)
