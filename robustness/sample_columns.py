@@ -246,6 +246,9 @@ class _Gather:
         self._code = np.uint8 if n_bins < 255 else np.int16
         self.nbytes = 8 * self._cap + n + np.dtype(self._code).itemsize * n * len(self.bins)
         self._buf = None
+        self.joint = np.zeros(0, bool)
+        self.codes = {p: np.zeros(0, self._code) for p in self.bins}
+        self.counts = {p: np.zeros((4, len(e) - 1), np.int64) for p, e in self.bins.items()}
         self.k = 0
         self.best = self.pos = None
 
@@ -255,7 +258,6 @@ class _Gather:
             self._buf = np.empty(self._cap)
             self.joint = np.empty(self._n, bool)
             self.codes = {p: np.empty(self._n, self._code) for p in self.bins}
-            self.counts = {p: np.zeros((4, len(e) - 1), np.int64) for p, e in self.bins.items()}
         v, s = part.values(self.column, self.method), part.status(self.method)
         ok, nan = s == 0, np.isnan(v)
         keep = ok & ~nan
