@@ -32,7 +32,7 @@ import scipy.fft
 import scipy.linalg
 
 from ._checks import check_choice, check_int, check_real, json_safe
-from . import kernels
+from . import kernels, kernels_scan
 from .poly import Rational, polyval_rows, stack
 
 __all__ = [
@@ -380,18 +380,37 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
         c0 = np.atleast_2d(np.asarray(reference, dtype=complex))
         shared_q = float(_peak_abs(_waveform(c0, scan), c0, scan, *whole)[0])
     contiguous = idx.size == n  # every sample valid: blocks are views, not copies
-    for start in range(0, idx.size, _BLOCK):
-        rows = slice(start, min(start + _BLOCK, n)) if contiguous else idx[start:start + _BLOCK]
+    if kernels.ENABLED:
+        w, dt = scan.harmonic_rad_s, scan.period_s / scan.samples_per_period
+        geometry = {"L": N2, "z": np.exp(1j * np.pi * np.arange(N2) / N2), "a": a, "a_abs": float(np.abs(a).sum()),
+                    "f": kernels_scan.half_period_waveforms(a, None, scan.samples_per_period)[0][0], "a_norm": a_norm,
+                    "w": w, "w2": w * w, "f0": float(scan.frequency_hz), "dt": dt,
+                    "wq2": (w * dt) ** 2 / 8.0, "wq3": (w * dt) ** 3 / 6.0,
+                    "cadd": np.where(central[0], 0.0, -np.inf), "cmul": central[0].astype(float),
+                    "c_lo": central[1], "c_hi": central[2], "w_lo": whole[1], "w_hi": whole[2],
+                    "edges": np.ascontiguousarray(edge_basis[:, :2]),  # the ramp ends within the half period
+                    "n_central": float(central[0].sum()), "amplitude": float(scan.amplitude)}
+    block = kernels_scan.BLOCK if kernels.ENABLED else _BLOCK
+    for start in range(0, idx.size, block):
+        rows = slice(start, min(start + block, n)) if contiguous else idx[start:start + block]
         r = ref[rows]
+        if kernels.ENABLED:
+            fig = kernels_scan.tracking_block(r, Ho[rows], None if Hq is None else Hq[rows], shared_q is None,
+                                              geometry)
+            for k, name in enumerate(kernels_scan._FIGURES):
+                out[name][rows] = fig[k]
+            if shared_q is not None:
+                out["peak_charge"][rows] = shared_q
+            continue
         y = r * Ho[rows]
         b = y - a[None, :]
         # <y, f_d> = sum 0.5 Re(y_k) a_k over a period (a_k real): Parseval, harmonic by harmonic
         g = (y.real @ a) / a_norm
         out["gain_error"][rows] = g - 1.0
+        out["rms_error"][rows] = np.sqrt(0.5 * np.sum(b.real**2 + b.imag**2, axis=1)) / scan.amplitude
         with np.errstate(divide="ignore", invalid="ignore"):
             bs = y / g[:, None] - a[None, :]
         out["rms_shape_error"][rows] = np.sqrt(0.5 * np.sum(bs.real**2 + bs.imag**2, axis=1)) / scan.amplitude
-        out["rms_error"][rows] = np.sqrt(0.5 * np.sum(b.real**2 + b.imag**2, axis=1)) / scan.amplitude
         e = _waveform(b, scan)
         # y/g - f_d = e/g + f_d (1/g - 1): the shape-error waveform without another inverse FFT
         with np.errstate(divide="ignore", invalid="ignore"):

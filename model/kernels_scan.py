@@ -1,0 +1,568 @@
+"""Compiled tracking figures of a scan: half-period waveforms in pairs and one fused kernel per block.
+
+The numpy path of :func:`model.scan.tracking_metrics` (``kernels.ENABLED =
+False``) stays the reference; this module computes the same figures with the
+same peak algorithm (``model.scan._peak_abs_numpy``: seeds, parabola, one
+Newton step) from cheaper waveforms, in one compiled pass per sample.
+
+Half-period waveforms, two per complex FFT
+------------------------------------------
+The scan harmonics are the odd orders ``k = 2m + 1``, ``m = 0 .. M - 1``, on
+``N = samples_per_period`` samples, ``t_n = n T / N``, ``w0 t_n = pi n / L``
+with ``L = N / 2``. A waveform ``x(t) = sum_m Im(c_m e^{j k w0 t})`` is
+anti-periodic (``x(t + T/2) = -x(t)``), so ``|x|`` is known from the first
+``L`` samples. With ``z_n = e^{j pi n / L}`` and ``W = e^{j 2 pi / L}``::
+
+    e^{j (2m + 1) w0 t_n} = z_n W^{m n},
+    Im(u) = (u - conj u) / (2 j),   conj(z_n) = z_n W^{-n},
+
+so for two coefficient rows ``c`` and ``c'`` (``x`` and ``x'``)::
+
+    x_n + j x'_n = z_n sum_b D_b W^{b n},   n = 0 .. L - 1,
+    D_m         = (c'_m - j c_m) / 2,               m = 0 .. M - 1,
+    D_{L-1-m}   = (j conj(c_m) - conj(c'_m)) / 2,   (bins L - M .. L - 1)
+
+and every other bin zero (``L - M > M - 1`` because ``N > 2 max_harmonic``):
+one ``L``-point complex inverse FFT (``scipy.fft.ifft``, ``norm="forward"``:
+no ``1/L``) gives two real half-period waveforms, the real and the imaginary
+part of ``z_n S_n``. The reference path spends one ``N``-point inverse real
+FFT per waveform. :func:`half_period_waveforms` is this identity;
+``tests/test_kernels.py`` holds it against ``model.scan._waveform``.
+
+The fused kernel
+----------------
+Per sample it builds the error waveform ``e`` from its FFT row, the
+shape-error waveform ``e / g + (1 / g - 1) f_d`` on the fly (no ``(n, N)``
+temporary, the formula of the reference path), the central sum of squares,
+and runs the peak searches of the reference (whole period, 2 seeds; central
+part, 2 seeds, plus the exact values at the ramps' ends; shape error, 4
+seeds; charge, 2 seeds) on the ``L``-sample buffers. Two exact savings:
+
+- *pruning*: a seed ``i`` whose refined value cannot beat the best so far is
+  not refined. The refined value is ``|x(t)|`` with ``t`` within one sample
+  of ``t_i``, or the Newton value at ``t + step`` (``|step| <= dt``), which
+  is ``x(t + step)`` up to ``M3 dt^3 / 6``. The largest ``|x|`` between two
+  samples exceeds the larger of them by at most ``M2 dt^2 / 8`` (Taylor at the
+  crest, ``x' = 0`` there). With ``Mp = sum_k |c_k| w_k^p >= max |x^(p)|``::
+
+      refined <= max(|x_{i-2}|, ..., |x_{i+2}|) + M2 dt^2 / 8 + M3 dt^3 / 6,
+
+  plus a rounding allowance of ``1e-9`` times the row's coefficient scale
+  (the evaluation itself errs by ~1e-14 of it). A seed whose bound stays
+  below the best so far leaves the maximum unchanged, so skipping it is
+  exact: the result is the same float (``tests/test_kernels.py`` checks it).
+- *sharing*: the central search refines at the same time as the whole-period
+  search whenever it picks the same seed (the usual case: the peak is in the
+  central part); the harmonic sum depends on the time only, so it is reused.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.fft
+
+from .kernels import _jit
+
+__all__ = ["half_period_waveforms", "pack_pairs", "tracking_block"]
+
+# bound slack relative to the row's coefficient scale: far above the rounding of the
+# sums (~64 eps), far below any gap that decides a seed
+_ROUNDING = 1e-9
+
+
+@_jit
+def _pow2(sumsq):
+    """A power of two near ``sqrt(sumsq)`` (exact to divide by); 1 for zero or non-finite."""
+    if not (sumsq > 0.0 and math.isfinite(sumsq)):
+        return 1.0
+    return math.ldexp(1.0, math.frexp(math.sqrt(sumsq))[1])
+
+
+@_jit
+def _pack_kernel(c1, src1, c2, src2, scale, L, D):
+    """Fill ``D`` (rows of ``L`` bins) with the pair identity of the module docstring.
+
+    Waveform ``c[src]`` is divided by its power of two ``scale[part, row]``
+    (exact), so that the FFT's rounding stays relative to each of the two, not
+    to the larger one; ``src < 0`` packs zeros.
+    """
+    M = c1.shape[1]
+    for r in range(D.shape[0]):
+        r1 = src1[r]
+        r2 = src2[r]
+        i1 = 1.0 / scale[0, r]
+        i2 = 1.0 / scale[1, r]
+        for b in range(M, L - M):
+            D[r, b] = 0.0
+        for m in range(M):
+            u = c1[r1, m] * i1 if r1 >= 0 else 0j  # a non-finite row times 0 would still be NaN
+            v = c2[r2, m] * i2 if r2 >= 0 else 0j
+            D[r, m] = 0.5 * complex(v.real + u.imag, v.imag - u.real)
+            D[r, L - 1 - m] = 0.5 * complex(u.imag - v.real, u.real + v.imag)
+
+
+def pack_pairs(c1: np.ndarray, c2: np.ndarray | None, L: int) -> tuple[np.ndarray, np.ndarray]:
+    """Spectra ``D`` (``(n, L)``, complex) whose inverse FFT carries the waveforms of ``c1`` and ``c2``.
+
+    Parameters
+    ----------
+    c1, c2 : ndarray (n, M), complex
+        Odd-harmonic amplitudes of the real and the imaginary part's waveform
+        (``c2 = None``: zeros). Non-finite rows are packed as zeros, so they
+        cannot spoil the other waveform of their pair.
+    L : int
+        Half the samples per period (``> 2 M - 1``).
+
+    Returns
+    -------
+    D : ndarray (n, L), complex
+        The spectra of ``x1 / s1 + j x2 / s2``.
+    scale : ndarray (2, n)
+        The powers of two ``s1``, ``s2`` to multiply the two parts by.
+    """
+    c1 = np.ascontiguousarray(c1, dtype=complex)
+    n, M = c1.shape
+    if L <= 2 * M - 1:
+        raise ValueError(f"L = {L} half-period samples cannot hold {M} odd harmonics; it must exceed {2 * M - 1}")
+    c2 = np.zeros_like(c1) if c2 is None else np.ascontiguousarray(c2, dtype=complex)
+    rows = np.arange(n)
+    src, scale = [], np.empty((2, n))
+    for k, c in enumerate((c1, c2)):
+        sumsq = np.sum(c.real**2 + c.imag**2, axis=1)
+        finite = np.isfinite(c.real).all(axis=1) & np.isfinite(c.imag).all(axis=1)
+        src.append(np.where(finite, rows, -1))
+        with np.errstate(invalid="ignore"):
+            top = np.sqrt(sumsq)
+        use = np.isfinite(top) & (top > 0)
+        scale[k] = np.where(use, np.ldexp(1.0, np.frexp(np.where(use, top, 1.0))[1]), 1.0)
+    D = np.empty((n, L), dtype=complex)
+    _pack_kernel(c1, src[0], c2, src[1], scale, L, D)
+    return D, scale
+
+
+def _twiddle(L: int) -> np.ndarray:
+    return np.exp(1j * np.pi * np.arange(L) / L)
+
+
+def half_period_waveforms(c1: np.ndarray, c2: np.ndarray | None, samples_per_period: int) -> tuple:
+    """First half period of ``sum_m Im(c_m e^{j (2m+1) w0 t})`` for two rows at once (one complex FFT).
+
+    Parameters
+    ----------
+    c1, c2 : ndarray (n, M), complex
+        Amplitudes of the odd orders ``1, 3, ..., 2M - 1`` (``c2 = None``: zeros).
+    samples_per_period : int
+        ``N``; the waveforms are sampled at ``t_n = n T / N``, ``n < N / 2``.
+
+    Returns
+    -------
+    (x1, x2) : ndarray (n, N / 2) each
+        The identity of the module docstring: ``x1 + j x2 = z_n sum_b D_b W^{bn}``.
+    """
+    L = samples_per_period // 2
+    D, scale = pack_pairs(np.atleast_2d(c1), None if c2 is None else np.atleast_2d(c2), L)
+    S = scipy.fft.ifft(D, axis=1, norm="forward") * _twiddle(L)[None, :]
+    return S.real * scale[0][:, None], S.imag * scale[1][:, None]
+
+
+@_jit
+def _series4(c, w, w2, f0, t):
+    """``sum Im(c_k e^{j k w0 t})`` and its two time derivatives at ``t`` (``kernels._series_at``).
+
+    Four interleaved running products (step ``e^{j 8 w0 t}``) instead of one:
+    the same sums, with a quarter of the dependency chain.
+    """
+    th = 2.0 * math.pi * f0 * t
+    z = complex(math.cos(th), math.sin(th))
+    z2 = z * z
+    z8 = z2 * z2
+    z8 = z8 * z8
+    p0 = z
+    p1 = z * z2
+    p2 = p1 * z2
+    p3 = p2 * z2
+    v0 = v1 = v2 = v3 = 0.0
+    a0 = a1 = a2 = a3 = 0.0
+    b0 = b1 = b2 = b3 = 0.0
+    M = c.shape[0]
+    m = 0
+    while m + 4 <= M:
+        e0 = c[m] * p0
+        e1 = c[m + 1] * p1
+        e2 = c[m + 2] * p2
+        e3 = c[m + 3] * p3
+        v0 += e0.imag
+        v1 += e1.imag
+        v2 += e2.imag
+        v3 += e3.imag
+        a0 += e0.real * w[m]
+        a1 += e1.real * w[m + 1]
+        a2 += e2.real * w[m + 2]
+        a3 += e3.real * w[m + 3]
+        b0 -= e0.imag * w2[m]
+        b1 -= e1.imag * w2[m + 1]
+        b2 -= e2.imag * w2[m + 2]
+        b3 -= e3.imag * w2[m + 3]
+        p0 = p0 * z8
+        p1 = p1 * z8
+        p2 = p2 * z8
+        p3 = p3 * z8
+        m += 4
+    p = p0  # e^{j k w0 t} of the first order left over
+    while m < M:
+        e0 = c[m] * p
+        v0 += e0.imag
+        a0 += e0.real * w[m]
+        b0 -= e0.imag * w2[m]
+        p = p * z2
+        m += 1
+    return (v0 + v1) + (v2 + v3), (a0 + a1) + (a2 + a3), (b0 + b1) + (b2 + b3)
+
+
+@_jit
+def _bounds(c, wq2, wq3, ab):
+    """``sum |c_k|`` and the slack ``M2 dt^2 / 8 + M3 dt^3 / 6`` (``wq2 = w^2 dt^2 / 8``, ``wq3 = w^3 dt^3 / 6``)."""
+    M = c.shape[0]
+    for k in range(M):  # moduli first: a loop the compiler vectorises
+        ab[k] = math.sqrt(c[k].real * c[k].real + c[k].imag * c[k].imag)
+    m0 = s = 0.0
+    u0 = u1 = u2 = u3 = 0.0  # four partial sums: independent chains
+    k = 0
+    while k + 4 <= M:
+        m0 += (ab[k] + ab[k + 1]) + (ab[k + 2] + ab[k + 3])
+        u0 += ab[k] * (wq2[k] + wq3[k])
+        u1 += ab[k + 1] * (wq2[k + 1] + wq3[k + 1])
+        u2 += ab[k + 2] * (wq2[k + 2] + wq3[k + 2])
+        u3 += ab[k + 3] * (wq2[k + 3] + wq3[k + 3])
+        k += 4
+    while k < M:
+        m0 += ab[k]
+        s += ab[k] * (wq2[k] + wq3[k])
+        k += 1
+    return m0, s + (u0 + u1) + (u2 + u3)
+
+
+@_jit
+def _slack(s, m0, extra):
+    """The bound's slack plus the rounding allowance; non-finite rows never prune."""
+    s = s + _ROUNDING * (m0 + extra)
+    return s if math.isfinite(s) else np.inf
+
+
+@_jit
+def _block_max(score, j0, j1):
+    if j1 - j0 == 8:  # a tree, not a chain of dependent comparisons
+        a = max(score[j0], score[j0 + 1])
+        b = max(score[j0 + 2], score[j0 + 3])
+        c = max(score[j0 + 4], score[j0 + 5])
+        d = max(score[j0 + 6], score[j0 + 7])
+        return max(max(a, b), max(c, d))
+    top = -np.inf
+    for j in range(j0, j1):
+        top = max(top, score[j])
+    return top
+
+
+@_jit
+def _block_maxima(score, bmax, B):
+    L = score.shape[0]
+    for k in range(bmax.shape[0]):
+        bmax[k] = _block_max(score, k * B, min(k * B + B, L))
+
+
+@_jit
+def _crest(x, score, bmax, B, c, w, w2, f0, dt, t_lo, t_hi, seeds, slack, floor, memo, n_memo, store):
+    """``max |x(t)|`` of a half-period waveform: ``model.scan._peak_abs_numpy``, pruned.
+
+    ``score`` holds ``|x|`` on the searched columns and ``-inf`` elsewhere (no
+    NaN: the caller has dealt with those), ``bmax`` its maxima over blocks of
+    ``B`` columns, through which each seed (the reference's: largest sample,
+    then the largest one outside +-3 samples of the earlier seeds, first index
+    on ties) is a short search. ``memo`` holds ``(t, v, d1, d2)`` of earlier
+    refinements of the same coefficient row; ``store`` adds this search's to
+    it. A refinement that cannot beat ``max(best, floor)`` is skipped:
+    ``floor`` is a value the caller takes the maximum with anyway.
+    Returns the peak and the new memo count.
+    """
+    L = x.shape[0]
+    nb = bmax.shape[0]
+    best = -np.inf
+    for seed in range(seeds):
+        kb = 0
+        top = bmax[0]
+        for k in range(1, nb):
+            if bmax[k] > top:
+                top = bmax[k]
+                kb = k
+        i = kb * B
+        for j in range(kb * B, min(kb * B + B, L)):
+            if score[j] == top:
+                i = j
+                break
+        if seed == 0:
+            best = top
+        if seed < seeds - 1:
+            j0 = max(i - 3, 0)
+            j1 = min(i + 4, L)
+            for j in range(j0, j1):
+                score[j] = -np.inf
+            for k in range(j0 // B, (j1 - 1) // B + 1):
+                bmax[k] = _block_max(score, k * B, min(k * B + B, L))
+        lo = t_lo[i]
+        hi = t_hi[i]
+        # samples beyond the half period follow from anti-periodicity, x(t + T/2) = -x(t)
+        xm = x[i - 1] if i > 0 else -x[L - 1]
+        xp = x[i + 1] if i < L - 1 else -x[0]
+        sgn = -1.0 if x[i] < 0 else 1.0
+        y0 = sgn * x[i]
+        ym = sgn * xm
+        yp = sgn * xp
+        curv = yp - 2.0 * y0 + ym
+        frac = 0.0
+        if curv < 0 and y0 >= ym and y0 >= yp:
+            frac = 0.5 * (ym - yp) / curv
+        t = min(max((i + frac) * dt, lo), hi)
+        if (i - 1) * dt <= t <= (i + 1) * dt:
+            near = 0.0
+            for d in range(-2, 3):
+                j = i + d  # |x| is periodic in L; no integer division in this hot loop
+                j = j + L if j < 0 else (j - L if j >= L else j)
+                near = max(near, abs(x[j]))
+            if near + slack < max(best, floor):
+                continue  # its refined value is below the best: the maximum stays the same
+        found = False
+        v = d1 = d2 = 0.0
+        for q in range(n_memo):
+            if memo[q, 0] == t:
+                v, d1, d2 = memo[q, 1], memo[q, 2], memo[q, 3]
+                found = True
+                break
+        if not found:
+            v, d1, d2 = _series4(c, w, w2, f0, t)
+            if store and n_memo < memo.shape[0]:
+                memo[n_memo, 0] = t
+                memo[n_memo, 1] = v
+                memo[n_memo, 2] = d1
+                memo[n_memo, 3] = d2
+                n_memo += 1
+        step = -d1 / d2
+        newton = v + 0.5 * d1 * step
+        sv = 1.0 if v > 0 else (-1.0 if v < 0 else 0.0)
+        if sv * d2 < 0 and abs(step) <= dt and t + step >= lo and t + step <= hi:
+            val = abs(newton)
+        else:
+            val = abs(v)
+        if not math.isfinite(val):
+            val = 0.0
+        if val > best:
+            best = val
+    return best, n_memo
+
+
+@_jit
+def _unpack(S, s, part, scale, z, x):
+    """The real (``part`` 0) or imaginary part of ``z_n S_n``, times its power-of-two scale."""
+    sc = scale[part, s]
+    if part == 0:
+        for j in range(x.shape[0]):
+            x[j] = sc * (z[j].real * S[s, j].real - z[j].imag * S[s, j].imag)
+    else:
+        for j in range(x.shape[0]):
+            x[j] = sc * (z[j].real * S[s, j].imag + z[j].imag * S[s, j].real)
+
+
+@_jit
+def _prep_kernel(ref, Ho, Hq, q_mode, a, a_norm, amplitude, b, bs, cq, g, sums, ok, out):
+    """Per sample the harmonics and the Parseval figures of ``model.scan.tracking_metrics``.
+
+    ``y = r H``, ``b = y - f_d``, ``g* = <y, f_d> / <f_d, f_d>``, ``bs = y / g* - f_d``
+    and the charge ``cq`` (``q_mode`` 1: the reference, 2: ``r H_q``); ``sums``
+    gets the FFT scales of ``b`` and ``cq`` (:func:`_pow2`), ``ok`` their rows' finiteness, and
+    ``out`` rows 4, 6, 7 the shape rms, gain error and rms error.
+    """
+    n, M = b.shape
+    for r in range(n):
+        gy = 0.0
+        e2 = 0.0
+        bad = False
+        for m in range(M):
+            yv = ref[r, m] * Ho[r, m]
+            bs[r, m] = yv
+            bv = yv - a[m]
+            b[r, m] = bv
+            gy += yv.real * a[m]
+            e2 += bv.real * bv.real + bv.imag * bv.imag
+            bad |= not (math.isfinite(bv.real) and math.isfinite(bv.imag))
+        gr = gy / a_norm
+        g[r] = gr
+        ig = 1.0 / gr
+        s2 = 0.0
+        for m in range(M):
+            # numpy's y / g (complex by real-valued complex) is y * (1 / g)
+            v = complex(bs[r, m].real * ig - a[m], bs[r, m].imag * ig)
+            bs[r, m] = v
+            s2 += v.real * v.real + v.imag * v.imag
+        out[4, r] = math.sqrt(0.5 * s2) / amplitude
+        out[6, r] = gr - 1.0
+        out[7, r] = math.sqrt(0.5 * e2) / amplitude
+        ok[0, r] = not bad
+        q2 = 0.0
+        bad = False
+        if q_mode > 0:
+            for m in range(M):
+                qv = ref[r, m] if q_mode == 1 else ref[r, m] * Hq[r, m]
+                cq[r, m] = qv
+                q2 += qv.real * qv.real + qv.imag * qv.imag
+                bad |= not (math.isfinite(qv.real) and math.isfinite(qv.imag))
+        sums[0, r] = _pow2(e2)
+        sums[1, r] = _pow2(q2)
+        ok[1, r] = not bad
+
+
+@_jit
+def _tracking_kernel(S, scale, z, e_src, e_part, q_src, q_part, b, bs, g, cq, a_abs, f, w, w2, wq2, wq3, f0,
+                     dt, cadd, cmul, c_lo, c_hi, w_lo, w_hi, edges, n_central, amplitude, B, prune, out):
+    n, M = b.shape
+    L = z.shape[0]
+    nb = (L + B - 1) // B
+    xe = np.empty(L)
+    xs = np.empty(L)
+    sw = np.empty(L)
+    sc = np.empty(L)
+    ss = np.empty(L)
+    bmax = np.empty(nb)
+    ab = np.empty(M)
+    memo = np.empty((4, 4))
+    for r in range(n):
+        s = e_src[r]
+        if s >= 0:
+            gr = g[r]
+            inv = 1.0 / gr - 1.0
+            _unpack(S, s, e_part[r], scale, z, xe)
+            bad_s = 0
+            q0 = q1 = q2 = q3 = 0.0
+            for j in range(0, L, 4):  # L is a power of two >= 4
+                q0 += xe[j] * xe[j] * cmul[j]
+                q1 += xe[j + 1] * xe[j + 1] * cmul[j + 1]
+                q2 += xe[j + 2] * xe[j + 2] * cmul[j + 2]
+                q3 += xe[j + 3] * xe[j + 3] * cmul[j + 3]
+            # finite harmonics (e_src >= 0) give finite samples of e; e / g need not be
+            for j in range(L):
+                v = xe[j]
+                u = v / gr + inv * f[j]  # the reference's e / g + (1 / g - 1) f_d
+                xs[j] = u
+                av = abs(v)
+                sw[j] = av
+                sc[j] = av + cadd[j]
+                ss[j] = abs(u)
+                bad_s += u != u
+            br = b[r]
+            m0, sl = _bounds(br, wq2, wq3, ab)
+            sl = _slack(sl, m0, 0.0) if prune else np.inf
+            _block_maxima(sw, bmax, B)
+            pe, n_memo = _crest(xe, sw, bmax, B, br, w, w2, f0, dt, w_lo, w_hi, 2, sl, 0.0, memo, 0, True)
+            # the central peak may sit on a ramp's end, between samples: its exact value there
+            ends = 0.0
+            for k in range(edges.shape[1]):
+                v = 0.0
+                for m in range(M):
+                    v += br[m].real * edges[m, k].imag + br[m].imag * edges[m, k].real
+                ends = max(ends, abs(v))
+            _block_maxima(sc, bmax, B)
+            pc, n_memo = _crest(xe, sc, bmax, B, br, w, w2, f0, dt, c_lo, c_hi, 2, sl, ends, memo, n_memo, False)
+            out[0, r] = pe / amplitude
+            out[1, r] = max(pc, ends) / amplitude
+            out[2, r] = math.sqrt(((q0 + q1) + (q2 + q3)) / n_central) / amplitude
+            if bad_s:
+                out[3, r] = np.nan  # whole-period search: one NaN sample makes the peak NaN
+            else:
+                ms, sl = _bounds(bs[r], wq2, wq3, ab)
+                # the shape waveform's samples carry the rounding of e / g: allow for it in the bound
+                sl = _slack(sl, ms, m0 / abs(gr) + abs(inv) * a_abs) if prune else np.inf
+                _block_maxima(ss, bmax, B)
+                ps, n_memo = _crest(xs, ss, bmax, B, bs[r], w, w2, f0, dt, w_lo, w_hi, 4, sl, 0.0, memo, 0, False)
+                out[3, r] = ps / amplitude
+        else:
+            for k in range(4):
+                out[k, r] = np.nan
+        s = q_src[r]
+        if s >= 0:
+            _unpack(S, s, q_part[r], scale, z, xe)
+            for j in range(L):
+                sw[j] = abs(xe[j])
+            cr = cq[r]
+            m0, sl = _bounds(cr, wq2, wq3, ab)
+            sl = _slack(sl, m0, 0.0) if prune else np.inf
+            _block_maxima(sw, bmax, B)
+            pq, n_memo = _crest(xe, sw, bmax, B, cr, w, w2, f0, dt, w_lo, w_hi, 2, sl, 0.0, memo, 0, False)
+            out[5, r] = pq
+        else:
+            out[5, r] = np.nan
+
+
+#: rows per block of the kernel path: its (block, N / 2) complex spectra stay in cache
+BLOCK = 128
+
+_FIGURES = ("peak_error", "peak_error_central", "rms_error_central", "peak_shape_error", "rms_shape_error",
+            "peak_charge", "gain_error", "rms_error")
+
+
+def tracking_block(ref: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | None, charge: bool,
+                   geometry: dict, prune: bool = True) -> np.ndarray:
+    """Tracking figures of one block of samples: the kernel path of ``model.scan.tracking_metrics``.
+
+    Parameters
+    ----------
+    ref, H_out : ndarray (n, M), complex
+        Harmonics of the applied reference and the response to the tip.
+    H_charge : ndarray (n, M), complex, or None
+        Response to the tube charge; None: the charge is the reference.
+    charge : bool
+        Compute the charge peak (False leaves it NaN: the caller knows it).
+    geometry : dict
+        The scan's constants (built by ``model.scan.tracking_metrics``).
+    prune : bool
+        Skip refinements that provably cannot raise a peak (exact; False only to test that).
+
+    Returns
+    -------
+    ndarray (8, n)
+        The figures :data:`_FIGURES` in that order: errors relative to the
+        amplitude, the charge peak in C. Samples with non-finite harmonics get
+        NaN peaks, as on the numpy path.
+    """
+    n, M = ref.shape
+    G = geometry
+    L = G["L"]
+    b, bs, cq = (np.empty((n, M), dtype=complex) for _ in range(3))
+    g, sums, ok, out = np.empty(n), np.empty((2, n)), np.empty((2, n), dtype=np.bool_), np.empty((8, n))
+    q_mode = 0 if not charge else (1 if H_charge is None else 2)
+    _prep_kernel(ref, H_out, H_out if H_charge is None else H_charge, q_mode, G["a"], G["a_norm"],
+                 G["amplitude"], b, bs, cq, g, sums, ok, out)
+    scale_of = sums
+    rows = np.arange(n)
+    if not charge:
+        # the errors of two samples share one FFT: rows r and h + r
+        h = (n + 1) // 2
+        src1, src2 = rows[:h], np.where(rows[:h] + h < n, rows[:h] + h, -1)
+        src1, src2 = np.where(ok[0, src1], src1, -1), np.where((src2 >= 0) & ok[0, src2 % n], src2, -1)
+        scale = np.stack([scale_of[0, :h], np.where(src2 >= 0, scale_of[0, src2 % n], 1.0)])
+        _pack = (b, src1, b, src2)
+        e_src, e_part = rows % h, rows // h
+        q_src = q_part = np.full(n, -1)
+    else:
+        src1, src2 = np.where(ok[0], rows, -1), np.where(ok[1], rows, -1)
+        scale = scale_of
+        _pack = (b, src1, cq, src2)
+        e_src, e_part = rows.copy(), np.zeros(n, np.int64)
+        q_src, q_part = src2, np.ones(n, np.int64)
+    e_src = np.where(ok[0], e_src, -1)
+    D = np.empty((scale.shape[1], L), dtype=complex)
+    _pack_kernel(*_pack, scale, L, D)
+    S = scipy.fft.ifft(D, axis=1, norm="forward", overwrite_x=True)
+    _tracking_kernel(S, scale, G["z"], e_src, e_part, q_src, q_part, b, bs, g, cq, G["a_abs"], G["f"], G["w"],
+                     G["w2"], G["wq2"], G["wq3"], G["f0"], G["dt"], G["cadd"], G["cmul"], G["c_lo"], G["c_hi"],
+                     G["w_lo"], G["w_hi"], G["edges"], G["n_central"], G["amplitude"], min(8, L), bool(prune), out)
+    return out
