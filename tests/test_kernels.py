@@ -180,3 +180,163 @@ def test_band_kernels_match_the_numpy_reference(numpy_path):
     H = np.abs(np.array([np.polyval(a, 1j * wr) / np.polyval(b, 1j * wr) for a, b, wr in zip(num, den, w)]))
     assert np.all(got[0] >= H.max(axis=1) * (1 - 1e-9))
     np.testing.assert_allclose(got[0], H.max(axis=1), rtol=1e-6)
+
+
+# ------------------------------------------------------------------ tracking figures (model.kernels_scan)
+from pmbc.model import kernels_scan  # noqa: E402
+
+
+@pytest.mark.parametrize("max_harmonic,N", [(127, 512), (7, 16), (12, 32)])
+def test_half_period_pairs_are_the_harmonic_series(max_harmonic, N):
+    """Two waveforms per complex FFT against the series written out here and the reference's ``_waveform``.
+
+    The second waveform is 1e6 times larger: each keeps the rounding of its own
+    size (1e-12 of its own peak), not of the larger one.
+    """
+    scan = model.Scan(max_harmonic=max_harmonic, samples_per_period=N)
+    rng = np.random.default_rng(max_harmonic)
+    M = scan.orders.size
+    c1 = rng.normal(size=(3, M)) + 1j * rng.normal(size=(3, M))
+    c2 = 1e6 * (rng.normal(size=(3, M)) + 1j * rng.normal(size=(3, M)))
+    x1, x2 = kernels_scan.half_period_waveforms(c1, c2, N)
+    t = scan.time_s[: N // 2]
+    for c, x in ((c1, x1), (c2, x2)):
+        direct = np.imag(c @ np.exp(1j * np.outer(scan.harmonic_rad_s, t)))
+        scale = np.abs(direct).max()
+        np.testing.assert_allclose(x, direct, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(x, scan_mod._waveform(c, scan)[:, : N // 2], rtol=0, atol=1e-12 * scale)
+
+
+def _tracking_inputs(n, rng, kind, bump_height=20.0):
+    """References, tip and charge responses at the paper scan's harmonics: a drifted loop with a resonance bump."""
+    a = model.triangle_harmonics(SCAN)
+    k = SCAN.orders.astype(float)
+    H = (1.0 + 0.05 * rng.normal(size=(n, 1))) * np.exp(-1j * 1e-3 * k[None, :])
+    bump = rng.integers(3, k.size - 3, size=n)
+    H[np.arange(n), bump] *= 1.0 + rng.uniform(0.0, bump_height, n) * np.exp(1j * rng.uniform(0, 2 * np.pi, n))
+    Hq = 1e-3 * (1.0 + rng.normal(size=(n, k.size)) * 0.1) / (1.0 + 1j * k / 30.0)
+    if kind == "closed":
+        return a, H, Hq
+    if kind == "per_sample":
+        return a[None, :] * (1.0 + 0.1 * rng.normal(size=(n, 1))), H, None
+    return a * (1.0 + 0.3j), H, None  # one reference for every sample: the charge peak once
+
+
+_FIGS = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "peak_charge", "gain_error",
+         "rms_shape_error", "peak_shape_error")
+
+
+@pytest.mark.parametrize("kind", ["closed", "per_sample", "shared"])
+def test_tracking_kernel_path_matches_the_numpy_reference(numpy_path, kind):
+    """Same algorithm, cheaper waveforms: every figure to 1e-12.
+
+    The kernel path's waveforms come from a different FFT (two half periods per
+    complex FFT) and its sums run in another order, so the figures agree to
+    rounding, not bitwise. ``g* - 1`` cancels: it is held to 1e-14 absolute
+    (a few ulps of ``g*``) besides 1e-12 relative.
+    """
+    rng = np.random.default_rng({"closed": 1, "per_sample": 2, "shared": 3}[kind])
+    ref_, H, Hq = _tracking_inputs(300, rng, kind)
+    valid = rng.random(300) > 0.1
+    numpy_path(False)
+    want = model.tracking_metrics(ref_, H, Hq, SCAN, valid=valid)
+    numpy_path(True)
+    got = model.tracking_metrics(ref_, H, Hq, SCAN, valid=valid)
+    for name in _FIGS:
+        g, w = getattr(got, name), getattr(want, name)
+        np.testing.assert_array_equal(np.isnan(g), ~valid, err_msg=name)
+        atol = 1e-14 if name == "gain_error" else 0.0
+        np.testing.assert_allclose(g[valid], w[valid], rtol=1e-12, atol=atol, err_msg=name)
+
+
+def _geometry_and_block(kind, n=200, seed=4):
+    """The kernel path's inputs for one block, captured from ``tracking_metrics`` itself."""
+    rng = np.random.default_rng(seed)
+    ref_, H, Hq = _tracking_inputs(n, rng, kind)
+    seen = []
+    real = kernels_scan.tracking_block
+
+    def spy(*args, **kw):
+        seen.append(args)
+        return real(*args, **kw)
+
+    kernels_scan.tracking_block = spy
+    try:
+        model.tracking_metrics(ref_, H, Hq, SCAN)
+    finally:
+        kernels_scan.tracking_block = real
+    return seen
+
+
+@pytest.mark.parametrize("kind", ["closed", "per_sample", "shared"])
+def test_pruned_refinements_change_no_figure(kind):
+    """Skipping the refinements the bound rules out gives the same floats as refining every seed."""
+    for args in _geometry_and_block(kind):
+        np.testing.assert_array_equal(kernels_scan.tracking_block(*args, prune=True),
+                                      kernels_scan.tracking_block(*args, prune=False))
+
+
+def test_tracking_kernel_peaks_are_the_continuous_peaks():
+    """Peaks against the series on a grid 64x finer than the samples, written out here.
+
+    The refined crest is the grid's peak to the refinement's documented accuracy
+    (1e-4, ``Scan``), and to the grid's resolution for most samples.
+    """
+    rng = np.random.default_rng(9)
+    a = model.triangle_harmonics(SCAN)
+    ref_, H, Hq = _tracking_inputs(40, rng, "closed", bump_height=2.0)
+    tr = model.tracking_metrics(ref_, H, Hq, SCAN)
+    T = SCAN.period_s
+    h = 0.25 * SCAN.central_fraction
+    # the fine grid, plus the four ends of the central parts (where a central peak may sit)
+    t = np.sort(np.concatenate([np.linspace(0.0, T, 64 * SCAN.samples_per_period + 1),
+                                T * np.array([h, 0.5 - h, 0.5 + h, 1.0 - h])]))
+    E = np.exp(1j * np.outer(SCAN.harmonic_rad_s, t))
+    y = ref_[None, :] * H
+    g = (y.real @ a) / (a @ a)
+    err = np.imag((y - a) @ E)
+    shape = np.imag((y / g[:, None] - a) @ E)
+    charge = np.imag((ref_[None, :] * Hq) @ E)
+    u = np.mod(t / T, 0.5)
+    central = (u <= h * (1 + 1e-12)) | (u >= (0.5 - h) * (1 - 1e-12))
+    for name, got, fine in (("peak_error", tr.peak_error, np.abs(err).max(axis=1) / SCAN.amplitude),
+                      ("peak_error_central", tr.peak_error_central, np.abs(err[:, central]).max(axis=1) / SCAN.amplitude),
+                      ("peak_shape_error", tr.peak_shape_error, np.abs(shape).max(axis=1) / SCAN.amplitude),
+                      ("peak_charge", tr.peak_charge, np.abs(charge).max(axis=1))):
+        # never above the continuous peak by more than 1e-4, the accuracy Scan documents for
+        # the one Newton step (corners and the bump's high orders); a few seeds can miss a crest
+        # among near-equal lobes (the reference's own limit: the kernel equals it to 1e-12,
+        # above), so below it by 1e-3 at most, and typically within the grid's resolution
+        # (the shape error, a ripple rich in high orders, overshoots by up to 4e-4 and its
+        # four seeds miss a lobe by up to 2 % on these synthetic bumps: ten times wider)
+        tol = 10.0 if name == "peak_shape_error" else 1.0
+        rel = got / fine - 1.0
+        assert np.all(rel <= tol * 1e-4) and np.all(rel >= -tol * 2e-3), name
+        assert np.median(np.abs(rel)) < tol * 1e-5, name
+    np.testing.assert_allclose(tr.rms_error_central, np.sqrt(np.mean(err[:, central] ** 2, axis=1)) / SCAN.amplitude,
+                               rtol=2e-3)
+
+
+@pytest.mark.parametrize("kind", ["closed", "shared"])
+def test_non_finite_samples_get_nan_and_spoil_no_other(numpy_path, kind):
+    """A sample with NaN harmonics gets NaN figures on both paths; the sample it shares an FFT with does not."""
+    rng = np.random.default_rng(12)
+    ref_, H, Hq = _tracking_inputs(8, rng, kind)
+    H = H.copy()
+    H[0, 5] = np.nan
+    if Hq is not None:
+        Hq = Hq.copy()
+        Hq[2, 3] = np.inf
+    got = {}
+    for flag in (False, True):
+        numpy_path(flag)
+        with np.errstate(invalid="ignore"):  # the numpy path multiplies the infinite charge response
+            got[flag] = model.tracking_metrics(ref_, H, Hq, SCAN)
+            clean = model.tracking_metrics(ref_, H[1:], None if Hq is None else Hq[1:], SCAN)
+        for name in ("peak_error", "peak_error_central", "rms_error_central", "peak_shape_error"):
+            v = getattr(got[flag], name)
+            assert np.isnan(v[0]), name
+            np.testing.assert_allclose(v[1:], getattr(clean, name), rtol=1e-12, err_msg=name)
+    if Hq is not None:
+        assert np.isnan(got[True].peak_charge[2]) and np.isnan(got[False].peak_charge[2])
+        assert np.isfinite(got[True].peak_error[2])
