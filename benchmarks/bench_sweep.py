@@ -19,6 +19,7 @@ Run::
     python benchmarks/bench_sweep.py                  # 1e5 and 1e6 samples, --jobs 2
     python benchmarks/bench_sweep.py --big 0          # skip the 1e6 run
     python benchmarks/bench_sweep.py --profile        # where the time goes in one chunk
+    python benchmarks/bench_sweep.py --tracking       # model.tracking_metrics alone, kernels on and off
 
 Targets (issues 5, 16): >= 300x the python-control loop per sample on one core
 (compiled kernels of model.kernels; the numpy reference path is timed beside
@@ -139,6 +140,47 @@ def pmbc_seconds_per_sample(chunk: int, repeats: int, methods: tuple = rb.METHOD
     return statistics.median(times[True]), statistics.median(times[False])
 
 
+def tracking_seconds_per_sample(chunk: int, repeats: int) -> dict:
+    """Median seconds per sample in ``model.tracking_metrics`` and in the whole evaluate, kernels on and off.
+
+    One chunk of the default sweep, one BLAS thread, the two paths interleaved;
+    the time inside ``tracking_metrics`` is summed over its calls (one per method).
+    """
+    cfg = rb.SweepConfig(chunk_size=chunk)
+    ev = rb.Evaluator(cfg)
+    p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
+    real = model.tracking_metrics
+    spent = [0.0]
+
+    def timed(*args, **kw):
+        t0 = time.perf_counter()
+        try:
+            return real(*args, **kw)
+        finally:
+            spent[0] += time.perf_counter() - t0
+
+    times = {(flag, part): [] for flag in (True, False) for part in ("tracking", "evaluate")}
+    saved = kernels.ENABLED
+    model.tracking_metrics = timed  # robustness.evaluate looks it up on pmbc.model at call time
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            for flag in (True, False):
+                kernels.ENABLED = flag
+                rb.evaluate(ev, p)  # warm-up (and compile)
+            for _ in range(repeats):
+                for flag in (True, False):
+                    kernels.ENABLED = flag
+                    spent[0] = 0.0
+                    t0 = time.perf_counter()
+                    rb.evaluate(ev, p)
+                    times[flag, "evaluate"].append((time.perf_counter() - t0) / chunk)
+                    times[flag, "tracking"].append(spent[0] / chunk)
+    finally:
+        model.tracking_metrics = real
+        kernels.ENABLED = saved
+    return {key: statistics.median(v) for key, v in times.items()}
+
+
 _COMPILE_CHILD = r"""
 import json, time
 t0 = time.perf_counter()
@@ -172,7 +214,8 @@ def profile_chunk(chunk: int) -> str:
     groups = {
         "ClosedLoop.metrics (poles, peaks, margins)": ("loop.py", "metrics"),
         "tracking_metrics (4 methods; waveforms, stats)": ("scan.py", "tracking_metrics"),
-        "  of which inverse FFTs": ("scan.py", "_waveform"),
+        "  of which inverse FFTs (numpy path)": ("scan.py", "_waveform"),
+        "  of which the fused kernel path": ("kernels_scan.py", "tracking_block"),
         "freqresps (d, S, open_d at 64 harmonics)": ("loop.py", "freqresps"),
         "ClosedLoop construction (2 loops)": ("loop.py", "__post_init__"),
         "Tube.perturbed": ("params.py", "perturbed"),
@@ -245,7 +288,20 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", action="store_true", help="print where the time goes in one chunk")
     ap.add_argument("--methods", default=",".join(rb.METHODS), help="comma-separated methods of the "
                     "evaluate timing (default all)")
+    ap.add_argument("--tracking", action="store_true", help="only time model.tracking_metrics inside one "
+                    "chunk's evaluate, kernels on and off (median of max(--repeats, 5)), then stop")
     args = ap.parse_args(argv)
+    if args.tracking:
+        reps = max(args.repeats, 5)
+        t = tracking_seconds_per_sample(args.chunk_size, reps)
+        print(f"tracking_metrics in one chunk of {args.chunk_size} (default methods, one BLAS thread, "
+              f"median of {reps}):")
+        for flag, label in ((True, "compiled kernels"), (False, "numpy reference ")):
+            print(f"  {label}  tracking {1e6 * t[flag, 'tracking']:7.1f} us/sample, whole evaluate "
+                  f"{1e6 * t[flag, 'evaluate']:7.1f} us/sample")
+        print(f"  kernels vs numpy reference: tracking {t[False, 'tracking'] / t[True, 'tracking']:.2f}x, "
+              f"evaluate {t[False, 'evaluate'] / t[True, 'evaluate']:.2f}x")
+        return 0
 
     print(f"pmbc sweep benchmark: {os.cpu_count()} cores, chunk {args.chunk_size}, methods {', '.join(rb.METHODS)}")
     with tempfile.TemporaryDirectory(prefix="pmbc-numba-") as cache:

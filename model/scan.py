@@ -9,7 +9,9 @@ truncated at the harmonic order ``max_harmonic`` (the paper's ``N``). A signal
 amplitudes ``c_k``; an LTI system maps ``c_k`` to ``c_k H(j k w0)``, which
 gives the periodic steady state exactly, one harmonic at a time. Waveforms on
 a uniform time grid come from one inverse real FFT per sample (vectorised
-over the batch).
+over the batch) on the numpy path, the reference; with the compiled kernels
+(``kernels.ENABLED``) :mod:`model.kernels_scan` computes the same figures from
+half-period waveforms, two per complex FFT, in one fused pass per sample.
 
 Scan conventions (identical for every method, so that they compare):
 
@@ -326,7 +328,9 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
     """Tracking figures of a scan, exactly in periodic steady state.
 
     The whole-period RMS error follows from the harmonics by Parseval; peaks
-    and the central-ramp figures from one inverse FFT per sample, in blocks.
+    and the central-ramp figures from one inverse FFT per sample, in blocks
+    (on the kernel path: :func:`model.kernels_scan.tracking_block`, the same
+    algorithm, equal to rounding).
 
     Parameters
     ----------
