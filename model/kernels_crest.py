@@ -1,6 +1,12 @@
-"""Peak search of a half-period waveform (compiled): the seeds of ``model.scan._peak_abs_numpy``, pruned.
+"""Compiled kernels of the tracking figures (numba): packing, per-sample harmonics, peak search, fused pass.
 
-The search is the reference's: the largest sample, then the largest one
+Every kernel that calls another lives in this one file, so that numba's
+on-disk cache (keyed by the file it compiles) never keeps a caller compiled
+against an edited callee. The Python side, and the half-period waveform
+identity the kernels rely on, are :mod:`model.kernels_scan`.
+
+Peak search of a half-period waveform: the seeds of ``model.scan._peak_abs_numpy``,
+pruned. The search is the reference's: the largest sample, then the largest one
 outside +-3 samples of the earlier seeds, each located between samples by the
 parabola through three samples and one Newton step on ``x' = 0`` evaluated
 exactly from the harmonics. Two savings leave the result the same float:
@@ -232,3 +238,175 @@ def _crest(x, score, bmax, B, c, w, w2, f0, dt, t_lo, t_hi, seeds, slack, floor,
         if val > best:
             best = val
     return best, n_memo
+
+
+@_jit
+def _pow2(sumsq):
+    """A power of two near ``sqrt(sumsq)`` (exact to divide by); 1 for zero or non-finite."""
+    if not (sumsq > 0.0 and math.isfinite(sumsq)):
+        return 1.0
+    return math.ldexp(1.0, math.frexp(math.sqrt(sumsq))[1])
+
+
+@_jit
+def _pack_kernel(c1, src1, c2, src2, scale, L, D):
+    """Fill ``D`` (rows of ``L`` bins) with the pair identity of the module docstring.
+
+    Waveform ``c[src]`` is divided by its power of two ``scale[part, row]``
+    (exact), so that the FFT's rounding stays relative to each of the two, not
+    to the larger one; ``src < 0`` packs zeros.
+    """
+    M = c1.shape[1]
+    for r in range(D.shape[0]):
+        r1 = src1[r]
+        r2 = src2[r]
+        i1 = 1.0 / scale[0, r]
+        i2 = 1.0 / scale[1, r]
+        for b in range(M, L - M):
+            D[r, b] = 0.0
+        for m in range(M):
+            u = c1[r1, m] * i1 if r1 >= 0 else 0j  # a non-finite row times 0 would still be NaN
+            v = c2[r2, m] * i2 if r2 >= 0 else 0j
+            D[r, m] = 0.5 * complex(v.real + u.imag, v.imag - u.real)
+            D[r, L - 1 - m] = 0.5 * complex(u.imag - v.real, u.real + v.imag)
+
+
+@_jit
+def _unpack(S, s, part, scale, z, x):
+    """The real (``part`` 0) or imaginary part of ``z_n S_n``, times its power-of-two scale."""
+    sc = scale[part, s]
+    if part == 0:
+        for j in range(x.shape[0]):
+            x[j] = sc * (z[j].real * S[s, j].real - z[j].imag * S[s, j].imag)
+    else:
+        for j in range(x.shape[0]):
+            x[j] = sc * (z[j].real * S[s, j].imag + z[j].imag * S[s, j].real)
+
+
+@_jit
+def _prep_kernel(ref, Ho, Hq, q_mode, a, a_norm, amplitude, b, bs, cq, g, sums, ok, out):
+    """Per sample the harmonics and the Parseval figures of ``model.scan.tracking_metrics``.
+
+    ``y = r H``, ``b = y - f_d``, ``g* = <y, f_d> / <f_d, f_d>``, ``bs = y / g* - f_d``
+    and the charge ``cq`` (``q_mode`` 1: the reference, 2: ``r H_q``); ``sums``
+    gets the FFT scales of ``b`` and ``cq`` (:func:`_pow2`), ``ok`` their rows' finiteness, and
+    ``out`` rows 4, 6, 7 the shape rms, gain error and rms error.
+    """
+    n, M = b.shape
+    for r in range(n):
+        gy = 0.0
+        e2 = 0.0
+        bad = False
+        for m in range(M):
+            yv = ref[r, m] * Ho[r, m]
+            bs[r, m] = yv
+            bv = yv - a[m]
+            b[r, m] = bv
+            gy += yv.real * a[m]
+            e2 += bv.real * bv.real + bv.imag * bv.imag
+            bad |= not (math.isfinite(bv.real) and math.isfinite(bv.imag))
+        gr = gy / a_norm
+        g[r] = gr
+        ig = 1.0 / gr
+        s2 = 0.0
+        for m in range(M):
+            # numpy's y / g (complex by real-valued complex) is y * (1 / g)
+            v = complex(bs[r, m].real * ig - a[m], bs[r, m].imag * ig)
+            bs[r, m] = v
+            s2 += v.real * v.real + v.imag * v.imag
+        out[4, r] = math.sqrt(0.5 * s2) / amplitude
+        out[6, r] = gr - 1.0
+        out[7, r] = math.sqrt(0.5 * e2) / amplitude
+        ok[0, r] = not bad
+        q2 = 0.0
+        bad = False
+        if q_mode > 0:
+            for m in range(M):
+                qv = ref[r, m] if q_mode == 1 else ref[r, m] * Hq[r, m]
+                cq[r, m] = qv
+                q2 += qv.real * qv.real + qv.imag * qv.imag
+                bad |= not (math.isfinite(qv.real) and math.isfinite(qv.imag))
+        sums[0, r] = _pow2(e2)
+        sums[1, r] = _pow2(q2)
+        ok[1, r] = not bad
+
+
+@_jit
+def _tracking_kernel(S, scale, z, e_src, e_part, q_src, q_part, b, bs, g, cq, a_abs, f, w, w2, wq2, wq3, f0,
+                     dt, cadd, cmul, c_lo, c_hi, w_lo, w_hi, edges, n_central, amplitude, B, prune, out):
+    n, M = b.shape
+    L = z.shape[0]
+    nb = (L + B - 1) // B
+    xe = np.empty(L)
+    xs = np.empty(L)
+    sw = np.empty(L)
+    sc = np.empty(L)
+    ss = np.empty(L)
+    bmax = np.empty(nb)
+    ab = np.empty(M)
+    memo = np.empty((4, 4))
+    for r in range(n):
+        s = e_src[r]
+        if s >= 0:
+            gr = g[r]
+            inv = 1.0 / gr - 1.0
+            _unpack(S, s, e_part[r], scale, z, xe)
+            bad_s = 0
+            q0 = q1 = q2 = q3 = 0.0
+            for j in range(0, L, 4):  # L is a power of two >= 4
+                q0 += xe[j] * xe[j] * cmul[j]
+                q1 += xe[j + 1] * xe[j + 1] * cmul[j + 1]
+                q2 += xe[j + 2] * xe[j + 2] * cmul[j + 2]
+                q3 += xe[j + 3] * xe[j + 3] * cmul[j + 3]
+            # finite harmonics (e_src >= 0) give finite samples of e; e / g need not be
+            for j in range(L):
+                v = xe[j]
+                u = v / gr + inv * f[j]  # the reference's e / g + (1 / g - 1) f_d
+                xs[j] = u
+                av = abs(v)
+                sw[j] = av
+                sc[j] = av + cadd[j]
+                ss[j] = abs(u)
+                bad_s += u != u
+            br = b[r]
+            m0, sl = _bounds(br, wq2, wq3, ab)
+            sl = _slack(sl, m0, 0.0) if prune else np.inf
+            _block_maxima(sw, bmax, B)
+            pe, n_memo = _crest(xe, sw, bmax, B, br, w, w2, f0, dt, w_lo, w_hi, 2, sl, 0.0, memo, 0, True)
+            # the central peak may sit on a ramp's end, between samples: its exact value there
+            ends = 0.0
+            for k in range(edges.shape[1]):
+                v = 0.0
+                for m in range(M):
+                    v += br[m].real * edges[m, k].imag + br[m].imag * edges[m, k].real
+                ends = max(ends, abs(v))
+            _block_maxima(sc, bmax, B)
+            pc, n_memo = _crest(xe, sc, bmax, B, br, w, w2, f0, dt, c_lo, c_hi, 2, sl, ends, memo, n_memo, False)
+            out[0, r] = pe / amplitude
+            out[1, r] = max(pc, ends) / amplitude
+            out[2, r] = math.sqrt(((q0 + q1) + (q2 + q3)) / n_central) / amplitude
+            if bad_s:
+                out[3, r] = np.nan  # whole-period search: one NaN sample makes the peak NaN
+            else:
+                ms, sl = _bounds(bs[r], wq2, wq3, ab)
+                # the shape waveform's samples carry the rounding of e / g: allow for it in the bound
+                sl = _slack(sl, ms, m0 / abs(gr) + abs(inv) * a_abs) if prune else np.inf
+                _block_maxima(ss, bmax, B)
+                ps, n_memo = _crest(xs, ss, bmax, B, bs[r], w, w2, f0, dt, w_lo, w_hi, 4, sl, 0.0, memo, 0, False)
+                out[3, r] = ps / amplitude
+        else:
+            for k in range(4):
+                out[k, r] = np.nan
+        s = q_src[r]
+        if s >= 0:
+            _unpack(S, s, q_part[r], scale, z, xe)
+            for j in range(L):
+                sw[j] = abs(xe[j])
+            cr = cq[r]
+            m0, sl = _bounds(cr, wq2, wq3, ab)
+            sl = _slack(sl, m0, 0.0) if prune else np.inf
+            _block_maxima(sw, bmax, B)
+            pq, n_memo = _crest(xe, sw, bmax, B, cr, w, w2, f0, dt, w_lo, w_hi, 2, sl, 0.0, memo, 0, False)
+            out[5, r] = pq
+        else:
+            out[5, r] = np.nan

@@ -340,3 +340,32 @@ def test_non_finite_samples_get_nan_and_spoil_no_other(numpy_path, kind):
     if Hq is not None:
         assert np.isnan(got[True].peak_charge[2]) and np.isnan(got[False].peak_charge[2])
         assert np.isfinite(got[True].peak_error[2])
+
+
+def test_near_equal_lobes_and_crests_beside_t0_match_the_reference(numpy_path):
+    """Errors that are one harmonic, crest offset from t = 0 by a fraction of a sample, lobes equal to 1e-4.
+
+    Every lobe is a candidate crest, between samples: a pruning bound that forgot
+    the crest between two samples would skip a lobe that wins, and the sample
+    before ``t = 0`` (the end of the period, ``-x(T/2 - dt)`` by anti-periodicity)
+    sets the first seed's parabola. Both paths to 1e-12.
+    """
+    rng = np.random.default_rng(21)
+    a = model.triangle_harmonics(SCAN)
+    n = 60
+    dt = SCAN.period_s / SCAN.samples_per_period
+    m = rng.integers(3, 30, size=n)  # order 2m + 1
+    tau = rng.uniform(0.05, 0.45, n) * dt
+    w = SCAN.harmonic_rad_s
+    b = np.zeros((n, a.size), complex)
+    rows = np.arange(n)
+    b[rows, m] = 1j * 1e-7 * np.exp(-1j * w[m] * tau)  # 1e-7 cos(k w0 (t - tau))
+    b[rows, m + 1] = 1e-11 * np.exp(1j * rng.uniform(0, 2 * np.pi, n))  # lobes differ by 1e-4
+    H = 1.0 + b / a[None, :]
+    Hq = 1e-3 * (1.0 + b / a[None, :]) ** 2
+    got = {}
+    for flag in (False, True):
+        numpy_path(flag)
+        got[flag] = model.tracking_metrics(a, H, Hq, SCAN)
+    for name in ("peak_error", "peak_error_central", "peak_shape_error", "peak_charge"):
+        np.testing.assert_allclose(getattr(got[True], name), getattr(got[False], name), rtol=1e-12, err_msg=name)
