@@ -9,6 +9,11 @@ grid for the peaks, and the harmonic sum for tracking).
 
 Run: ``python benchmarks/bench_model.py [--samples 100000] [--baseline 200] [--repeats 3]``
 Prints median times per sample, the ratio, and the agreement on the subset.
+
+``--metrics`` instead times ``ClosedLoop.metrics(extended=False)`` alone and the
+whole ``robustness.evaluate`` on one sweep chunk (default ``SweepConfig``,
+2048 samples), compiled kernels against the numpy reference path
+(interleaved, one BLAS thread, median of ``--repeats``, at least 5).
 """
 
 from __future__ import annotations
@@ -113,12 +118,53 @@ def python_control(tubes: model.Tube, K: model.Rational, nominal: ClosedLoop, co
     return {k: np.array(v) for k, v in out.items()}
 
 
+def metrics_section(chunk: int, repeats: int) -> None:
+    """Median time per sample of ``metrics(extended=False)`` and of ``evaluate`` on one sweep chunk."""
+    from pmbc import robustness as rb
+
+    ev = rb.Evaluator(rb.SweepConfig(chunk_size=chunk))
+    pert = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
+    # the loop evaluate() builds for the samples with a piston term (the larger group)
+    p = pert.take(np.flatnonzero(~np.isnan(pert.piston_pole)))
+    batch = ev.config.tube.perturbed(resonance_factor=p.resonance_factor, gain_factor=p.gain_factor,
+                                     damping_factor=p.damping_factor, feedthrough_factor=p.feedthrough_factor,
+                                     piston_pole=p.piston_pole)
+    n = len(p)
+    times: dict[tuple[str, bool], list] = {}
+    saved = kernels.ENABLED
+    with threadpool_limits(limits=1, user_api="blas"):
+        try:
+            for _ in range(max(repeats, 5)):
+                for flag in (True, False):
+                    kernels.ENABLED = flag
+                    t0 = time.perf_counter()
+                    ClosedLoop(batch, ev.controller, ev.config.feedback_sign).metrics(extended=False)
+                    times.setdefault(("metrics", flag), []).append((time.perf_counter() - t0) / n)
+                    t0 = time.perf_counter()
+                    rb.evaluate(ev, pert)
+                    times.setdefault(("evaluate", flag), []).append((time.perf_counter() - t0) / chunk)
+        finally:
+            kernels.ENABLED = saved
+    print(f"one sweep chunk ({chunk} samples, {n} in the loop timed alone), one BLAS thread, "
+          f"median of {max(repeats, 5)}, us/sample:")
+    for what in ("metrics", "evaluate"):
+        on, off = (statistics.median(times[(what, f)]) * 1e6 for f in (True, False))
+        label = "ClosedLoop.metrics(extended=False)" if what == "metrics" else "robustness.evaluate"
+        print(f"  {label:<36} kernels {on:8.1f}   numpy reference {off:8.1f}   ({off / on:.2f}x)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=100_000)
     ap.add_argument("--baseline", type=int, default=200, help="subset size for the python-control loop")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--metrics", action="store_true",
+                    help="time ClosedLoop.metrics and robustness.evaluate on one sweep chunk instead")
+    ap.add_argument("--chunk", type=int, default=2048, help="chunk size for --metrics")
     args = ap.parse_args()
+    if args.metrics:
+        metrics_section(args.chunk, args.repeats)
+        return
 
     K = model.controller(model.PAPER_DESIGN, model.PAPER_PHYSICAL)
     nominal = ClosedLoop(model.PAPER_TUBE.perturbed(piston_pole=10.0), K, sign=1)

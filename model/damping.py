@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from . import kernels
+from . import kernels, kernels_loop
 from ._checks import json_safe
 
 __all__ = ["ResonancePeak", "resonance_band", "band_peak", "resonance_peaks", "resonance_damping"]
@@ -141,8 +141,6 @@ def _mag2(eo: tuple[np.ndarray, np.ndarray], nu: np.ndarray) -> np.ndarray:
 
 def _gain2(num_eo, den_eo, x: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
     """``|num/den|^2`` at ``w = exp(x)`` (rad/s), per row; non-finite values become ``-inf``."""
-    if kernels.ENABLED:
-        return kernels.band_gain2(num_eo, den_eo, x, w_ref)
     nu = np.exp(2.0 * x) / (w_ref * w_ref)[:, None]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         g = _mag2(num_eo, nu) / _mag2(den_eo, nu)
@@ -175,11 +173,7 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
     w_ref = np.sqrt(w_lo * w_hi)
     num_eo, den_eo = _even_odd(num, w_ref), _even_odd(den, w_ref)
     x_lo, x_hi = np.log(w_lo), np.log(w_hi)
-    grid = x_lo[:, None] + (x_hi - x_lo)[:, None] * np.linspace(0.0, 1.0, _N_GRID)[None, :]
-    g = _gain2(num_eo, den_eo, grid, w_ref)
-    i = np.argmax(g, axis=1)
-    lo = [grid[np.arange(n), np.maximum(i - 1, 0)]]
-    hi = [grid[np.arange(n), np.minimum(i + 1, _N_GRID - 1)]]
+    lo_p, hi_p = np.empty((n, 0)), np.empty((n, 0))
     if poles is not None:
         P = np.atleast_2d(np.asarray(poles, complex))
         P = P[:, np.any(P.imag > 0, axis=0)]  # one bracket per upper-half-plane pole column
@@ -187,14 +181,17 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
             keep = (P.imag > 0) & (P.imag >= w_lo[:, None]) & (P.imag <= w_hi[:, None])
             rel = 3.0 * np.abs(P.real) / P.imag
             c = np.log(np.where(keep, P.imag, w_ref[:, None]))
-            lo.append(np.where(keep, np.maximum(c - rel, x_lo[:, None]), x_lo[:, None]))
-            hi.append(np.where(keep, np.minimum(c + rel, x_hi[:, None]), x_hi[:, None]))
-    a = np.column_stack(lo)
-    b = np.column_stack(hi)
+            lo_p = np.where(keep, np.maximum(c - rel, x_lo[:, None]), x_lo[:, None])
+            hi_p = np.where(keep, np.minimum(c + rel, x_hi[:, None]), x_hi[:, None])
+    t = np.linspace(0.0, 1.0, _N_GRID)
     if kernels.ENABLED:
-        c1, c2, f1, f2 = kernels.band_golden(num_eo, den_eo, w_ref, a, b, _ITER, _INVPHI)
-    else:
-        c1, c2, f1, f2 = _golden_log(num_eo, den_eo, w_ref, a, b)
+        return kernels_loop.band_peak_rows(num_eo, den_eo, w_ref, x_lo, x_hi, t, lo_p, hi_p, _ITER, _INVPHI)
+    grid = x_lo[:, None] + (x_hi - x_lo)[:, None] * t[None, :]
+    g = _gain2(num_eo, den_eo, grid, w_ref)
+    i = np.argmax(g, axis=1)
+    a = np.column_stack([grid[np.arange(n), np.maximum(i - 1, 0)], lo_p])
+    b = np.column_stack([grid[np.arange(n), np.minimum(i + 1, _N_GRID - 1)], hi_p])
+    c1, c2, f1, f2 = _golden_log(num_eo, den_eo, w_ref, a, b)
     cand_x = np.concatenate([c1, c2, grid], axis=1)
     cand_g = np.concatenate([f1, f2, g], axis=1)
     j = np.argmax(cand_g, axis=1)

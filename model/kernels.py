@@ -25,7 +25,7 @@ try:  # numba is a dependency; the guard keeps the numpy reference usable withou
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     numba = None
 
-__all__ = ["ENABLED", "band_gain2", "band_golden", "golden_max", "peak_abs"]
+__all__ = ["ENABLED", "golden_max", "peak_abs"]
 
 #: Use the compiled kernels (True) or the numpy reference path (False).
 ENABLED: bool = numba is not None and os.environ.get("PMBC_KERNELS", "1") != "0"
@@ -247,110 +247,3 @@ def _horner(C, y):
     for j in range(1, C.shape[0]):
         acc = acc * y + C[j]
     return acc
-
-
-@_jit
-def _gain2_at(ne, no, de, do, w_ref, x):
-    """``|num/den|^2`` at ``w = exp(x)`` from the even/odd parts (``model.damping._gain2``)."""
-    nu = math.exp(2.0 * x) / (w_ref * w_ref)
-    e = _horner(ne, nu)
-    o = _horner(no, nu)
-    num = e * e + nu * (o * o)
-    e = _horner(de, nu)
-    o = _horner(do, nu)
-    g = num / (e * e + nu * (o * o))
-    return g if math.isfinite(g) else -np.inf
-
-
-@_jit
-def _gain2_kernel(ne, no, de, do, w_ref, x, out):
-    for r in range(x.shape[0]):
-        for j in range(x.shape[1]):
-            out[r, j] = _gain2_at(ne[r], no[r], de[r], do[r], w_ref[r], x[r, j])
-
-
-@_jit
-def _band_golden_kernel(ne, no, de, do, w_ref, a0, b0, iterations, invphi, x1, x2, f1o, f2o):
-    n, k = a0.shape
-    for r in range(n):
-        for b_i in range(k):
-            a = a0[r, b_i]
-            b = b0[r, b_i]
-            c1 = b - invphi * (b - a)
-            c2 = a + invphi * (b - a)
-            f1 = _gain2_at(ne[r], no[r], de[r], do[r], w_ref[r], c1)
-            f2 = _gain2_at(ne[r], no[r], de[r], do[r], w_ref[r], c2)
-            for _ in range(iterations):
-                if f1 >= f2:
-                    b = c2
-                    c2 = c1
-                    c1 = b - invphi * (b - a)
-                    f2 = f1
-                    f1 = _gain2_at(ne[r], no[r], de[r], do[r], w_ref[r], c1)
-                else:
-                    a = c1
-                    c1 = c2
-                    c2 = a + invphi * (b - a)
-                    f1 = f2
-                    f2 = _gain2_at(ne[r], no[r], de[r], do[r], w_ref[r], c2)
-            x1[r, b_i] = c1
-            x2[r, b_i] = c2
-            f1o[r, b_i] = f1
-            f2o[r, b_i] = f2
-
-
-def _eo(num_eo, den_eo):
-    f = lambda v: np.ascontiguousarray(v, dtype=float)  # noqa: E731
-    return f(num_eo[0]), f(num_eo[1]), f(den_eo[0]), f(den_eo[1])
-
-
-def band_gain2(num_eo: tuple, den_eo: tuple, x: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
-    """Compiled twin of ``model.damping._gain2``: ``|num/den|^2`` at ``w = exp(x)``, non-finite to ``-inf``.
-
-    Parameters
-    ----------
-    num_eo, den_eo : (ndarray (n, .), ndarray (n, .))
-        Even and odd parts in ``nu = (w / w_ref)^2`` (``model.damping._even_odd``).
-    x : ndarray (n, m)
-        Log-frequencies ``ln w``.
-    w_ref : ndarray (n,)
-        Frequency scale per row, rad/s.
-
-    Returns
-    -------
-    ndarray (n, m)
-    """
-    x = np.ascontiguousarray(x, dtype=float)
-    out = np.empty(x.shape)
-    _gain2_kernel(*_eo(num_eo, den_eo), np.ascontiguousarray(w_ref, dtype=float), x, out)
-    return out
-
-
-def band_golden(num_eo: tuple, den_eo: tuple, w_ref: np.ndarray, a: np.ndarray,
-                b: np.ndarray, iterations: int, invphi: float) -> tuple:
-    """Compiled twin of the golden-section steps of ``model.damping.band_peak`` (``_golden_log``).
-
-    Parameters
-    ----------
-    num_eo, den_eo : (ndarray (n, .), ndarray (n, .))
-        Even and odd parts in ``nu = (w / w_ref)^2`` (``model.damping._even_odd``).
-    w_ref : ndarray (n,)
-        Frequency scale per row, rad/s.
-    a, b : ndarray (n, k)
-        Brackets in ``ln w``.
-    iterations : int
-        Golden-section steps.
-    invphi : float
-        The inverse golden ratio.
-
-    Returns
-    -------
-    (c1, c2, f1, f2) : ndarray (n, k) each
-        Per bracket the two final interior points and their squared gains.
-    """
-    a = np.ascontiguousarray(a, dtype=float)
-    b = np.ascontiguousarray(np.broadcast_to(b, a.shape), dtype=float)
-    x1, x2, f1, f2 = (np.empty(a.shape) for _ in range(4))
-    _band_golden_kernel(*_eo(num_eo, den_eo), np.ascontiguousarray(w_ref, dtype=float), a, b,
-                        int(iterations), float(invphi), x1, x2, f1, f2)
-    return x1, x2, f1, f2

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import kernels
+from .. import kernels, kernels_loop
 from ..poly import pabs2_jw, polyval_rows, pscale_s, roots_rows, stack
 
 __all__ = ["peak_gain", "peak_gains"]
@@ -107,17 +107,12 @@ def peak_gains(nums: list[np.ndarray], den: np.ndarray, w_ref: np.ndarray,
     if poles is None:
         poles = roots_rows(den)
     on_axis = np.any(np.abs(poles.real) <= 1e-12 * np.maximum(np.abs(poles), w_ref[:, None]), axis=1)
-    y_grid = (_GRID**2)[None, :]
-    Q_grid = polyval_rows(Q, y_grid)
     lo_p, hi_p = _pole_brackets(poles, w_ref)
     rows = np.arange(n)
+    Ps = [_abs2(num, w_ref) / scale for num in nums]
+    tops = _grid_top_maxima(Ps, Q)
     out = []
-    for num in nums:
-        P = _abs2(num, w_ref) / scale
-        with np.errstate(divide="ignore", invalid="ignore"):
-            F_grid = polyval_rows(P, y_grid) / Q_grid
-        F_grid = np.where(np.isfinite(F_grid), F_grid, -np.inf)
-        i_top = _top_local_maxima(F_grid, _N_GRID_CANDIDATES)
+    for P, i_top in zip(Ps, tops):
         lo = np.concatenate([_GRID[np.maximum(i_top - 1, 0)], lo_p], axis=1)
         hi = np.concatenate([_GRID[np.minimum(i_top + 1, _GRID.size - 1)], hi_p], axis=1)
         nu_best, F_best = _golden_max(P, Q, lo, hi, iterations)
@@ -153,6 +148,22 @@ def peak_gain(num: np.ndarray, den: np.ndarray, w_ref: np.ndarray,
         high-frequency limit).
     """
     return peak_gains([num], den, w_ref, poles)[0]
+
+
+def _grid_top_maxima(Ps: list, Q: np.ndarray) -> list:
+    """Per numerator, the grid indices ``(n, k)`` of the best local maxima of ``P/Q`` on ``_GRID``."""
+    if kernels.ENABLED:
+        width = max(P.shape[1] for P in Ps)
+        stacked = np.stack([np.pad(P, ((0, 0), (width - P.shape[1], 0))) for P in Ps])
+        return list(kernels_loop.grid_top_maxima(stacked, Q, _GRID**2, _N_GRID_CANDIDATES))
+    y_grid = (_GRID**2)[None, :]
+    Q_grid = polyval_rows(Q, y_grid)
+    out = []
+    for P in Ps:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            F_grid = polyval_rows(P, y_grid) / Q_grid
+        out.append(_top_local_maxima(np.where(np.isfinite(F_grid), F_grid, -np.inf), _N_GRID_CANDIDATES))
+    return out
 
 
 def _top_local_maxima(F: np.ndarray, k: int) -> np.ndarray:
