@@ -52,6 +52,12 @@ EDGE_FACTOR = np.sqrt(2.0)
 _N_GRID = 32
 _ITER = 22
 _INVPHI = (np.sqrt(5.0) - 1.0) / 2.0
+#: Golden-section steps before Newton on a bracket spanning the whole band (a pole outside it):
+#: they leave one local maximum in the bracket, the one golden section would go on to find.
+_PREFIX = 6
+#: Newton steps at most per bracket, and the relative step that ends them.
+_NEWTON = 12
+_NEWTON_TOL = 1e-7
 
 
 @dataclass(frozen=True)
@@ -173,7 +179,7 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
     w_ref = np.sqrt(w_lo * w_hi)
     num_eo, den_eo = _even_odd(num, w_ref), _even_odd(den, w_ref)
     x_lo, x_hi = np.log(w_lo), np.log(w_hi)
-    lo_p, hi_p = np.empty((n, 0)), np.empty((n, 0))
+    lo_p, hi_p, wide_p = np.empty((n, 0)), np.empty((n, 0)), np.empty((n, 0), bool)
     if poles is not None:
         P = np.atleast_2d(np.asarray(poles, complex))
         P = P[:, np.any(P.imag > 0, axis=0)]  # one bracket per upper-half-plane pole column
@@ -183,15 +189,25 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
             c = np.log(np.where(keep, P.imag, w_ref[:, None]))
             lo_p = np.where(keep, np.maximum(c - rel, x_lo[:, None]), x_lo[:, None])
             hi_p = np.where(keep, np.minimum(c + rel, x_hi[:, None]), x_hi[:, None])
+            wide_p = ~keep  # the bracket is the whole band
     t = np.linspace(0.0, 1.0, _N_GRID)
     if kernels.ENABLED:
-        return kernels_loop.band_peak_rows(num_eo, den_eo, w_ref, x_lo, x_hi, t, lo_p, hi_p, _ITER, _INVPHI)
+        return kernels_loop.band_peak_rows(num_eo, den_eo, w_ref, x_lo, x_hi, t, lo_p, hi_p, wide_p,
+                                           _ITER, _INVPHI, _PREFIX, _NEWTON, _NEWTON_TOL)
     grid = x_lo[:, None] + (x_hi - x_lo)[:, None] * t[None, :]
     g = _gain2(num_eo, den_eo, grid, w_ref)
     i = np.argmax(g, axis=1)
     a = np.column_stack([grid[np.arange(n), np.maximum(i - 1, 0)], lo_p])
     b = np.column_stack([grid[np.arange(n), np.minimum(i + 1, _N_GRID - 1)], hi_p])
-    c1, c2, f1, f2 = _golden_log(num_eo, den_eo, w_ref, a, b)
+    wide = np.column_stack([np.zeros(n, bool), wide_p])
+    # Newton from the bracket's middle, or where a few golden steps over the whole band left off
+    a_k, b_k, c1, c2, f1, f2 = _golden_log(num_eo, den_eo, w_ref, a, b, _PREFIX)
+    x0 = np.where(wide, np.where(f1 >= f2, c1, c2), 0.5 * (a + b))
+    x_n, f_n, ok = _newton_log(num_eo, den_eo, w_ref, x0, np.where(wide, a_k, a), np.where(wide, b_k, b),
+                               np.where(wide, np.maximum(f1, f2), -np.inf))
+    c1, c2, f1, f2 = _golden_log(num_eo, den_eo, w_ref, a, b, _ITER)[2:]
+    c1, c2 = np.where(ok, x_n, c1), np.where(ok, x_n, c2)
+    f1, f2 = np.where(ok, f_n, f1), np.where(ok, f_n, f2)
     cand_x = np.concatenate([c1, c2, grid], axis=1)
     cand_g = np.concatenate([f1, f2, g], axis=1)
     j = np.argmax(cand_g, axis=1)
@@ -199,13 +215,16 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
     return np.sqrt(np.maximum(cand_g[rows, j], 0.0)), np.exp(cand_x[rows, j])
 
 
-def _golden_log(num_eo, den_eo, w_ref: np.ndarray, a: np.ndarray, b: np.ndarray):
-    """Golden-section search of ``|num/den|^2`` in ``ln w`` per bracket (numpy reference of the kernel)."""
+def _golden_log(num_eo, den_eo, w_ref: np.ndarray, a: np.ndarray, b: np.ndarray, iterations: int):
+    """Golden-section search of ``|num/den|^2`` in ``ln w`` per bracket (numpy reference of the kernel).
+
+    Returns the final bracket ``(a, b)``, its two interior points and their squared gains.
+    """
     c1 = b - _INVPHI * (b - a)
     c2 = a + _INVPHI * (b - a)
     f1 = _gain2(num_eo, den_eo, c1, w_ref)
     f2 = _gain2(num_eo, den_eo, c2, w_ref)
-    for _ in range(_ITER):
+    for _ in range(iterations):
         left = f1 >= f2  # the maximum lies in [a, c2]
         b = np.where(left, c2, b)
         a = np.where(left, a, c1)
@@ -214,7 +233,83 @@ def _golden_log(num_eo, den_eo, w_ref: np.ndarray, a: np.ndarray, b: np.ndarray)
         f_new = _gain2(num_eo, den_eo, np.where(left, c1n, c2n), w_ref)
         f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
         c1, c2 = c1n, c2n
-    return c1, c2, f1, f2
+    return a, b, c1, c2, f1, f2
+
+
+def _horner2(C: np.ndarray, nu: np.ndarray, second: bool = True) -> tuple:
+    """Rows of ``C`` and their first (and second) derivatives at ``nu`` (rows broadcast over ``nu``)."""
+    p = np.broadcast_to(C[:, :1], nu.shape).copy()
+    d1 = np.zeros(nu.shape)
+    d2 = np.zeros(nu.shape)
+    for j in range(1, C.shape[1]):
+        d2 = d2 * nu + 2.0 * d1
+        d1 = d1 * nu + p
+        p = p * nu + C[:, j:j + 1]
+    return (p, d1, d2) if second else (p, d1)
+
+
+def _mag2_d2(eo: tuple, nu: np.ndarray) -> tuple:
+    """``P = E^2 + nu O^2`` (:func:`_mag2`) and its first two derivatives in ``nu``."""
+    e, e1, e2 = _horner2(eo[0], nu)
+    o, o1, o2 = _horner2(eo[1], nu)
+    P = e * e + nu * (o * o)
+    P1 = 2.0 * e * e1 + o * o + 2.0 * nu * o * o1
+    P2 = 2.0 * (e1 * e1 + e * e2) + 4.0 * o * o1 + 2.0 * nu * (o1 * o1 + o * o2)
+    return P, P1, P2
+
+
+def _slope(num_eo, den_eo, nu: np.ndarray) -> np.ndarray:
+    """``d ln F / d nu`` of ``F = |num/den|^2`` alone, from first derivatives only."""
+    def parts(eo):
+        (e, e1), (o, o1) = (_horner2(C, nu, second=False) for C in eo)
+        return e * e + nu * (o * o), 2.0 * e * e1 + o * o + 2.0 * nu * o * o1
+
+    P, P1 = parts(num_eo)
+    Q, Q1 = parts(den_eo)
+    return P1 / P - Q1 / Q
+
+
+def _newton_log(num_eo, den_eo, w_ref: np.ndarray, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                f_ref: np.ndarray):
+    """Safeguarded Newton steps to a maximum of ``|num/den|^2`` per bracket (numpy reference of the kernel).
+
+    Newton on ``h = d ln F / d nu = 0`` (``F = P/Q`` in ``nu = (w/w_ref)^2``, exact derivatives of
+    the even polynomials ``P``, ``Q``) from ``x0 = ln w``, kept inside a bracket on which ``h``
+    falls from positive to negative (so it holds a maximum): each point shrinks the bracket by
+    the sign of ``h``, and where a Newton step would leave it, or ``ln F`` is not concave, the
+    step is a bisection. The search succeeds when a step falls below ``_NEWTON_TOL`` relative
+    within ``_NEWTON`` steps and the value is at least ``f_ref`` and the start's. Returns ``ln w``,
+    ``F`` and the success mask; brackets without the sign change, or failed, fall back to golden
+    section.
+    """
+    w2 = (w_ref * w_ref)[:, None]
+    with np.errstate(all="ignore"):
+        nu, a, b = np.exp(2.0 * x0) / w2, np.exp(2.0 * lo) / w2, np.exp(2.0 * hi) / w2
+
+        def logderiv(v):
+            P, P1, P2 = _mag2_d2(num_eo, v)
+            Q, Q1, Q2 = _mag2_d2(den_eo, v)
+            p1, q1 = P1 / P, Q1 / Q
+            return P / Q, p1 - q1, (P2 / P - p1 * p1) - (Q2 / Q - q1 * q1)
+
+        active = (_slope(num_eo, den_eo, a) > 0) & (_slope(num_eo, den_eo, b) < 0)
+        F, h, hp = logderiv(nu)
+        f_ref = np.maximum(f_ref, F)
+        ok = np.zeros(nu.shape, bool)
+        for _ in range(_NEWTON):
+            a = np.where(active & (h > 0), nu, a)
+            b = np.where(active & (h < 0), nu, b)
+            nu_new = nu - h / hp
+            nu_new = np.where((hp < 0) & (nu_new > a) & (nu_new < b), nu_new, 0.5 * (a + b))
+            step = nu_new - nu
+            nu = np.where(active, nu_new, nu)
+            F_new, h_new, hp_new = logderiv(nu)
+            F, h, hp = np.where(active, F_new, F), np.where(active, h_new, h), np.where(active, hp_new, hp)
+            done = active & (np.abs(step) <= _NEWTON_TOL * nu)
+            ok |= done
+            active &= ~done
+        ok &= np.isfinite(F) & (F >= f_ref)
+        return 0.5 * np.log(nu * w2), F, ok
 
 
 def _pad(C: np.ndarray, width: int) -> np.ndarray:

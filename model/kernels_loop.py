@@ -22,12 +22,21 @@ import math
 
 import numpy as np
 
-from .kernels import _horner, _jit
+from .kernels import _horner, _jit, numba
 
 __all__ = ["band_peak_rows", "grid_top_maxima"]
 
 
-@_jit
+def _inline(fn):
+    """Compile a small helper to be inlined into its callers (numba IR inlining).
+
+    Helpers that return tuples cost several times their arithmetic when called; inlined they
+    cost what they compute (measured: the slope of ``ln F`` went from 5x to 1.3x one gain).
+    """
+    return fn if numba is None else numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
+
+
+@_inline
 def _gain2(ne, no, de, do, w2, x):
     """``|num/den|^2`` at ``w = exp(x)`` from the even/odd parts; non-finite to ``-inf``."""
     nu = math.exp(2.0 * x) / w2
@@ -40,8 +49,113 @@ def _gain2(ne, no, de, do, w2, x):
     return g if math.isfinite(g) else -np.inf
 
 
+@_inline
+def _horner2(C, x):
+    """``C(x)`` and its first two derivatives (``model.damping._horner2``)."""
+    p = C[0]
+    d1 = 0.0
+    d2 = 0.0
+    for j in range(1, C.shape[0]):
+        d2 = d2 * x + 2.0 * d1
+        d1 = d1 * x + p
+        p = p * x + C[j]
+    return p, d1, d2
+
+
+@_inline
+def _mag2_d2(E, O, nu):
+    e, e1, e2 = _horner2(E, nu)
+    o, o1, o2 = _horner2(O, nu)
+    P = e * e + nu * (o * o)
+    P1 = 2.0 * e * e1 + o * o + 2.0 * nu * o * o1
+    P2 = 2.0 * (e1 * e1 + e * e2) + 4.0 * o * o1 + 2.0 * nu * (o1 * o1 + o * o2)
+    return P, P1, P2
+
+
+@_inline
+def _logderiv(ne, no, de, do, nu):
+    """``F = |num/den|^2`` at ``nu`` and the first two derivatives of ``ln F`` (``model.damping._newton_log``)."""
+    P, P1, P2 = _mag2_d2(ne, no, nu)
+    Q, Q1, Q2 = _mag2_d2(de, do, nu)
+    p1 = P1 / P
+    q1 = Q1 / Q
+    return P / Q, p1 - q1, (P2 / P - p1 * p1) - (Q2 / Q - q1 * q1)
+
+
+@_inline
+def _horner1(C, x):
+    p = C[0]
+    d1 = 0.0
+    for j in range(1, C.shape[0]):
+        d1 = d1 * x + p
+        p = p * x + C[j]
+    return p, d1
+
+
+@_inline
+def _slope(ne, no, de, do, nu):
+    """``d ln F / d nu`` alone (``model.damping._slope``): the sign test at a bracket's ends."""
+    e, e1 = _horner1(ne, nu)
+    o, o1 = _horner1(no, nu)
+    P = e * e + nu * (o * o)
+    P1 = 2.0 * e * e1 + o * o + 2.0 * nu * o * o1
+    e, e1 = _horner1(de, nu)
+    o, o1 = _horner1(do, nu)
+    Q = e * e + nu * (o * o)
+    Q1 = 2.0 * e * e1 + o * o + 2.0 * nu * o * o1
+    return P1 / P - Q1 / Q
+
+
+@_inline
+def _newton_log(ne, no, de, do, w2, x0, lo, hi, f_ref, steps, tol):
+    """Safeguarded Newton to a maximum in ``[lo, hi]`` (``ln w``): ``(ln w, F, ok)``, as the numpy reference."""
+    nu = math.exp(2.0 * x0) / w2
+    a = math.exp(2.0 * lo) / w2
+    b = math.exp(2.0 * hi) / w2
+    if not (_slope(ne, no, de, do, a) > 0 and _slope(ne, no, de, do, b) < 0):
+        return x0, -np.inf, False
+    F, h, hp = _logderiv(ne, no, de, do, nu)
+    f_ref = max(f_ref, F)
+    ok = False
+    for _ in range(steps):
+        if h > 0:
+            a = nu
+        if h < 0:
+            b = nu
+        nu_new = nu - h / hp
+        if not (hp < 0 and nu_new > a and nu_new < b):
+            nu_new = 0.5 * (a + b)
+        step = nu_new - nu
+        nu = nu_new
+        F, h, hp = _logderiv(ne, no, de, do, nu)
+        if abs(step) <= tol * nu:
+            ok = True
+            break
+    ok = ok and math.isfinite(F) and F >= f_ref
+    return 0.5 * math.log(nu * w2), F, ok
+
+
+@_inline
+def _golden_steps(ne, no, de, do, w2, a, b, c1, c2, f1, f2, steps, invphi):
+    for _ in range(steps):
+        if f1 >= f2:
+            b = c2
+            c2 = c1
+            c1 = b - invphi * (b - a)
+            f2 = f1
+            f1 = _gain2(ne, no, de, do, w2, c1)
+        else:
+            a = c1
+            c1 = c2
+            c2 = a + invphi * (b - a)
+            f1 = f2
+            f2 = _gain2(ne, no, de, do, w2, c2)
+    return a, b, c1, c2, f1, f2
+
+
 @_jit
-def _band_peak_kernel(NE, NO, DE, DO, w_ref, x_lo, x_hi, t, pa, pb, iterations, invphi, peak, w_peak):
+def _band_peak_kernel(NE, NO, DE, DO, w_ref, x_lo, x_hi, t, pa, pb, pwide, iterations, invphi, prefix,
+                      newton, tol, peak, w_peak):
     n = NE.shape[0]
     m = t.shape[0]
     kp = pa.shape[1]
@@ -50,6 +164,7 @@ def _band_peak_kernel(NE, NO, DE, DO, w_ref, x_lo, x_hi, t, pa, pb, iterations, 
     g = np.empty(m)
     A = np.empty(k)
     B = np.empty(k)
+    W = np.zeros(k, dtype=np.bool_)
     X1 = np.empty(k)
     X2 = np.empty(k)
     F1 = np.empty(k)
@@ -73,12 +188,13 @@ def _band_peak_kernel(NE, NO, DE, DO, w_ref, x_lo, x_hi, t, pa, pb, iterations, 
         for c in range(kp):
             A[c + 1] = pa[r, c]
             B[c + 1] = pb[r, c]
+            W[c + 1] = pwide[r, c]
         for c in range(k):
             # a bracket met before in this row (every pole outside the band gets the whole
             # band) has the same search and the same result
             seen = -1
             for c0 in range(c):
-                if A[c0] == A[c] and B[c0] == B[c]:
+                if A[c0] == A[c] and B[c0] == B[c] and W[c0] == W[c]:
                     seen = c0
                     break
             if seen >= 0:
@@ -86,23 +202,27 @@ def _band_peak_kernel(NE, NO, DE, DO, w_ref, x_lo, x_hi, t, pa, pb, iterations, 
                 continue
             a = A[c]
             b = B[c]
+            if not W[c]:
+                x_n, f_n, ok = _newton_log(ne, no, de, do, w2, 0.5 * (a + b), a, b, -np.inf, newton, tol)
+                if ok:
+                    X1[c], X2[c], F1[c], F2[c] = x_n, x_n, f_n, f_n
+                    continue
             c1 = b - invphi * (b - a)
             c2 = a + invphi * (b - a)
             f1 = _gain2(ne, no, de, do, w2, c1)
             f2 = _gain2(ne, no, de, do, w2, c2)
-            for _ in range(iterations):
-                if f1 >= f2:
-                    b = c2
-                    c2 = c1
-                    c1 = b - invphi * (b - a)
-                    f2 = f1
-                    f1 = _gain2(ne, no, de, do, w2, c1)
-                else:
-                    a = c1
-                    c1 = c2
-                    c2 = a + invphi * (b - a)
-                    f1 = f2
-                    f2 = _gain2(ne, no, de, do, w2, c2)
+            done = 0
+            if W[c]:
+                a, b, c1, c2, f1, f2 = _golden_steps(ne, no, de, do, w2, a, b, c1, c2, f1, f2, prefix, invphi)
+                done = prefix
+                x_n, f_n, ok = _newton_log(ne, no, de, do, w2, c1 if f1 >= f2 else c2, a, b, max(f1, f2),
+                                           newton, tol)
+                if ok:
+                    X1[c], X2[c], F1[c], F2[c] = x_n, x_n, f_n, f_n
+                    continue
+            # Newton failed: golden section to the end, as without Newton
+            a, b, c1, c2, f1, f2 = _golden_steps(ne, no, de, do, w2, a, b, c1, c2, f1, f2,
+                                                 iterations - done, invphi)
             X1[c], X2[c], F1[c], F2[c] = c1, c2, f1, f2
         # the reference's candidate order (all first points, all second points, the grid):
         # the first of equal maxima wins, as with numpy.argmax
@@ -122,9 +242,10 @@ def _band_peak_kernel(NE, NO, DE, DO, w_ref, x_lo, x_hi, t, pa, pb, iterations, 
 
 
 def band_peak_rows(num_eo: tuple, den_eo: tuple, w_ref: np.ndarray, x_lo: np.ndarray, x_hi: np.ndarray,
-                   t: np.ndarray, pole_lo: np.ndarray, pole_hi: np.ndarray, iterations: int,
-                   invphi: float) -> tuple[np.ndarray, np.ndarray]:
-    """Compiled twin of ``model.damping.band_peak`` from the grid on (grid, brackets, golden section).
+                   t: np.ndarray, pole_lo: np.ndarray, pole_hi: np.ndarray, pole_wide: np.ndarray,
+                   iterations: int, invphi: float, prefix: int, newton: int,
+                   tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Compiled twin of ``model.damping.band_peak`` from the grid on (grid, brackets, Newton, golden section).
 
     Parameters
     ----------
@@ -138,10 +259,18 @@ def band_peak_rows(num_eo: tuple, den_eo: tuple, w_ref: np.ndarray, x_lo: np.nda
         Grid positions across the band, from 0 to 1.
     pole_lo, pole_hi : ndarray (n, k)
         Pole brackets in ``ln w`` (the whole band for a pole outside it).
+    pole_wide : ndarray (n, k), bool
+        The brackets that are the whole band (``prefix`` golden steps before Newton).
     iterations : int
-        Golden-section steps per bracket.
+        Golden-section steps per bracket where Newton fails.
     invphi : float
         The inverse golden ratio.
+    prefix : int
+        Golden-section steps before Newton on a whole-band bracket.
+    newton : int
+        Newton steps at most per bracket.
+    tol : float
+        Relative Newton step that ends the search.
 
     Returns
     -------
@@ -152,10 +281,12 @@ def band_peak_rows(num_eo: tuple, den_eo: tuple, w_ref: np.ndarray, x_lo: np.nda
     n = w_ref.shape[0]
     pole_lo = f(np.reshape(pole_lo, (n, -1)))
     pole_hi = f(np.broadcast_to(np.reshape(pole_hi, (n, -1)), pole_lo.shape))
+    pole_wide = np.ascontiguousarray(np.broadcast_to(np.reshape(pole_wide, (n, -1)), pole_lo.shape), dtype=np.bool_)
     peak = np.empty(n)
     w_peak = np.empty(n)
     _band_peak_kernel(f(num_eo[0]), f(num_eo[1]), f(den_eo[0]), f(den_eo[1]), f(w_ref), f(x_lo), f(x_hi),
-                      f(t), pole_lo, pole_hi, int(iterations), float(invphi), peak, w_peak)
+                      f(t), pole_lo, pole_hi, pole_wide, int(iterations), float(invphi), int(prefix),
+                      int(newton), float(tol), peak, w_peak)
     return peak, w_peak
 
 
