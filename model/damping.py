@@ -42,6 +42,7 @@ import numpy as np
 
 from . import kernels, kernels_loop
 from ._checks import json_safe
+from .poly import polyval_rows_d2
 
 __all__ = ["ResonancePeak", "resonance_band", "band_peak", "resonance_peaks", "resonance_damping"]
 
@@ -236,22 +237,10 @@ def _golden_log(num_eo, den_eo, w_ref: np.ndarray, a: np.ndarray, b: np.ndarray,
     return a, b, c1, c2, f1, f2
 
 
-def _horner2(C: np.ndarray, nu: np.ndarray, second: bool = True) -> tuple:
-    """Rows of ``C`` and their first (and second) derivatives at ``nu`` (rows broadcast over ``nu``)."""
-    p = np.broadcast_to(C[:, :1], nu.shape).copy()
-    d1 = np.zeros(nu.shape)
-    d2 = np.zeros(nu.shape)
-    for j in range(1, C.shape[1]):
-        d2 = d2 * nu + 2.0 * d1
-        d1 = d1 * nu + p
-        p = p * nu + C[:, j:j + 1]
-    return (p, d1, d2) if second else (p, d1)
-
-
 def _mag2_d2(eo: tuple, nu: np.ndarray) -> tuple:
     """``P = E^2 + nu O^2`` (:func:`_mag2`) and its first two derivatives in ``nu``."""
-    e, e1, e2 = _horner2(eo[0], nu)
-    o, o1, o2 = _horner2(eo[1], nu)
+    e, e1, e2 = polyval_rows_d2(eo[0], nu)
+    o, o1, o2 = polyval_rows_d2(eo[1], nu)
     P = e * e + nu * (o * o)
     P1 = 2.0 * e * e1 + o * o + 2.0 * nu * o * o1
     P2 = 2.0 * (e1 * e1 + e * e2) + 4.0 * o * o1 + 2.0 * nu * (o1 * o1 + o * o2)
@@ -261,7 +250,7 @@ def _mag2_d2(eo: tuple, nu: np.ndarray) -> tuple:
 def _slope(num_eo, den_eo, nu: np.ndarray) -> np.ndarray:
     """``d ln F / d nu`` of ``F = |num/den|^2`` alone, from first derivatives only."""
     def parts(eo):
-        (e, e1), (o, o1) = (_horner2(C, nu, second=False) for C in eo)
+        (e, e1, _), (o, o1, _) = (polyval_rows_d2(C, nu) for C in eo)
         return e * e + nu * (o * o), 2.0 * e * e1 + o * o + 2.0 * nu * o * o1
 
     P, P1 = parts(num_eo)

@@ -24,7 +24,7 @@ import numpy as np
 
 from .kernels import _horner, _jit, numba
 
-__all__ = ["band_peak_rows", "grid_top_maxima"]
+__all__ = ["band_peak_rows", "grid_top_maxima", "newton_max"]
 
 
 def _inline(fn):
@@ -350,3 +350,78 @@ def grid_top_maxima(P: np.ndarray, Q: np.ndarray, y: np.ndarray, k: int) -> np.n
     _grid_top_maxima_kernel(np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(Q, dtype=float),
                             np.ascontiguousarray(y, dtype=float), int(k), out)
     return out
+
+
+@_inline
+def _ratio_logderiv(P, Q, y):
+    p, p1, p2 = _horner2(P, y)
+    q, q1, q2 = _horner2(Q, y)
+    r1 = p1 / p
+    s1 = q1 / q
+    return p / q, r1 - s1, (p2 / p - r1 * r1) - (q2 / q - s1 * s1)
+
+
+@_jit
+def _newton_max_kernel(P, Q, lo, hi, steps, tol, nu_out, f_out, ok_out):
+    n, k = lo.shape
+    for r in range(n):
+        Pr = P[r]
+        Qr = Q[r]
+        for c in range(k):
+            a = lo[r, c] * lo[r, c]
+            b = hi[r, c] * hi[r, c]
+            mid = 0.5 * (lo[r, c] + hi[r, c])
+            y = mid * mid
+            ok = False
+            F = -np.inf
+            if _ratio_logderiv(Pr, Qr, a)[1] > 0 and _ratio_logderiv(Pr, Qr, b)[1] < 0:
+                F, h, hp = _ratio_logderiv(Pr, Qr, y)
+                f_ref = F
+                for _ in range(steps):
+                    if h > 0:
+                        a = y
+                    if h < 0:
+                        b = y
+                    y_new = y - h / hp
+                    if not (hp < 0 and y_new > a and y_new < b):
+                        y_new = 0.5 * (a + b)
+                    step = y_new - y
+                    y = y_new
+                    F, h, hp = _ratio_logderiv(Pr, Qr, y)
+                    if abs(step) <= tol * y:
+                        ok = True
+                        break
+                ok = ok and math.isfinite(F) and F >= f_ref
+            nu_out[r, c] = math.sqrt(y)
+            f_out[r, c] = F
+            ok_out[r, c] = ok
+
+
+def newton_max(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, steps: int,
+               tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Compiled twin of ``model.margins.peaks._newton_max_numpy``: safeguarded Newton per bracket.
+
+    Parameters
+    ----------
+    P, Q : ndarray (n, d + 1)
+        Numerator and denominator in ``y = nu^2``, highest power first.
+    lo, hi : ndarray (n, k)
+        Brackets in normalised frequency ``nu``.
+    steps : int
+        Newton (or bisection) steps at most.
+    tol : float
+        Relative step in ``y`` that ends the search.
+
+    Returns
+    -------
+    (nu, F, ok) : ndarray (n, k) each
+        The abscissa and value reached, and where the search succeeded (elsewhere the
+        caller falls back to golden section).
+    """
+    lo = np.ascontiguousarray(lo, dtype=float)
+    hi = np.ascontiguousarray(np.broadcast_to(hi, lo.shape), dtype=float)
+    nu, F = np.empty(lo.shape), np.empty(lo.shape)
+    ok = np.empty(lo.shape, dtype=np.bool_)
+    _newton_max_kernel(np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(Q, dtype=float), lo, hi,
+                       int(steps), float(tol), nu, F, ok)
+    return nu, F, ok

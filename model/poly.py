@@ -45,6 +45,7 @@ __all__ = [
     "routh_column",
     "stack",
     "polyval_rows",
+    "polyval_rows_d2",
     "roots_rows",
     "to_tf",
     "as_rational",
@@ -364,6 +365,28 @@ def polyval_rows(C: np.ndarray, x: np.ndarray) -> np.ndarray:
         acc *= x
         acc += C[..., j, None]
     return acc
+
+
+def polyval_rows_d2(C: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Row-wise polynomials ``C (n, d+1)`` and their first two derivatives at ``x (n, m)``.
+
+    Horner's scheme carried to the derivatives (``p'' <- p'' x + 2 p'``, ``p' <- p' x + p``,
+    ``p <- p x + c``), the order the compiled kernels of :mod:`model.kernels_loop` use.
+
+    Returns
+    -------
+    (p, dp, d2p) : ndarray, shape of the broadcast of the rows against ``x``
+    """
+    C = np.asarray(C, dtype=float)
+    x = np.asarray(x)
+    p = np.broadcast_to(C[:, :1], np.broadcast_shapes(C.shape[:1] + (1,), x.shape)).copy()
+    d1 = np.zeros(p.shape)
+    d2 = np.zeros(p.shape)
+    for j in range(1, C.shape[1]):
+        d2 = d2 * x + 2.0 * d1
+        d1 = d1 * x + p
+        p = p * x + C[:, j:j + 1]
+    return p, d1, d2
 
 
 def roots_rows(C: np.ndarray, polish: int = 2) -> np.ndarray:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import kernels, kernels_loop
-from ..poly import pabs2_jw, polyval_rows, pscale_s, roots_rows, stack
+from ..poly import pabs2_jw, polyval_rows, polyval_rows_d2, pscale_s, roots_rows, stack
 
 __all__ = ["peak_gain", "peak_gains"]
 
@@ -32,6 +32,9 @@ _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 _GRID = np.unique(np.concatenate([np.logspace(-5, 3, 81), np.geomspace(0.5, 2.0, 90)]))
 _N_GRID_CANDIDATES = 2
 _N_POLE_CANDIDATES = 2
+#: Newton steps at most per bracket, and the relative step that ends them (then golden section).
+_NEWTON = 12
+_NEWTON_TOL = 1e-7
 
 
 def _cols(C: np.ndarray) -> list:
@@ -186,10 +189,61 @@ def _top_local_maxima(F: np.ndarray, k: int) -> np.ndarray:
 
 
 def _golden_max(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int):
-    """Maximum of ``P(y)/Q(y)`` in each bracket: the compiled kernel, or the numpy reference."""
+    """Maximum of ``P(y)/Q(y)`` in each bracket: safeguarded Newton, golden section where it fails.
+
+    The compiled kernels, or the numpy reference (:func:`_newton_max_numpy`,
+    :func:`_golden_max_numpy`).
+    """
     if kernels.ENABLED:
-        return kernels.golden_max(P, Q, lo, hi, iterations, _GOLDEN)
-    return _golden_max_numpy(P, Q, lo, hi, iterations)
+        nu, F, ok = kernels_loop.newton_max(P, Q, lo, hi, _NEWTON, _NEWTON_TOL)
+    else:
+        nu, F, ok = _newton_max_numpy(P, Q, lo, hi)
+    if not ok.all():
+        r, c = np.nonzero(~ok)
+        golden = (lambda *a: kernels.golden_max(*a, _GOLDEN)) if kernels.ENABLED else _golden_max_numpy
+        nu_g, F_g = golden(P[r], Q[r], lo[r, c][:, None], hi[r, c][:, None], iterations)
+        nu[r, c], F[r, c] = nu_g[:, 0], F_g[:, 0]
+    return nu, F
+
+
+def _newton_max_numpy(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Safeguarded Newton to a maximum of ``F = P(y)/Q(y)`` in each bracket (numpy reference of the kernel).
+
+    Newton on ``h = d ln F / dy = 0`` in ``y = nu^2`` from the bracket's middle, kept inside a
+    bracket on which ``h`` falls from positive to negative (so it holds a maximum): each point
+    shrinks the bracket by the sign of ``h``, and where a Newton step would leave it, or ``ln F``
+    is not concave, the step is a bisection. A bracket succeeds when a step falls below
+    ``_NEWTON_TOL`` relative within ``_NEWTON`` steps and ``F`` is at least its start value.
+    Returns the normalised frequency, ``F`` and the success mask.
+    """
+    with np.errstate(all="ignore"):
+        a, b = lo * lo, hi * hi
+        y = (0.5 * (lo + hi)) ** 2
+
+        def logderiv(v):
+            p, p1, p2 = polyval_rows_d2(P, v)
+            q, q1, q2 = polyval_rows_d2(Q, v)
+            r1, s1 = p1 / p, q1 / q
+            return p / q, r1 - s1, (p2 / p - r1 * r1) - (q2 / q - s1 * s1)
+
+        active = (logderiv(a)[1] > 0) & (logderiv(b)[1] < 0)
+        F, h, hp = logderiv(y)
+        f_ref = F
+        ok = np.zeros(y.shape, bool)
+        for _ in range(_NEWTON):
+            a = np.where(active & (h > 0), y, a)
+            b = np.where(active & (h < 0), y, b)
+            y_new = y - h / hp
+            y_new = np.where((hp < 0) & (y_new > a) & (y_new < b), y_new, 0.5 * (a + b))
+            step = y_new - y
+            y = np.where(active, y_new, y)
+            F_new, h_new, hp_new = logderiv(y)
+            F, h, hp = np.where(active, F_new, F), np.where(active, h_new, h), np.where(active, hp_new, hp)
+            done = active & (np.abs(step) <= _NEWTON_TOL * y)
+            ok |= done
+            active &= ~done
+        ok &= np.isfinite(F) & (F >= f_ref)
+        return np.sqrt(y), F, ok
 
 
 def _golden_max_numpy(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int):
