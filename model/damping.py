@@ -57,7 +57,7 @@ _INVPHI = (np.sqrt(5.0) - 1.0) / 2.0
 #: they leave one local maximum in the bracket, the one golden section would go on to find.
 _PREFIX = 6
 #: Newton steps at most per bracket, and the relative step that ends them.
-_NEWTON = 12
+_NEWTON = 40
 _NEWTON_TOL = 1e-7
 
 

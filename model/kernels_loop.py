@@ -24,7 +24,7 @@ import numpy as np
 
 from .kernels import _horner, _jit, numba
 
-__all__ = ["band_peak_rows", "grid_top_maxima", "newton_max"]
+__all__ = ["band_peak_rows", "grid_top_maxima", "newton_max", "polish_roots"]
 
 
 def _inline(fn):
@@ -297,14 +297,27 @@ def _grid_top_maxima_kernel(P, Q, y, k, out):
     qg = np.empty(m)
     F = np.empty(m)
     score = np.empty(m)
+    acc = np.empty(m)
     for r in range(n):
+        # Horner over the whole grid one coefficient at a time: the inner loop runs over
+        # independent points, which the compiler vectorises
         Qr = Q[r]
         for j in range(m):
-            qg[j] = _horner(Qr, y[j])
+            qg[j] = Qr[0]
+        for i in range(1, Qr.shape[0]):
+            c = Qr[i]
+            for j in range(m):
+                qg[j] = qg[j] * y[j] + c
         for p in range(n_p):
             Pr = P[p, r]
             for j in range(m):
-                v = _horner(Pr, y[j]) / qg[j]
+                acc[j] = Pr[0]
+            for i in range(1, Pr.shape[0]):
+                c = Pr[i]
+                for j in range(m):
+                    acc[j] = acc[j] * y[j] + c
+            for j in range(m):
+                v = acc[j] / qg[j]
                 F[j] = v if math.isfinite(v) else -np.inf
             for j in range(m):
                 score[j] = F[j]
@@ -425,3 +438,54 @@ def newton_max(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, ste
     _newton_max_kernel(np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(Q, dtype=float), lo, hi,
                        int(steps), float(tol), nu, F, ok)
     return nu, F, ok
+
+
+@_inline
+def _cpoly(B, z):
+    """``B(z)`` and ``B'(z)`` at a complex ``z`` (``B'`` from the coefficients ``B_j (k - j)``)."""
+    k = B.shape[0] - 1
+    p = complex(B[0])
+    dp = complex(B[0] * k)
+    for j in range(1, k + 1):
+        p = p * z + B[j]
+        if j < k:
+            dp = dp * z + B[j] * (k - j)
+    return p, dp
+
+
+@_jit
+def _polish_kernel(B, z, steps):
+    for r in range(z.shape[0]):
+        Br = B[r]
+        for i in range(z.shape[1]):
+            zi = z[r, i]
+            for _ in range(steps):
+                pv, dv = _cpoly(Br, zi)
+                step = pv / dv if dv != 0 else 0j
+                z_new = zi - step
+                # a Newton step is kept only where it improves the residual
+                if abs(_cpoly(Br, z_new)[0]) < abs(pv) and math.isfinite(z_new.real) and math.isfinite(z_new.imag):
+                    zi = z_new
+            z[r, i] = zi
+
+
+def polish_roots(B: np.ndarray, z: np.ndarray, steps: int) -> np.ndarray:
+    """Compiled twin of the Newton polish in ``model.poly.roots_rows``.
+
+    Parameters
+    ----------
+    B : ndarray (n, k + 1)
+        Polynomials, highest power first, leading coefficient nonzero.
+    z : ndarray (n, k), complex
+        Their roots (companion eigenvalues).
+    steps : int
+        Newton steps per root; a step is kept only where it lowers ``|B(z)|``.
+
+    Returns
+    -------
+    ndarray (n, k), complex
+        The polished roots.
+    """
+    z = np.array(z, dtype=complex, order="C")
+    _polish_kernel(np.ascontiguousarray(B, dtype=float), z, int(steps))
+    return z

@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from . import kernels, kernels_loop
+
 Poly = list  # list of coefficients, highest power first
 
 __all__ = [
@@ -438,6 +440,9 @@ def roots_rows(C: np.ndarray, polish: int = 2) -> np.ndarray:
             comp[:, j + 1, j] = 1.0
         with np.errstate(all="ignore"):
             z = np.linalg.eigvals(comp).astype(complex)
+            if kernels.ENABLED:
+                r[idx, :k] = kernels_loop.polish_roots(B, z, polish)
+                continue
             dB = B[:, :-1] * np.arange(k, 0, -1)
             for _ in range(polish):
                 pv = polyval_rows(B, z)

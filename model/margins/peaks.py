@@ -33,7 +33,7 @@ _GRID = np.unique(np.concatenate([np.logspace(-5, 3, 81), np.geomspace(0.5, 2.0,
 _N_GRID_CANDIDATES = 2
 _N_POLE_CANDIDATES = 2
 #: Newton steps at most per bracket, and the relative step that ends them (then golden section).
-_NEWTON = 12
+_NEWTON = 40
 _NEWTON_TOL = 1e-7
 
 
