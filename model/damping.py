@@ -28,9 +28,19 @@ so every member's resonant peak lies inside, while the static gain rise of a
 positive-feedback loop (below 2 Hz for the paper design) lies far outside.
 
 The band peak of ``|num/den|`` is found on a log-spaced grid across the band
-plus one bracket around each member pole (``Im p +- 3 |Re p|``), each refined
-by golden-section search, and the band edges themselves: vectorised over a
-batch of rows, no loop over samples.
+plus one bracket around each member pole (``Im p +- 3 |Re p|``), and the band
+edges themselves: vectorised over a batch of rows, no loop over samples.
+Each bracket is refined by a safeguarded Newton iteration on
+``d ln|H|^2 / d nu = 0`` with the exact derivatives of the even polynomials
+(``|H|^2 = P(nu)/Q(nu)``, ``nu = (w/w_ref)^2``), kept inside a sub-bracket
+on which the derivative changes sign from + to - (a bisection step wherever
+Newton would leave it), so it can only end at a maximum inside the bracket;
+a bracket without that sign change, or one Newton does not finish, is
+searched by golden section instead. A bracket spanning the whole band (a
+pole outside it) first takes a few golden-section steps, so Newton finishes
+the search golden section would make. Every returned value is an evaluation
+of ``|H|``, so it errs low only; near a flat maximum Newton and golden
+section agree to ~1e-10 relative in the value.
 """
 
 from __future__ import annotations

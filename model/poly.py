@@ -372,18 +372,12 @@ def polyval_rows(C: np.ndarray, x: np.ndarray) -> np.ndarray:
 def polyval_rows_d2(C: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Row-wise polynomials ``C (n, d+1)`` and their first two derivatives at ``x (n, m)``.
 
-    Horner's scheme carried to the derivatives (``p'' <- p'' x + 2 p'``, ``p' <- p' x + p``,
-    ``p <- p x + c``), the order the compiled kernels of :mod:`model.kernels_loop` use.
-
-    Returns
-    -------
-    (p, dp, d2p) : ndarray, shape of the broadcast of the rows against ``x``
+    Horner's scheme carried to the derivatives, in the order the kernels of
+    :mod:`model.kernels_loop` use. Returns ``(p, dp, d2p)``, each of the broadcast shape.
     """
-    C = np.asarray(C, dtype=float)
-    x = np.asarray(x)
+    C, x = np.asarray(C, dtype=float), np.asarray(x)
     p = np.broadcast_to(C[:, :1], np.broadcast_shapes(C.shape[:1] + (1,), x.shape)).copy()
-    d1 = np.zeros(p.shape)
-    d2 = np.zeros(p.shape)
+    d1, d2 = np.zeros(p.shape), np.zeros(p.shape)
     for j in range(1, C.shape[1]):
         d2 = d2 * x + 2.0 * d1
         d1 = d1 * x + p

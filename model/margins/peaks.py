@@ -4,10 +4,17 @@ Peaks are found on a log grid over eight decades around ``w_ref``
 (``1e-5 .. 1e3 w_ref``, denser over the resonance band), plus a candidate at
 the frequency of the least-damped poles of the function (a narrow peak
 needs a lightly damped pole next to it, so it cannot hide between grid
-points), each refined by a bracketed golden-section search, plus the exact
-values at DC and at infinity. Every returned
-value is an actual evaluation of the function, so it can only err low, by
-the tolerance of the final bracket (relative 1e-9 in frequency).
+points), each refined by a safeguarded Newton iteration on ``d ln F/dy = 0``
+(``F = |num/den|^2`` a ratio of polynomials in ``y = (w/w_ref)^2``, exact
+derivatives), kept inside a sub-bracket on which that derivative falls from
+positive to negative (bisection where Newton would leave it); brackets
+without that sign change, or not finished in ``_NEWTON`` steps, are searched
+by golden section and one parabolic step instead. Plus the exact values at
+DC and at infinity. Every returned value is an actual evaluation of the
+function, so it can only err low (Newton stops at a relative step of 1e-7
+in ``y``, quadratically convergent, so the value is exact to rounding; for
+a pole with damping ratio ``zeta`` the rounding of ``|den|^2`` near its peak
+is about ``eps / zeta^2`` relative).
 
 Everything works on stacked coefficient arrays ``(n, deg + 1)`` (one row per
 sample) in frequency normalised by a per-sample reference ``w_ref`` (the
