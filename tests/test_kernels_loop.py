@@ -149,10 +149,19 @@ def test_polished_roots_match_the_numpy_reference_and_numpy_roots():
     rng = np.random.default_rng(3)
     C = rng.normal(size=(500, 7))
     C[:4, 0] = 0.0  # a degree drop
+    # multiple roots, where a Newton step can raise the residual and must be refused
+    C[-3:] = [np.poly([1, 1, 1, -0.5, 2, -3]), np.poly([0.3, 0.3, -1, -1, 2, 1e-3]), np.poly([1, 1, 1, 1, 2, 3])]
     got, ref = _both_paths(lambda: poly.roots_rows(C))
     np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
     fin = np.isfinite(ref)
+    fin[-3:] = False  # clusters are conditioned to eps^(1/multiplicity): checked by residual below
     np.testing.assert_allclose(got[fin], ref[fin], rtol=1e-12, atol=1e-14)
+    unpolished = poly.roots_rows(C[-3:], polish=0)
+    for r in range(3):
+        z0 = unpolished[r]
+        floor = 8 * np.finfo(float).eps * np.polyval(np.abs(C[-3 + r]), np.abs(z0))  # rounding of B(z)
+        res = np.abs(np.polyval(C[-3 + r], got[-3 + r]))
+        assert np.all(res <= np.abs(np.polyval(C[-3 + r], z0)) + floor), r
     for r in (0, 10, 499):
         np.testing.assert_allclose(np.sort_complex(got[r][np.isfinite(got[r])]),
                                    np.sort_complex(np.roots(np.trim_zeros(C[r], "f"))), rtol=1e-9)
