@@ -296,6 +296,8 @@ def _newton_log(num_eo, den_eo, w_ref: np.ndarray, x0: np.ndarray, lo: np.ndarra
         f_ref = np.maximum(f_ref, F)
         ok = np.zeros(nu.shape, bool)
         for _ in range(_NEWTON):
+            if not active.any():
+                break
             a = np.where(active & (h > 0), nu, a)
             b = np.where(active & (h < 0), nu, b)
             nu_new = nu - h / hp

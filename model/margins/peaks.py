@@ -238,6 +238,8 @@ def _newton_max_numpy(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarr
         f_ref = F
         ok = np.zeros(y.shape, bool)
         for _ in range(_NEWTON):
+            if not active.any():
+                break
             a = np.where(active & (h > 0), y, a)
             b = np.where(active & (h < 0), y, b)
             y_new = y - h / hp
