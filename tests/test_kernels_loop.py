@@ -184,3 +184,15 @@ def test_loop_metrics_are_the_same_on_both_paths():
         # a peak's frequency is set by a flat maximum: to about the square root of the value's rounding
         tol = 1e-6 if key.endswith("_hz") else 1e-9
         np.testing.assert_allclose(np.asarray(g, float), np.asarray(r, float), rtol=tol, atol=0.0, err_msg=key)
+
+
+def test_pmul_of_numpy_batches_is_the_per_sample_convolution():
+    rng = np.random.default_rng(6)
+    p = [rng.normal(size=50) for _ in range(4)]
+    q = [rng.normal(size=50) + 1j * rng.normal(size=50) for _ in range(3)]
+    got = np.stack(poly.pmul(p, q), axis=1)
+    ref = np.array([np.polymul(np.array(p)[:, r], np.array(q)[:, r]) for r in range(50)])
+    np.testing.assert_allclose(got, ref, rtol=1e-14, atol=1e-14)
+    # and a batch gives what the any-scalar loop gives sample by sample
+    one = poly.pmul([c[7] for c in p], [c[7] for c in q])
+    np.testing.assert_array_equal(got[7], np.array(one))
