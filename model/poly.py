@@ -59,13 +59,6 @@ def psub(p: Sequence[Any], q: Sequence[Any]) -> Poly:
 
 def pmul(p: Sequence[Any], q: Sequence[Any]) -> Poly:
     """Product of two polynomials (a convolution of the coefficients)."""
-    if all(isinstance(c, np.ndarray) and c.ndim == 1 for c in (*p, *q)) and len({c.size for c in (*p, *q)}) == 1:
-        # a numpy batch: one pass per coefficient of p, the same sums in the same order as below
-        Q = np.stack(q, axis=1)
-        acc = np.zeros((Q.shape[0], len(p) + len(q) - 1), dtype=np.result_type(*p, Q))
-        for i, a in enumerate(p):
-            acc[:, i:i + len(q)] += a[:, None] * Q
-        return [acc[:, k].copy() for k in range(acc.shape[1])]
     out: list = [0.0] * (len(p) + len(q) - 1)
     for i, a in enumerate(p):
         for j, b in enumerate(q):
