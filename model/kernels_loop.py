@@ -1,13 +1,18 @@
-"""Compiled per-row kernels of the loop figures: resonance-band peaks and peak-gain grids.
+"""Compiled per-row kernels of the loop figures: band peaks, peak gains, root polish.
 
-Twins of numpy reference code kept beside it: :func:`band_peak_rows` is the
-whole of ``model.damping.band_peak`` after its brackets are formed (grid,
-bracket choice, golden-section refinement, best candidate), and
-:func:`grid_top_maxima` is the grid scan of ``model.margins.peaks.peak_gains``
-(``|num/den|^2`` on the fixed grid and its largest local maxima). They use
-the reference's arithmetic in the reference's order, so both paths agree to
-rounding (``tests/test_kernels_loop.py``); what they save is the dozens of
-whole-batch numpy passes, each over ``(n, grid)`` arrays.
+Twins of numpy reference code kept beside it:
+
+- :func:`band_peak_rows`: the whole of ``model.damping.band_peak`` after its
+  pole brackets are formed (grid, grid bracket, safeguarded Newton per
+  bracket with golden section as the fallback, best candidate);
+- :func:`grid_top_maxima`: the grid scan of ``model.margins.peaks.peak_gains``
+  (``|num/den|^2`` on the fixed grid and its largest local maxima);
+- :func:`newton_max`: the safeguarded Newton search of ``peak_gains``;
+- :func:`polish_roots`: the Newton polish of ``model.poly.roots_rows``.
+
+They use the reference's arithmetic in the reference's order, so both paths
+agree to rounding (``tests/test_kernels_loop.py``); what they save is the
+dozens of whole-batch numpy passes, each over ``(n, grid)`` arrays.
 
 Every row's coefficients are taken out of the batch once per row (a view
 per polynomial outside the inner loops): indexing ``C[r]`` at each
