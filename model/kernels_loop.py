@@ -111,7 +111,7 @@ def _slope(ne, no, de, do, nu):
     return P1 / P - Q1 / Q
 
 
-@_inline
+@_jit
 def _newton_log(ne, no, de, do, w2, x0, lo, hi, f_ref, steps, tol):
     """Safeguarded Newton to a maximum in ``[lo, hi]`` (``ln w``): ``(ln w, F, ok)``, as the numpy reference."""
     nu = math.exp(2.0 * x0) / w2
@@ -140,7 +140,7 @@ def _newton_log(ne, no, de, do, w2, x0, lo, hi, f_ref, steps, tol):
     return 0.5 * math.log(nu * w2), F, ok
 
 
-@_inline
+@_jit
 def _golden_steps(ne, no, de, do, w2, a, b, c1, c2, f1, f2, steps, invphi):
     for _ in range(steps):
         if f1 >= f2:
