@@ -216,9 +216,12 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
     x0 = np.where(wide, np.where(f1 >= f2, c1, c2), 0.5 * (a + b))
     x_n, f_n, ok = _newton_log(num_eo, den_eo, w_ref, x0, np.where(wide, a_k, a), np.where(wide, b_k, b),
                                np.where(wide, np.maximum(f1, f2), -np.inf))
-    c1, c2, f1, f2 = _golden_log(num_eo, den_eo, w_ref, a, b, _ITER)[2:]
-    c1, c2 = np.where(ok, x_n, c1), np.where(ok, x_n, c2)
-    f1, f2 = np.where(ok, f_n, f1), np.where(ok, f_n, f2)
+    c1, c2, f1, f2 = x_n.copy(), x_n.copy(), f_n.copy(), f_n.copy()
+    r, k = np.nonzero(~ok)  # golden section where Newton failed
+    if r.size:
+        pick = tuple(C[r] for C in num_eo), tuple(C[r] for C in den_eo)
+        gold = _golden_log(*pick, w_ref[r], a[r, k][:, None], b[r, k][:, None], _ITER)[2:]
+        c1[r, k], c2[r, k], f1[r, k], f2[r, k] = (v[:, 0] for v in gold)
     cand_x = np.concatenate([c1, c2, grid], axis=1)
     cand_g = np.concatenate([f1, f2, g], axis=1)
     j = np.argmax(cand_g, axis=1)
