@@ -28,9 +28,19 @@ so every member's resonant peak lies inside, while the static gain rise of a
 positive-feedback loop (below 2 Hz for the paper design) lies far outside.
 
 The band peak of ``|num/den|`` is found on a log-spaced grid across the band
-plus one bracket around each member pole (``Im p +- 3 |Re p|``), each refined
-by golden-section search, and the band edges themselves: vectorised over a
-batch of rows, no loop over samples.
+plus one bracket around each member pole (``Im p +- 3 |Re p|``), and the band
+edges themselves: vectorised over a batch of rows, no loop over samples.
+Each bracket is refined by a safeguarded Newton iteration on
+``d ln|H|^2 / d nu = 0`` with the exact derivatives of the even polynomials
+(``|H|^2 = P(nu)/Q(nu)``, ``nu = (w/w_ref)^2``), kept inside a sub-bracket
+on which the derivative changes sign from + to - (a bisection step wherever
+Newton would leave it), so it can only end at a maximum inside the bracket;
+a bracket without that sign change, or one Newton does not finish, is
+searched by golden section instead. A bracket spanning the whole band (a
+pole outside it) first takes a few golden-section steps, so Newton finishes
+the search golden section would make. Every returned value is an evaluation
+of ``|H|``, so it errs low only; near a flat maximum Newton and golden
+section agree to ~1e-10 relative in the value.
 """
 
 from __future__ import annotations
@@ -40,8 +50,9 @@ from typing import Any
 
 import numpy as np
 
-from . import kernels
+from . import kernels, kernels_loop
 from ._checks import json_safe
+from .poly import polyval_rows_d2
 
 __all__ = ["ResonancePeak", "resonance_band", "band_peak", "resonance_peaks", "resonance_damping"]
 
@@ -52,6 +63,12 @@ EDGE_FACTOR = np.sqrt(2.0)
 _N_GRID = 32
 _ITER = 22
 _INVPHI = (np.sqrt(5.0) - 1.0) / 2.0
+#: Golden-section steps before Newton on a bracket spanning the whole band (a pole outside it):
+#: they leave one local maximum in the bracket, the one golden section would go on to find.
+_PREFIX = 6
+#: Newton steps at most per bracket, and the relative step that ends them.
+_NEWTON = 40
+_NEWTON_TOL = 1e-7
 
 
 @dataclass(frozen=True)
@@ -141,8 +158,6 @@ def _mag2(eo: tuple[np.ndarray, np.ndarray], nu: np.ndarray) -> np.ndarray:
 
 def _gain2(num_eo, den_eo, x: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
     """``|num/den|^2`` at ``w = exp(x)`` (rad/s), per row; non-finite values become ``-inf``."""
-    if kernels.ENABLED:
-        return kernels.band_gain2(num_eo, den_eo, x, w_ref)
     nu = np.exp(2.0 * x) / (w_ref * w_ref)[:, None]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         g = _mag2(num_eo, nu) / _mag2(den_eo, nu)
@@ -175,11 +190,7 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
     w_ref = np.sqrt(w_lo * w_hi)
     num_eo, den_eo = _even_odd(num, w_ref), _even_odd(den, w_ref)
     x_lo, x_hi = np.log(w_lo), np.log(w_hi)
-    grid = x_lo[:, None] + (x_hi - x_lo)[:, None] * np.linspace(0.0, 1.0, _N_GRID)[None, :]
-    g = _gain2(num_eo, den_eo, grid, w_ref)
-    i = np.argmax(g, axis=1)
-    lo = [grid[np.arange(n), np.maximum(i - 1, 0)]]
-    hi = [grid[np.arange(n), np.minimum(i + 1, _N_GRID - 1)]]
+    lo_p, hi_p, wide_p = np.empty((n, 0)), np.empty((n, 0)), np.empty((n, 0), bool)
     if poles is not None:
         P = np.atleast_2d(np.asarray(poles, complex))
         P = P[:, np.any(P.imag > 0, axis=0)]  # one bracket per upper-half-plane pole column
@@ -187,14 +198,30 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
             keep = (P.imag > 0) & (P.imag >= w_lo[:, None]) & (P.imag <= w_hi[:, None])
             rel = 3.0 * np.abs(P.real) / P.imag
             c = np.log(np.where(keep, P.imag, w_ref[:, None]))
-            lo.append(np.where(keep, np.maximum(c - rel, x_lo[:, None]), x_lo[:, None]))
-            hi.append(np.where(keep, np.minimum(c + rel, x_hi[:, None]), x_hi[:, None]))
-    a = np.column_stack(lo)
-    b = np.column_stack(hi)
+            lo_p = np.where(keep, np.maximum(c - rel, x_lo[:, None]), x_lo[:, None])
+            hi_p = np.where(keep, np.minimum(c + rel, x_hi[:, None]), x_hi[:, None])
+            wide_p = ~keep  # the bracket is the whole band
+    t = np.linspace(0.0, 1.0, _N_GRID)
     if kernels.ENABLED:
-        c1, c2, f1, f2 = kernels.band_golden(num_eo, den_eo, w_ref, a, b, _ITER, _INVPHI)
-    else:
-        c1, c2, f1, f2 = _golden_log(num_eo, den_eo, w_ref, a, b)
+        return kernels_loop.band_peak_rows(num_eo, den_eo, w_ref, x_lo, x_hi, t, lo_p, hi_p, wide_p,
+                                           _ITER, _INVPHI, _PREFIX, _NEWTON, _NEWTON_TOL)
+    grid = x_lo[:, None] + (x_hi - x_lo)[:, None] * t[None, :]
+    g = _gain2(num_eo, den_eo, grid, w_ref)
+    i = np.argmax(g, axis=1)
+    a = np.column_stack([grid[np.arange(n), np.maximum(i - 1, 0)], lo_p])
+    b = np.column_stack([grid[np.arange(n), np.minimum(i + 1, _N_GRID - 1)], hi_p])
+    wide = np.column_stack([np.zeros(n, bool), wide_p])
+    # Newton from the bracket's middle, or where a few golden steps over the whole band left off
+    a_k, b_k, c1, c2, f1, f2 = _golden_log(num_eo, den_eo, w_ref, a, b, _PREFIX)
+    x0 = np.where(wide, np.where(f1 >= f2, c1, c2), 0.5 * (a + b))
+    x_n, f_n, ok = _newton_log(num_eo, den_eo, w_ref, x0, np.where(wide, a_k, a), np.where(wide, b_k, b),
+                               np.where(wide, np.maximum(f1, f2), -np.inf))
+    c1, c2, f1, f2 = x_n.copy(), x_n.copy(), f_n.copy(), f_n.copy()
+    r, k = np.nonzero(~ok)  # golden section where Newton failed
+    if r.size:
+        pick = tuple(C[r] for C in num_eo), tuple(C[r] for C in den_eo)
+        gold = _golden_log(*pick, w_ref[r], a[r, k][:, None], b[r, k][:, None], _ITER)[2:]
+        c1[r, k], c2[r, k], f1[r, k], f2[r, k] = (v[:, 0] for v in gold)
     cand_x = np.concatenate([c1, c2, grid], axis=1)
     cand_g = np.concatenate([f1, f2, g], axis=1)
     j = np.argmax(cand_g, axis=1)
@@ -202,13 +229,16 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
     return np.sqrt(np.maximum(cand_g[rows, j], 0.0)), np.exp(cand_x[rows, j])
 
 
-def _golden_log(num_eo, den_eo, w_ref: np.ndarray, a: np.ndarray, b: np.ndarray):
-    """Golden-section search of ``|num/den|^2`` in ``ln w`` per bracket (numpy reference of the kernel)."""
+def _golden_log(num_eo, den_eo, w_ref: np.ndarray, a: np.ndarray, b: np.ndarray, iterations: int):
+    """Golden-section search of ``|num/den|^2`` in ``ln w`` per bracket (numpy reference of the kernel).
+
+    Returns the final bracket ``(a, b)``, its two interior points and their squared gains.
+    """
     c1 = b - _INVPHI * (b - a)
     c2 = a + _INVPHI * (b - a)
     f1 = _gain2(num_eo, den_eo, c1, w_ref)
     f2 = _gain2(num_eo, den_eo, c2, w_ref)
-    for _ in range(_ITER):
+    for _ in range(iterations):
         left = f1 >= f2  # the maximum lies in [a, c2]
         b = np.where(left, c2, b)
         a = np.where(left, a, c1)
@@ -217,7 +247,73 @@ def _golden_log(num_eo, den_eo, w_ref: np.ndarray, a: np.ndarray, b: np.ndarray)
         f_new = _gain2(num_eo, den_eo, np.where(left, c1n, c2n), w_ref)
         f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
         c1, c2 = c1n, c2n
-    return c1, c2, f1, f2
+    return a, b, c1, c2, f1, f2
+
+
+def _mag2_d2(eo: tuple, nu: np.ndarray) -> tuple:
+    """``P = E^2 + nu O^2`` (:func:`_mag2`) and its first two derivatives in ``nu``."""
+    e, e1, e2 = polyval_rows_d2(eo[0], nu)
+    o, o1, o2 = polyval_rows_d2(eo[1], nu)
+    P = e * e + nu * (o * o)
+    P1 = 2.0 * e * e1 + o * o + 2.0 * nu * o * o1
+    P2 = 2.0 * (e1 * e1 + e * e2) + 4.0 * o * o1 + 2.0 * nu * (o1 * o1 + o * o2)
+    return P, P1, P2
+
+
+def _slope(num_eo, den_eo, nu: np.ndarray) -> np.ndarray:
+    """``d ln F / d nu`` of ``F = |num/den|^2`` alone, from first derivatives only."""
+    def parts(eo):
+        (e, e1, _), (o, o1, _) = (polyval_rows_d2(C, nu) for C in eo)
+        return e * e + nu * (o * o), 2.0 * e * e1 + o * o + 2.0 * nu * o * o1
+
+    P, P1 = parts(num_eo)
+    Q, Q1 = parts(den_eo)
+    return P1 / P - Q1 / Q
+
+
+def _newton_log(num_eo, den_eo, w_ref: np.ndarray, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                f_ref: np.ndarray):
+    """Safeguarded Newton steps to a maximum of ``|num/den|^2`` per bracket (numpy reference of the kernel).
+
+    Newton on ``h = d ln F / d nu = 0`` (``F = P/Q`` in ``nu = (w/w_ref)^2``, exact derivatives of
+    the even polynomials ``P``, ``Q``) from ``x0 = ln w``, kept inside a bracket on which ``h``
+    falls from positive to negative (so it holds a maximum): each point shrinks the bracket by
+    the sign of ``h``, and where a Newton step would leave it, or ``ln F`` is not concave, the
+    step is a bisection. The search succeeds when a step falls below ``_NEWTON_TOL`` relative
+    within ``_NEWTON`` steps and the value is at least ``f_ref`` and the start's. Returns ``ln w``,
+    ``F`` and the success mask; brackets without the sign change, or failed, fall back to golden
+    section.
+    """
+    w2 = (w_ref * w_ref)[:, None]
+    with np.errstate(all="ignore"):
+        nu, a, b = np.exp(2.0 * x0) / w2, np.exp(2.0 * lo) / w2, np.exp(2.0 * hi) / w2
+
+        def logderiv(v):
+            P, P1, P2 = _mag2_d2(num_eo, v)
+            Q, Q1, Q2 = _mag2_d2(den_eo, v)
+            p1, q1 = P1 / P, Q1 / Q
+            return P / Q, p1 - q1, (P2 / P - p1 * p1) - (Q2 / Q - q1 * q1)
+
+        active = (_slope(num_eo, den_eo, a) > 0) & (_slope(num_eo, den_eo, b) < 0)
+        F, h, hp = logderiv(nu)
+        f_ref = np.maximum(f_ref, F)
+        ok = np.zeros(nu.shape, bool)
+        for _ in range(_NEWTON):
+            if not active.any():
+                break
+            a = np.where(active & (h > 0), nu, a)
+            b = np.where(active & (h < 0), nu, b)
+            nu_new = nu - h / hp
+            nu_new = np.where((hp < 0) & (nu_new > a) & (nu_new < b), nu_new, 0.5 * (a + b))
+            step = nu_new - nu
+            nu = np.where(active, nu_new, nu)
+            F_new, h_new, hp_new = logderiv(nu)
+            F, h, hp = np.where(active, F_new, F), np.where(active, h_new, h), np.where(active, hp_new, hp)
+            done = active & (np.abs(step) <= _NEWTON_TOL * nu)
+            ok |= done
+            active &= ~done
+        ok &= np.isfinite(F) & (F >= f_ref)
+        return 0.5 * np.log(nu * w2), F, ok
 
 
 def _pad(C: np.ndarray, width: int) -> np.ndarray:

@@ -25,29 +25,14 @@ from typing import Any
 
 import numpy as np
 
+from . import kernels, kernels_loop
+
 Poly = list  # list of coefficients, highest power first
 
 __all__ = [
-    "Poly",
-    "Rational",
-    "padd",
-    "psub",
-    "pmul",
-    "pscale",
-    "pneg_s",
-    "pscale_s",
-    "pshift",
-    "peval",
-    "peval_jw",
-    "pabs2_jw",
-    "pjw_parts",
-    "pderiv",
-    "routh_column",
-    "stack",
-    "polyval_rows",
-    "roots_rows",
-    "to_tf",
-    "as_rational",
+    "Poly", "Rational", "padd", "psub", "pmul", "pscale", "pneg_s", "pscale_s", "pshift", "peval",
+    "peval_jw", "pabs2_jw", "pjw_parts", "pderiv", "routh_column", "stack", "polyval_rows",
+    "polyval_rows_d2", "roots_rows", "to_tf", "as_rational",
 ]
 
 
@@ -366,6 +351,22 @@ def polyval_rows(C: np.ndarray, x: np.ndarray) -> np.ndarray:
     return acc
 
 
+def polyval_rows_d2(C: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Row-wise polynomials ``C (n, d+1)`` and their first two derivatives at ``x (n, m)``.
+
+    Horner's scheme carried to the derivatives, in the order the kernels of
+    :mod:`model.kernels_loop` use. Returns ``(p, dp, d2p)``, each of the broadcast shape.
+    """
+    C, x = np.asarray(C, dtype=float), np.asarray(x)
+    p = np.broadcast_to(C[:, :1], np.broadcast_shapes(C.shape[:1] + (1,), x.shape)).copy()
+    d1, d2 = np.zeros(p.shape), np.zeros(p.shape)
+    for j in range(1, C.shape[1]):
+        d2 = d2 * x + 2.0 * d1
+        d1 = d1 * x + p
+        p = p * x + C[:, j:j + 1]
+    return p, d1, d2
+
+
 def roots_rows(C: np.ndarray, polish: int = 2) -> np.ndarray:
     """Roots of every row of ``C (n, d+1)`` as a complex array ``(n, d)``.
 
@@ -415,6 +416,9 @@ def roots_rows(C: np.ndarray, polish: int = 2) -> np.ndarray:
             comp[:, j + 1, j] = 1.0
         with np.errstate(all="ignore"):
             z = np.linalg.eigvals(comp).astype(complex)
+            if kernels.ENABLED:
+                r[idx, :k] = kernels_loop.polish_roots(B, z, polish)
+                continue
             dB = B[:, :-1] * np.arange(k, 0, -1)
             for _ in range(polish):
                 pv = polyval_rows(B, z)

@@ -4,10 +4,17 @@ Peaks are found on a log grid over eight decades around ``w_ref``
 (``1e-5 .. 1e3 w_ref``, denser over the resonance band), plus a candidate at
 the frequency of the least-damped poles of the function (a narrow peak
 needs a lightly damped pole next to it, so it cannot hide between grid
-points), each refined by a bracketed golden-section search, plus the exact
-values at DC and at infinity. Every returned
-value is an actual evaluation of the function, so it can only err low, by
-the tolerance of the final bracket (relative 1e-9 in frequency).
+points), each refined by a safeguarded Newton iteration on ``d ln F/dy = 0``
+(``F = |num/den|^2`` a ratio of polynomials in ``y = (w/w_ref)^2``, exact
+derivatives), kept inside a sub-bracket on which that derivative falls from
+positive to negative (bisection where Newton would leave it); brackets
+without that sign change, or not finished in ``_NEWTON`` steps, are searched
+by golden section and one parabolic step instead. Plus the exact values at
+DC and at infinity. Every returned value is an actual evaluation of the
+function, so it can only err low (Newton stops at a relative step of 1e-7
+in ``y``, quadratically convergent, so the value is exact to rounding; for
+a pole with damping ratio ``zeta`` the rounding of ``|den|^2`` near its peak
+is about ``eps / zeta^2`` relative).
 
 Everything works on stacked coefficient arrays ``(n, deg + 1)`` (one row per
 sample) in frequency normalised by a per-sample reference ``w_ref`` (the
@@ -19,8 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import kernels
-from ..poly import pabs2_jw, polyval_rows, pscale_s, roots_rows, stack
+from .. import kernels, kernels_loop
+from ..poly import pabs2_jw, polyval_rows, polyval_rows_d2, pscale_s, roots_rows, stack
 
 __all__ = ["peak_gain", "peak_gains"]
 
@@ -32,6 +39,9 @@ _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 _GRID = np.unique(np.concatenate([np.logspace(-5, 3, 81), np.geomspace(0.5, 2.0, 90)]))
 _N_GRID_CANDIDATES = 2
 _N_POLE_CANDIDATES = 2
+#: Newton steps at most per bracket, and the relative step that ends them (then golden section).
+_NEWTON = 40
+_NEWTON_TOL = 1e-7
 
 
 def _cols(C: np.ndarray) -> list:
@@ -107,17 +117,12 @@ def peak_gains(nums: list[np.ndarray], den: np.ndarray, w_ref: np.ndarray,
     if poles is None:
         poles = roots_rows(den)
     on_axis = np.any(np.abs(poles.real) <= 1e-12 * np.maximum(np.abs(poles), w_ref[:, None]), axis=1)
-    y_grid = (_GRID**2)[None, :]
-    Q_grid = polyval_rows(Q, y_grid)
     lo_p, hi_p = _pole_brackets(poles, w_ref)
     rows = np.arange(n)
+    Ps = [_abs2(num, w_ref) / scale for num in nums]
+    tops = _grid_top_maxima(Ps, Q)
     out = []
-    for num in nums:
-        P = _abs2(num, w_ref) / scale
-        with np.errstate(divide="ignore", invalid="ignore"):
-            F_grid = polyval_rows(P, y_grid) / Q_grid
-        F_grid = np.where(np.isfinite(F_grid), F_grid, -np.inf)
-        i_top = _top_local_maxima(F_grid, _N_GRID_CANDIDATES)
+    for P, i_top in zip(Ps, tops):
         lo = np.concatenate([_GRID[np.maximum(i_top - 1, 0)], lo_p], axis=1)
         hi = np.concatenate([_GRID[np.minimum(i_top + 1, _GRID.size - 1)], hi_p], axis=1)
         nu_best, F_best = _golden_max(P, Q, lo, hi, iterations)
@@ -155,6 +160,22 @@ def peak_gain(num: np.ndarray, den: np.ndarray, w_ref: np.ndarray,
     return peak_gains([num], den, w_ref, poles)[0]
 
 
+def _grid_top_maxima(Ps: list, Q: np.ndarray) -> list:
+    """Per numerator, the grid indices ``(n, k)`` of the best local maxima of ``P/Q`` on ``_GRID``."""
+    if kernels.ENABLED:
+        width = max(P.shape[1] for P in Ps)
+        stacked = np.stack([np.pad(P, ((0, 0), (width - P.shape[1], 0))) for P in Ps])
+        return list(kernels_loop.grid_top_maxima(stacked, Q, _GRID**2, _N_GRID_CANDIDATES))
+    y_grid = (_GRID**2)[None, :]
+    Q_grid = polyval_rows(Q, y_grid)
+    out = []
+    for P in Ps:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            F_grid = polyval_rows(P, y_grid) / Q_grid
+        out.append(_top_local_maxima(np.where(np.isfinite(F_grid), F_grid, -np.inf), _N_GRID_CANDIDATES))
+    return out
+
+
 def _top_local_maxima(F: np.ndarray, k: int) -> np.ndarray:
     """Indices ``(n, k)`` of the ``k`` largest local maxima of each row (grid ends included).
 
@@ -175,10 +196,63 @@ def _top_local_maxima(F: np.ndarray, k: int) -> np.ndarray:
 
 
 def _golden_max(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int):
-    """Maximum of ``P(y)/Q(y)`` in each bracket: the compiled kernel, or the numpy reference."""
+    """Maximum of ``P(y)/Q(y)`` in each bracket: safeguarded Newton, golden section where it fails.
+
+    The compiled kernels, or the numpy reference (:func:`_newton_max_numpy`,
+    :func:`_golden_max_numpy`).
+    """
     if kernels.ENABLED:
-        return kernels.golden_max(P, Q, lo, hi, iterations, _GOLDEN)
-    return _golden_max_numpy(P, Q, lo, hi, iterations)
+        nu, F, ok = kernels_loop.newton_max(P, Q, lo, hi, _NEWTON, _NEWTON_TOL)
+    else:
+        nu, F, ok = _newton_max_numpy(P, Q, lo, hi)
+    if not ok.all():
+        r, c = np.nonzero(~ok)
+        golden = (lambda *a: kernels.golden_max(*a, _GOLDEN)) if kernels.ENABLED else _golden_max_numpy
+        nu_g, F_g = golden(P[r], Q[r], lo[r, c][:, None], hi[r, c][:, None], iterations)
+        nu[r, c], F[r, c] = nu_g[:, 0], F_g[:, 0]
+    return nu, F
+
+
+def _newton_max_numpy(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Safeguarded Newton to a maximum of ``F = P(y)/Q(y)`` in each bracket (numpy reference of the kernel).
+
+    Newton on ``h = d ln F / dy = 0`` in ``y = nu^2`` from the bracket's middle, kept inside a
+    bracket on which ``h`` falls from positive to negative (so it holds a maximum): each point
+    shrinks the bracket by the sign of ``h``, and where a Newton step would leave it, or ``ln F``
+    is not concave, the step is a bisection. A bracket succeeds when a step falls below
+    ``_NEWTON_TOL`` relative within ``_NEWTON`` steps and ``F`` is at least its start value.
+    Returns the normalised frequency, ``F`` and the success mask.
+    """
+    with np.errstate(all="ignore"):
+        a, b = lo * lo, hi * hi
+        y = (0.5 * (lo + hi)) ** 2
+
+        def logderiv(v):
+            p, p1, p2 = polyval_rows_d2(P, v)
+            q, q1, q2 = polyval_rows_d2(Q, v)
+            r1, s1 = p1 / p, q1 / q
+            return p / q, r1 - s1, (p2 / p - r1 * r1) - (q2 / q - s1 * s1)
+
+        active = (logderiv(a)[1] > 0) & (logderiv(b)[1] < 0)
+        F, h, hp = logderiv(y)
+        f_ref = F
+        ok = np.zeros(y.shape, bool)
+        for _ in range(_NEWTON):
+            if not active.any():
+                break
+            a = np.where(active & (h > 0), y, a)
+            b = np.where(active & (h < 0), y, b)
+            y_new = y - h / hp
+            y_new = np.where((hp < 0) & (y_new > a) & (y_new < b), y_new, 0.5 * (a + b))
+            step = y_new - y
+            y = np.where(active, y_new, y)
+            F_new, h_new, hp_new = logderiv(y)
+            F, h, hp = np.where(active, F_new, F), np.where(active, h_new, h), np.where(active, hp_new, hp)
+            done = active & (np.abs(step) <= _NEWTON_TOL * y)
+            ok |= done
+            active &= ~done
+        ok &= np.isfinite(F) & (F >= f_ref)
+        return np.sqrt(y), F, ok
 
 
 def _golden_max_numpy(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int):
