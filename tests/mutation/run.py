@@ -137,6 +137,12 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant("crest_wraps_without_sign", "model/kernels_crest.py",
            "xm = x[i - 1] if i > 0 else -x[L - 1]", "xm = x[i - 1] if i > 0 else x[L - 1]",
            ("tests/test_kernels.py",), "the sample before t = 0 taken without anti-periodicity"),
+    Mutant("band_newton_uphill", "model/kernels_loop.py",
+           "        if h > 0:\n            a = nu\n", "        if h < 0:\n            a = nu\n",
+           ("tests/test_kernels_loop.py",), "the band-peak Newton bracket moves its lower end the wrong way"),
+    Mutant("multiloop_mu_entry_sign", "model/kernels_twoloop.py",
+           "    a = 0.5 - eNv * u\n", "    a = 0.5 + eNv * u\n",
+           ("tests/test_kernels_twoloop.py",), "the compiled mu(S - I/2) with S's first entry of the wrong sign"),
     # ------------------------------------------------------------------ tuning
     Mutant("nlp_modulus_backoff_loosens", "tuning/nlp_rows.py",
            "spec.min_modulus_margin * (1.0 + backoff)", "spec.min_modulus_margin * (1.0 - backoff)",
@@ -216,8 +222,12 @@ class Outcome:
     seconds: float
 
 
-def _pytest(tests: tuple[str, ...], cache_dir: str, timeout: float) -> tuple[int, str]:
+def _pytest(tests: tuple[str, ...], cache_dir: str, timeout: float, numba_cache: str | None = None) -> tuple[int, str]:
     env = dict(os.environ, PYTHONPYCACHEPREFIX=cache_dir, PYTHONDONTWRITEBYTECODE="1")
+    if numba_cache is not None:
+        # numba's disk cache is keyed by the caller's own file: a kernel whose jitted callee
+        # (in another file) was mutated would run stale compiled code from a shared cache
+        env["NUMBA_CACHE_DIR"] = numba_cache
     cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-m", "not slow", "-rfE",
            "--no-header", *tests]
     try:
@@ -285,7 +295,9 @@ def run(mutants, timeout: float = 900.0, out=sys.stdout) -> list[Outcome]:
                     else:
                         with _Restore(path, text):
                             path.write_text(text.replace(mu.original, mu.replacement), encoding="utf-8")
-                            rc, output = _pytest(tests, cache, timeout)
+                            fresh = tempfile.mkdtemp(prefix="numba-", dir=cache) \
+                                if path.name.startswith("kernels") else None
+                            rc, output = _pytest(tests, cache, timeout, fresh)
                         if rc == 0:
                             results.append(Outcome(mu, "survived", "", time.perf_counter() - t0))
                         elif rc == 5:
