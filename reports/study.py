@@ -43,6 +43,7 @@ from typing import Any
 from pmbc import model
 from pmbc import robustness as rb
 from pmbc import tuning
+from pmbc.robustness.pool import warm_workers
 from pmbc.robustness.store import LOCK_NAME, file_sha256, inside, package_versions, run_lock
 from pmbc.model import json_safe
 from pmbc.tuning.cotune import cotune
@@ -407,6 +408,8 @@ def run_study(config: StudyConfig, *, resume: bool = False, force: bool = False,
 def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, progress) -> Path:
     man = _Manifest(run_dir, config, resume, force)
     write_text(run_dir / "config.toml", defaults_toml(config), root=run_dir)
+    if config.backend == "loky" and not config.scheduler:
+        warm_workers(config.n_jobs)  # they start while this process tunes (single-threaded)
 
     def stage(name: str, fn: Callable[[], Any], reuse: Callable[[], Any]) -> Any:
         if resume and man.done(name):

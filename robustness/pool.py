@@ -27,7 +27,7 @@ import queue
 import threading
 from typing import Callable, Iterator
 
-__all__ = ["ChunkQueue", "shared_results"]
+__all__ = ["ChunkQueue", "shared_results", "warm_workers"]
 
 
 class ChunkQueue:
@@ -122,3 +122,37 @@ def shared_results(todo: list[int], n_jobs: int, compute: Callable[[int], object
         # an error or interrupt here, or a consumer that stopped early: dispatch nothing more
         left.drain()
         stop.set()
+
+
+def _warm_up() -> bool:
+    """In a worker: import the sweep's modules and load the compiled kernels (one tiny evaluate)."""
+    from .config import SweepConfig
+    from .evaluate import Evaluator, evaluate
+    from .uncertainty import DEFAULT_UNCERTAINTY
+
+    cfg = SweepConfig(samples=4, chunk_size=4)
+    evaluate(Evaluator(cfg), DEFAULT_UNCERTAINTY.sample_chunk(0, 4, 4, seed=0))
+    return True
+
+
+def warm_workers(n_jobs: int) -> None:
+    """Start the ``n_jobs - 1`` loky workers of :func:`shared_results` now, without waiting for them.
+
+    A caller that knows it will sweep later (the study, before its tuning
+    stage) lets the workers start, import and load the compiled kernels on
+    the cores its own single-threaded work leaves idle; the sweeps then find
+    them ready (loky keeps idle workers for 300 s). Nothing is computed that
+    any result depends on.
+
+    Parameters
+    ----------
+    n_jobs : int
+        Streams the later sweeps will use; below 2 there is nothing to start.
+    """
+    if n_jobs < 2:
+        return
+    from joblib.externals.loky import get_reusable_executor
+
+    pool = get_reusable_executor(max_workers=n_jobs - 1)
+    for _ in range(n_jobs - 1):
+        pool.submit(_warm_up)

@@ -74,3 +74,21 @@ def test_worst_case_search_and_sobol_do_not_depend_on_n_jobs():
     assert a["rms_error"].shape == (_BLOCK + 300, 2)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
+
+
+def _kernels_loaded() -> bool:
+    # a numba dispatcher has signatures only once it was called (compiled or loaded from the cache)
+    from pmbc.model import kernels, kernels_crest
+
+    return not kernels.ENABLED or len(kernels_crest._tracking_kernel.signatures) > 0
+
+
+def test_warm_workers_leaves_a_worker_with_the_sweep_loaded_for_shared_results():
+    from joblib.externals.loky import get_reusable_executor
+
+    from pmbc.robustness.pool import warm_workers
+
+    warm_workers(1)  # nothing to start
+    warm_workers(2)
+    # the same executor shared_results(…, n_jobs=2) uses; its one worker ran the warm-up first
+    assert get_reusable_executor(max_workers=1).submit(_kernels_loaded).result(timeout=120)
