@@ -431,9 +431,16 @@ class RunStore:
             if str(c) not in records:
                 why = "it has no manifest record"
             elif c in written:
+                rows, start, stop = self._expected(spec)
+                rec = records[str(c)]
                 p = self.chunk_path(c)
-                ok = p.is_file() and not p.is_symlink() and file_sha256(p) == records[str(c)].get("sha256")
-                why = None if ok else "its file differs from the bytes written"
+                if rec.get("rows") != rows or (start is not None and (rec.get("start"), rec.get("stop"))
+                                               != (start, stop)):
+                    why = "its manifest record does not match the config"
+                elif not (p.is_file() and not p.is_symlink() and file_sha256(p) == rec.get("sha256")):
+                    why = "its file differs from the bytes written"
+                else:
+                    why = None
             else:
                 why = self.chunk_problem(c, spec)
             if why:

@@ -115,7 +115,7 @@ def test_damage_is_detected_and_resume_recomputes_exactly_it(finished, tmp_path,
     assert_identical(ref_table, again.table())
 
 
-@pytest.mark.parametrize("damage", ["deleted", "truncated", "rewritten_other_values"])
+@pytest.mark.parametrize("damage", ["deleted", "truncated", "rewritten_other_values", "record_rows_edited"])
 def test_chunks_written_in_this_run_are_verified_by_their_hash(finished, tmp_path, damage):
     # the end-of-run check skips re-decoding the chunks it wrote, never their SHA-256
     ref_dir, _ = finished
