@@ -52,6 +52,7 @@ import numpy as np
 
 from . import kernels, kernels_loop
 from ._checks import json_safe
+from .newton import bracketed_newton_max
 from .poly import polyval_rows_d2
 
 __all__ = ["ResonancePeak", "resonance_band", "band_peak", "resonance_peaks", "resonance_damping"]
@@ -295,24 +296,7 @@ def _newton_log(num_eo, den_eo, w_ref: np.ndarray, x0: np.ndarray, lo: np.ndarra
             return P / Q, p1 - q1, (P2 / P - p1 * p1) - (Q2 / Q - q1 * q1)
 
         active = (_slope(num_eo, den_eo, a) > 0) & (_slope(num_eo, den_eo, b) < 0)
-        F, h, hp = logderiv(nu)
-        f_ref = np.maximum(f_ref, F)
-        ok = np.zeros(nu.shape, bool)
-        for _ in range(_NEWTON):
-            if not active.any():
-                break
-            a = np.where(active & (h > 0), nu, a)
-            b = np.where(active & (h < 0), nu, b)
-            nu_new = nu - h / hp
-            nu_new = np.where((hp < 0) & (nu_new > a) & (nu_new < b), nu_new, 0.5 * (a + b))
-            step = nu_new - nu
-            nu = np.where(active, nu_new, nu)
-            F_new, h_new, hp_new = logderiv(nu)
-            F, h, hp = np.where(active, F_new, F), np.where(active, h_new, h), np.where(active, hp_new, hp)
-            done = active & (np.abs(step) <= _NEWTON_TOL * nu)
-            ok |= done
-            active &= ~done
-        ok &= np.isfinite(F) & (F >= f_ref)
+        nu, F, ok = bracketed_newton_max(logderiv, nu, a, b, active, f_ref, _NEWTON, _NEWTON_TOL)
         return 0.5 * np.log(nu * w2), F, ok
 
 

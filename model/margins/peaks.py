@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import kernels, kernels_loop
+from ..newton import bracketed_newton_max
 from ..poly import pabs2_jw, polyval_rows, polyval_rows_d2, pscale_s, roots_rows, stack
 
 __all__ = ["peak_gain", "peak_gains"]
@@ -234,24 +235,7 @@ def _newton_max_numpy(P: np.ndarray, Q: np.ndarray, lo: np.ndarray, hi: np.ndarr
             return p / q, r1 - s1, (p2 / p - r1 * r1) - (q2 / q - s1 * s1)
 
         active = (logderiv(a)[1] > 0) & (logderiv(b)[1] < 0)
-        F, h, hp = logderiv(y)
-        f_ref = F
-        ok = np.zeros(y.shape, bool)
-        for _ in range(_NEWTON):
-            if not active.any():
-                break
-            a = np.where(active & (h > 0), y, a)
-            b = np.where(active & (h < 0), y, b)
-            y_new = y - h / hp
-            y_new = np.where((hp < 0) & (y_new > a) & (y_new < b), y_new, 0.5 * (a + b))
-            step = y_new - y
-            y = np.where(active, y_new, y)
-            F_new, h_new, hp_new = logderiv(y)
-            F, h, hp = np.where(active, F_new, F), np.where(active, h_new, h), np.where(active, hp_new, hp)
-            done = active & (np.abs(step) <= _NEWTON_TOL * y)
-            ok |= done
-            active &= ~done
-        ok &= np.isfinite(F) & (F >= f_ref)
+        y, F, ok = bracketed_newton_max(logderiv, y, a, b, active, -np.inf, _NEWTON, _NEWTON_TOL)
         return np.sqrt(y), F, ok
 
 
