@@ -11,7 +11,10 @@ inverse FFT per waveform). That is the "obvious" way to get the same table.
 pmbc: :func:`robustness.evaluate` on whole chunks (one numpy pass per
 method), and :func:`robustness.run_sweep` with ``--jobs`` streams (this
 process and ``--jobs - 1`` loky workers, :mod:`robustness.pool`) into
-a Parquet run directory, in a subprocess whose process tree is sampled for
+a Parquet run directory, then its Monte-Carlo summary
+(:func:`robustness.summarise_run` without the worst-case search and the
+Sobol analysis, whose cost does not grow with the samples), in a
+subprocess whose process tree is sampled for
 its peak resident memory (psutil; ``ru_maxrss`` of the largest process as a
 cross-check).
 
@@ -237,15 +240,20 @@ _CHILD = r"""
 import json, sys, time
 from pmbc import robustness as rb
 out, samples, jobs, chunk = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
-cfg = rb.SweepConfig(samples=samples, chunk_size=chunk, seed=1, worst_case=False)
+summary = sys.argv[5] == "1"
+cfg = rb.SweepConfig(samples=samples, chunk_size=chunk, seed=1, worst_case=False, sensitivity=False)
 t0 = time.perf_counter()
 run = rb.run_sweep(cfg, out=out, n_jobs=jobs, progress=False)
-print(json.dumps({"seconds": time.perf_counter() - t0, "complete": run.complete}))
+t1 = time.perf_counter()
+if summary:  # the Monte-Carlo statistics of summary.json, as `pmbc sweep` writes them (same streams)
+    s = rb.summarise_run(run, cfg, rb.DEFAULT_UNCERTAINTY, n_jobs=jobs)
+    assert s["samples"] == samples
+print(json.dumps({"seconds": t1 - t0, "summary_seconds": time.perf_counter() - t1, "complete": run.complete}))
 """
 
 
-def sweep_subprocess(samples: int, jobs: int, chunk: int) -> dict:
-    """Run a stored sweep in a subprocess; wall time and peak RSS of its process tree."""
+def sweep_subprocess(samples: int, jobs: int, chunk: int, summary: bool = True) -> dict:
+    """Run a stored sweep (and its summary) in a subprocess; wall time and peak RSS of its process tree."""
     try:
         import psutil
     except ImportError:  # pragma: no cover
@@ -253,7 +261,7 @@ def sweep_subprocess(samples: int, jobs: int, chunk: int) -> dict:
     with tempfile.TemporaryDirectory(prefix="pmbc-bench-") as tmp:
         t0 = time.perf_counter()
         proc = subprocess.Popen([sys.executable, "-c", _CHILD, os.path.join(tmp, "run"), str(samples), str(jobs),
-                                 str(chunk)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                 str(chunk), "1" if summary else "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         peak_tree = 0
         if psutil is not None:
             root = psutil.Process(proc.pid)
@@ -271,7 +279,8 @@ def sweep_subprocess(samples: int, jobs: int, chunk: int) -> dict:
         res = json.loads(out.strip().splitlines()[-1])
         size = sum(os.path.getsize(os.path.join(dp, f)) for dp, _, fs in os.walk(tmp) for f in fs)
     maxrss_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return {"samples": samples, "sweep_seconds": res["seconds"], "wall_seconds": wall,
+    return {"samples": samples, "sweep_seconds": res["seconds"], "summary_seconds": res["summary_seconds"],
+            "wall_seconds": wall,
             "samples_per_second": samples / res["seconds"], "peak_tree_rss_mb": peak_tree / 2**20,
             "max_process_rss_mb": maxrss_kb / 1024, "store_mb": size / 2**20}
 
@@ -330,21 +339,25 @@ def main(argv=None) -> int:
         n_scal = args.scaling_samples or args.samples
         for _ in range(args.scaling):
             for j in walls:
-                walls[j].append(sweep_subprocess(n_scal, j, args.chunk_size)["sweep_seconds"])
+                r = sweep_subprocess(n_scal, j, args.chunk_size)
+                walls[j].append(r["sweep_seconds"] + r["summary_seconds"])
         w1, wj = statistics.median(walls[1]), statistics.median(walls[args.jobs])
-        print(f"scaling, {n_scal:.0e} samples, median of {args.scaling} interleaved: --jobs 1 {w1:.1f} s, "
+        print(f"scaling (sweep + summary), {n_scal:.0e} samples, median of {args.scaling} interleaved: "
+              f"--jobs 1 {w1:.1f} s, "
               f"--jobs {args.jobs} {wj:.1f} s; ratio {w1 / wj:.2f}x (target >= 1.8)")
     runs = [args.samples] + ([args.big] if args.big else [])
     for n in runs:
         r = sweep_subprocess(n, args.jobs, args.chunk_size)
         print(f"sweep of {n:.0e} samples, --jobs {args.jobs}: {r['samples_per_second']:9.0f} samples/s, "
-              f"sweep {r['sweep_seconds']:.1f} s (wall incl. start-up {r['wall_seconds']:.1f} s), "
+              f"sweep {r['sweep_seconds']:.1f} s + summary {r['summary_seconds']:.1f} s (wall incl. start-up "
+              f"{r['wall_seconds']:.1f} s), "
               f"ratio vs python-control loop {r['samples_per_second'] * base:.0f}x; "
               f"peak RSS of the process tree {r['peak_tree_rss_mb']:.0f} MB, largest process "
               f"{r['max_process_rss_mb']:.0f} MB; store {r['store_mb']:.0f} MB")
         if n >= 1_000_000:
             verdict = "meets" if r["wall_seconds"] <= 30 else "misses"
-            print(f"  1e6 target (<= 30 s wall on 2 cores): {verdict} ({r['wall_seconds']:.1f} s)")
+            print(f"  1e6 target (<= 30 s wall on 2 cores, Parquet writes and summary included): {verdict} "
+                  f"({r['wall_seconds']:.1f} s)")
     return 0
 
 

@@ -172,7 +172,9 @@ def run(args: argparse.Namespace) -> int:
         result = rb.run_sweep(config, uncertainty, out=args.out, n_jobs=n_jobs, backend=args.backend,
                               scheduler=args.scheduler, resume=args.resume, force=args.force,
                               progress=False if args.quiet else None)
-        summary = rb.summarise_run(result, config, uncertainty)
+        # the summary's passes and searches run on this machine: its loky streams, not a Dask cluster's
+        local_jobs = n_jobs if args.backend == "loky" and not args.scheduler else 1
+        summary = rb.summarise_run(result, config, uncertainty, n_jobs=local_jobs)
         summary["run"] = result.run_info("dask" if args.scheduler else args.backend, n_jobs)
         # the guarantee beside the sample estimate: every tube of the box scaled by < lower is stable
         summary["stability_margin"] = rb.margin_summary(config.design, uncertainty, tube=config.tube,

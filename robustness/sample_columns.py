@@ -7,11 +7,14 @@ a pass opens every part once, reads the columns its collectors need, hands
 each collector the part, and drops the part. A collector keeps only what its
 statistic needs (the selected values of one figure of one method, a paired
 difference, a running extreme), so what a pass holds is the sum of its
-collectors' buffers; :meth:`_Table.run` packs collectors into passes under a
-byte budget (at least one collector per pass).
+collectors' buffers; :meth:`_Table.passes` packs collectors into passes under a
+byte budget (at least one collector per pass); passes are independent, so a
+stored table's passes may run in several processes.
 """
 
 from __future__ import annotations
+
+import concurrent.futures
 
 import numpy as np
 import pandas as pd
@@ -120,35 +123,50 @@ class _Table:
             return {c: t.column(c) for c in cols}
         return {c: d[c] for c in cols}  # pandas DataFrame
 
-    def run(self, collectors: list, finish, budget: int) -> None:
-        """Feed ``collectors`` every part, in passes of at most ``budget`` bytes of buffers.
+    @property
+    def stored(self) -> bool:
+        """Whether the table is a list of chunk files (so a pass can run in another process)."""
+        return self._files is not None
+
+    def __getstate__(self) -> dict:
+        # a stored table travels to a worker without its source object (the files are what a pass reads)
+        state = dict(self.__dict__)
+        if self._files is not None:
+            state["_data"] = None
+        return state
+
+    @staticmethod
+    def passes(collectors: list, budget: int) -> list[list]:
+        """``collectors`` packed into passes of at most ``budget`` bytes of buffers, in order.
 
         Consecutive collectors share a pass while their ``nbytes`` add up to
-        at most ``budget`` (a collector larger than the budget has a pass of
-        its own). After each pass ``finish(collector)`` is called for each of
-        its collectors in order, and the collector's buffers are released
-        before the next pass starts.
+        at most ``budget`` (a collector larger than the budget has a pass of its own).
         """
-        batch: list = []
+        groups: list[list] = []
         size = 0
         for c in collectors:
-            if batch and size + c.nbytes > budget:
-                self._pass(batch, finish)
-                batch, size = [], 0
-            batch.append(c)
-            size += c.nbytes
-        if batch:
-            self._pass(batch, finish)
+            if groups and groups[-1] and size + c.nbytes <= budget:
+                groups[-1].append(c)
+                size += c.nbytes
+            else:
+                groups.append([c])
+                size = c.nbytes
+        return groups
 
     def _pass(self, batch: list, finish) -> None:
         columns = [c for col in batch for c in col.columns]
-        for k in range(self._n_parts()):
-            if self._sizes[k] == 0:
-                continue
-            part = _Part(self, k, self._read(k, columns))
-            for c in batch:
-                c.add(part)
-            del part
+        parts = [k for k in range(self._n_parts()) if self._sizes[k]]
+        # the next part is read in a thread while the collectors take this one: Arrow decodes
+        # without the GIL, so reading and gathering overlap (two parts held at most)
+        with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pmbc-summary-read") as pool:
+            ahead = pool.submit(self._read, parts[0], columns) if parts else None
+            for i, k in enumerate(parts):
+                cols = ahead.result()
+                ahead = pool.submit(self._read, parts[i + 1], columns) if i + 1 < len(parts) else None
+                part = _Part(self, k, cols)
+                for c in batch:
+                    c.add(part)
+                del part, cols
         for c in batch:
             finish(c)
             c.release()

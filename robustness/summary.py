@@ -23,6 +23,7 @@ and ``P(unstable)`` binned against each perturbation parameter.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -33,6 +34,7 @@ from pmbc.model import json_safe
 from .config import FEEDBACK_METHODS, METHOD_BY_NAME, METHOD_TABLE, SweepConfig
 from .evaluate import (MULTILOOP_COLUMNS, TRACKING_COLUMNS, Evaluator,
                        evaluate)
+from .pool import shared_results
 from .sample_columns import FIGURES, _bin_specs, _Diff, _Gather, _MostUnstable, _Table
 from .sensitivity import sensitivity as sensitivity_analysis
 from .uncertainty import PARAMETERS, Perturbations, Uncertainty
@@ -234,7 +236,7 @@ _BUDGET = 48 * 2**20
 
 
 def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | None = None, *,
-              n_bins: int = 10) -> dict:
+              n_bins: int = 10, n_jobs: int = 1) -> dict:
     """The JSON-safe summary of a sample table, in bounded memory.
 
     Per method: counts and ``P(unstable)`` (Wilson interval); ``quantiles``
@@ -253,7 +255,7 @@ def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | N
     ``ci`` is its Wilson 95 % interval, ``median_diff`` the median of
     ``a - b`` with its order-statistic 95 % interval (:func:`median_interval`).
 
-    Memory: the table is read in passes (:meth:`_Table.run`), each pass
+    Memory: the table is read in passes (:meth:`_Table.passes`), each pass
     over every chunk file with only the columns it needs; what a pass keeps
     is at most :data:`_BUDGET` bytes of gathered values (one collector per
     pass if a single one is larger), plus one byte per row for the status
@@ -274,6 +276,11 @@ def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | N
         bins span the sampled range, linearly.
     n_bins : int
         Bins per perturbation parameter.
+    n_jobs : int
+        Streams for the passes of a stored run (this process and ``n_jobs - 1``
+        loky workers, :func:`robustness.pool.shared_results`); each pass is
+        computed whole by one of them and the results are applied in the same
+        order, so the document does not depend on it.
     """
     names = tuple(source.random_parameters if isinstance(source, Uncertainty) else PARAMETERS)
     tab = _Table(data, config.methods, names)
@@ -307,31 +314,36 @@ def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | N
     binned: dict[str, dict] = {p: {"edges": e.tolist(), "scale": s, "methods": {}} for p, (e, s) in specs.items()}
     found: dict = {}
 
-    def finish(c) -> None:
+    def apply(c, res) -> None:  # in collector order, whichever process computed the result
         if isinstance(c, _Gather):
             entry = per_method[c.method]
-            same = bool(c.joint[:c.k].all())  # jointly stable = own ok samples: the same statistics, once
-            if not same:
-                entry["quantiles_stable"][c.column] = _order_stats(c.jointly)  # a copy, freed here
-            for p, stats in _binned(c).items():  # before the values are reordered
+            if res["stable"] is not None:
+                entry["quantiles_stable"][c.column] = res["stable"]
+            for p, stats in res["binned"].items():
                 binned[p]["methods"][c.method] = stats
-            entry["quantiles"][c.column] = _order_stats(c.values)
-            if same:
-                entry["quantiles_stable"][c.column] = dict(entry["quantiles"][c.column])
-            if c.column in ERROR_FIGURES:
-                c.buffer[c.k:] = np.inf  # the unstable loops' errors
-                entry["quantiles_all"][c.column] = _all_stats(c.buffer, c.extra)
-            if c.worst is not None and c.k:
-                found[(c.method, c.column)] = c.pos
+            entry["quantiles"][c.column] = res["quantiles"]
+            if res["stable"] is None:  # jointly stable = own ok samples: the same statistics, once
+                entry["quantiles_stable"][c.column] = dict(res["quantiles"])
+            if "all" in res:
+                entry["quantiles_all"][c.column] = res["all"]
+            if res["pos"] is not None:
+                found[(c.method, c.column)] = res["pos"]
         elif isinstance(c, _Diff):
-            stable = _paired(c, "stable")  # first: "all" appends the ties after the stable differences
-            paired.extend([_paired(c, "all"), stable])
+            paired.extend(res)
         elif isinstance(c, _Versus):
-            found["versus"] = c.result()
-        elif c.pos is not None:
-            found[(c.method, "most_unstable")] = c.pos
+            found["versus"] = res
+        elif res is not None:
+            found[(c.method, "most_unstable")] = res
 
-    tab.run(collectors, finish, _BUDGET)
+    groups = tab.passes(collectors, _BUDGET)
+    if n_jobs > 1 and len(groups) > 1 and tab.stored:
+        # the passes are independent: n_jobs streams take them (robustness.pool), results applied in order
+        results = dict(shared_results(list(enumerate(groups)), n_jobs, functools.partial(_group_outcomes, tab)))
+    else:
+        results = dict(_group_outcomes(tab, item) for item in enumerate(groups))
+    for i, group in enumerate(groups):
+        for c, res in zip(group, results.pop(i)):
+            apply(c, res)
     wanted = [(m, key) for m in config.methods for key in tuple(_WORST) + ("most_unstable",) if (m, key) in found]
     for (m, key), row in zip(wanted, tab.rows([(m, found[(m, key)]) for m, key in wanted])):
         per_method[m]["worst_samples"][key] = row
@@ -348,6 +360,37 @@ def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | N
         binned[p]["methods"] = {m: binned[p]["methods"][m] for m in config.methods}
     out["binned"] = binned
     return json_safe(out)
+
+
+def _outcome(c) -> Any:
+    """What a finished collector contributes to the summary (picklable: computed where its pass ran).
+
+    Reorders the collector's buffers; called once, after its pass.
+    """
+    if isinstance(c, _Gather):
+        same = bool(c.joint[:c.k].all())
+        res: dict[str, Any] = {"stable": None if same else _order_stats(c.jointly)}  # a copy, freed here
+        res["binned"] = _binned(c)  # before the values are reordered
+        res["quantiles"] = _order_stats(c.values)
+        if c.column in ERROR_FIGURES:
+            c.buffer[c.k:] = np.inf  # the unstable loops' errors
+            res["all"] = _all_stats(c.buffer, c.extra)
+        res["pos"] = c.pos if c.worst is not None and c.k else None
+        return res
+    if isinstance(c, _Diff):
+        stable = _paired(c, "stable")  # first: "all" appends the ties after the stable differences
+        return [_paired(c, "all"), stable]
+    if isinstance(c, _Versus):
+        return c.result()
+    return c.pos
+
+
+def _group_outcomes(tab: _Table, item: tuple) -> tuple[int, list]:
+    """``(i, outcomes)``: one pass over the table for the collectors of group ``i`` (any process)."""
+    i, group = item
+    out: list = []
+    tab._pass(group, lambda c: out.append(_outcome(c)))
+    return i, out
 
 
 class _Versus:
@@ -451,7 +494,7 @@ def summarise_run(data, config: SweepConfig, source: Uncertainty | Perturbations
     n_bins : int
         Bins per perturbation parameter.
     n_jobs : int
-        Processes for the worst-case search and the Sobol evaluations
+        Processes for the summary's passes, the worst-case search and the Sobol evaluations
         (:mod:`robustness.pool`); the document does not depend on it.
 
     Returns
@@ -470,7 +513,7 @@ def summarise_run(data, config: SweepConfig, source: Uncertainty | Perturbations
     ``one_at_a_time`` and ``sobol`` (:func:`robustness.sensitivity.sensitivity`,
     ``config.sensitivity_samples`` Sobol base samples).
     """
-    out = summarise(data, config, source, n_bins=n_bins)
+    out = summarise(data, config, source, n_bins=n_bins, n_jobs=n_jobs)
     worst_case = config.worst_case if worst_case is None else worst_case
     if worst_case and isinstance(source, Uncertainty):
         results = [w.to_dict() for w in worst_case_search(config, source, monte_carlo=out["per_method"],

@@ -124,7 +124,9 @@ def stored(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(rb.summary, "_BUDGET", 1)
         one = rb.summarise(run, cfg, unc)
-    return cfg, unc, run.table(), s, one
+        # one pass per collector, the passes shared with a loky worker (robustness.pool)
+        two = rb.summarise(run, cfg, unc, n_jobs=2)
+    return cfg, unc, run.table(), s, one, two
 
 
 def _by_method(t, m, column):
@@ -133,14 +135,15 @@ def _by_method(t, m, column):
 
 
 def test_the_summary_does_not_depend_on_how_the_table_is_read(stored):
-    cfg, unc, t, s, one = stored
+    cfg, unc, t, s, one, two = stored
     assert json.dumps(one) == json.dumps(s)  # one pass per collector: identical, order included
+    assert json.dumps(two) == json.dumps(s)  # passes computed in two processes, applied in order
     shuffled = t.sample(frac=1.0, random_state=1).reset_index(drop=True)  # one part, rows in any order
     assert json.dumps(rb.summarise(shuffled, cfg, unc)) == json.dumps(s)
 
 
 def test_stable_and_all_sample_quantiles_are_numpys(stored):
-    cfg, _, t, s, _ = stored
+    cfg, _, t, s, _, _ = stored
     status = {m: _by_method(t, m, "rms_error")[1] for m in cfg.methods}
     jointly = np.logical_and.reduce([status[m] == "ok" for m in cfg.methods])
     assert 0 < jointly.sum() < 300 and any((status[m] == "unstable").sum() > 100 for m in cfg.methods)
@@ -169,7 +172,7 @@ def test_stable_and_all_sample_quantiles_are_numpys(stored):
 
 
 def test_paired_statistics_are_numpys(stored):
-    cfg, _, t, s, _ = stored
+    cfg, _, t, s, _, _ = stored
     seen = set()
     for p in s["paired"]:
         va, sa = _by_method(t, p["a"], p["figure"])
@@ -191,7 +194,7 @@ def test_paired_statistics_are_numpys(stored):
 
 
 def test_worst_samples_are_the_extremes(stored):
-    cfg, _, t, s, _ = stored
+    cfg, _, t, s, _, _ = stored
     for m in cfg.methods:
         w = s["per_method"][m]["worst_samples"]
         v, st = _by_method(t, m, "rms_error")
