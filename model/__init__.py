@@ -11,9 +11,8 @@ Start with :data:`PAPER_TUBE` (Table 1, eq. 4), :data:`PAPER_DESIGN`
 """
 
 from ._checks import ConfigError, check_keys, json_safe
-from . import identify
+from ._lazy import lazy_names
 from .controller import PAPER_DESIGN, Design, augment, controller, controller_chain, shunt, shunt_as_printed
-from .identify import FRFData, IdentificationResult, fit_empirical, fit_full, tube_from_frd
 from .loop import OUTPUTS, STABILITY_TOL, ClosedLoop, LoopMetrics
 from .feedforward import Feedforward, ShapeFigures, evaluate_feedforward, shape_figures
 from .margins import AllMargins, Margins, margins, peak_gain, peak_gains
@@ -48,3 +47,8 @@ __all__ = [
     "simulate", "tracking_metrics", "triangle_harmonics", "waveforms",
     "OuterLoop", "TrackingDesign", "TwoLoop", "TwoLoopMetrics", "tracking_samples",
 ]
+
+# the identification (scipy.optimize) loads on first use: a sweep worker never needs it
+__getattr__, __dir__ = lazy_names(globals(), {
+    name: ".identify" for name in ("identify", "FRFData", "IdentificationResult", "fit_empirical", "fit_full",
+                                   "tube_from_frd")})

@@ -20,12 +20,11 @@ Modules: :mod:`~robustness.uncertainty` (samplers) and
 DataFrames) and :mod:`~robustness.worst_case`.
 """
 
-from .certify import Certificate, StabilityMargin, WorstCaseBound, margin_summary, stability_margin, worst_case_margins
+from pmbc.model._lazy import lazy_names
+
 from .config import FEEDBACK_METHODS, METHODS, SweepConfig, config_hash
-from .frames import stability_frame, summary_frame
 from .evaluate import COLUMNS, STATUS_OK, STATUS_UNSTABLE, Evaluator, evaluate
 from .store import RunStore
-from .summary import QUANTILES, nominal_figures, summarise, summarise_run, wilson_interval
 from .sweep import BACKENDS, ChunkResult, SweepRun, compute_chunk, run_sweep
 from .uncertainty import (
     DEFAULT_UNCERTAINTY,
@@ -42,7 +41,6 @@ from .uncertainty import (
     Uniform,
     chunk_seed,
 )
-from .worst_case import WorstCase, worst_case_search
 
 __all__ = [
     "SweepConfig", "METHODS", "FEEDBACK_METHODS", "config_hash",
@@ -56,3 +54,13 @@ __all__ = [
     "WorstCase", "worst_case_search",
     "stability_margin", "worst_case_margins", "margin_summary", "Certificate", "StabilityMargin", "WorstCaseBound",
 ]
+
+# what only the summary and the certificate need (pandas, scipy.optimize, the branch and bound) loads on
+# first use: a sweep worker imports this package to compute chunks and never needs it
+_LAZY = {".certify": ("Certificate", "StabilityMargin", "WorstCaseBound", "margin_summary", "stability_margin",
+                      "worst_case_margins"),
+         ".frames": ("stability_frame", "summary_frame"),
+         ".summary": ("QUANTILES", "nominal_figures", "summarise", "summarise_run", "wilson_interval"),
+         ".worst_case": ("WorstCase", "worst_case_search")}
+_MODULES = {name: "." + name for name in ("certify", "frames", "summary", "worst_case", "sensitivity")}
+__getattr__, __dir__ = lazy_names(globals(), {**_MODULES, **{name: mod for mod, names in _LAZY.items() for name in names}})

@@ -7,14 +7,14 @@ from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
 import numpy as np
-from scipy import stats
 
 from pmbc.model import ConfigError, check_keys, json_safe
 from pmbc.model._checks import check_choice, check_real
 
 # Unbounded distributions (normal, log-normal) are searched by the worst-case
-# optimiser between these quantiles: +-3 sigma.
-_TAIL = stats.norm.cdf(-3.0)
+# optimiser between these quantiles: +-3 sigma. Phi(-3) = erfc(3/sqrt 2)/2, so that importing this
+# module (a sweep worker does) does not import scipy.stats
+_TAIL = 0.5 * math.erfc(3.0 / math.sqrt(2.0))
 
 
 def _cfg_real(path: str, value: Any, **kw) -> float:
@@ -155,6 +155,8 @@ class Normal(Distribution):
     bounded: ClassVar[bool] = False
 
     def ppf(self, u):
+        from scipy import stats  # on first use: see _TAIL
+
         return self.mean + self.std * stats.norm.ppf(np.asarray(u, float))
 
 
@@ -169,6 +171,8 @@ class TruncatedNormal(Distribution):
     kind: ClassVar[str] = "truncnormal"
 
     def _frozen(self):
+        from scipy import stats
+
         return stats.truncnorm((self.low - self.mean) / self.std, (self.high - self.mean) / self.std,
                                loc=self.mean, scale=self.std)
 
@@ -187,6 +191,8 @@ class LogNormal(Distribution):
     bounded: ClassVar[bool] = False
 
     def ppf(self, u):
+        from scipy import stats
+
         return self.median * np.exp(self.sigma * stats.norm.ppf(np.asarray(u, float)))
 
 
@@ -274,4 +280,8 @@ def from_scipy(frozen: Any) -> Distribution:
 
 def is_frozen_scipy(value: Any) -> bool:
     """Is ``value`` a frozen ``scipy.stats`` distribution?"""
-    return hasattr(value, "dist") and hasattr(value, "ppf") and isinstance(value.dist, stats.rv_continuous)
+    if not (hasattr(value, "dist") and hasattr(value, "ppf")):
+        return False
+    from scipy import stats
+
+    return isinstance(value.dist, stats.rv_continuous)

@@ -46,7 +46,6 @@ from .evaluate import Evaluator, evaluate
 from .pool import shared_results
 from .store import RunStore, arrow_to_columns, encode_chunk, now_iso, run_lock, to_arrow
 from .uncertainty import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty, chunk_bounds
-from .summary import summarise_run  # i10: SweepRun.summary()  # noqa: I001
 
 __all__ = ["BACKENDS", "MAX_JOBS", "ChunkResult", "SweepRun", "compute_chunk", "run_sweep", "source_dict",
            "resolve_jobs", "usable_cores"]
@@ -237,6 +236,8 @@ class SweepRun:
 
         Tables of it: :func:`robustness.summary_frame`, :func:`robustness.stability_frame`.
         """
+        from .summary import summarise_run  # on first use: a worker computing chunks never needs it
+
         return summarise_run(self, self.config, self.source, worst_case=worst_case, n_bins=n_bins)
 
 

@@ -42,7 +42,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.stats import qmc
 
 from pmbc.model import ConfigError, check_keys
 from pmbc.model._checks import check_choice
@@ -115,6 +114,8 @@ def _unit_cube(sampler: str, n: int, d: int, rng: np.random.Generator) -> np.nda
         return np.empty((n, 0))
     if sampler == "random":
         return rng.random((n, d))
+    from scipy.stats import qmc  # here, not at import: a worker sampling "random" chunks never needs it
+
     if sampler == "lhs":
         return _qmc_engine(qmc.LatinHypercube, d, rng).random(n)
     with warnings.catch_warnings():

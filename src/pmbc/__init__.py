@@ -21,29 +21,7 @@ certificates), :mod:`pmbc.reports` (study pipeline, CLI, HTML).
 
 from importlib.metadata import PackageNotFoundError, version as _version
 
-from . import model, robustness, tuning
-from .model import (
-    PAPER_DESIGN,
-    PAPER_EMPIRICAL,
-    PAPER_PHYSICAL,
-    PAPER_SCAN,
-    PAPER_TUBE,
-    ClosedLoop,
-    Design,
-    EmpiricalFit,
-    FRFData,
-    PhysicalParams,
-    Rational,
-    Scan,
-    Tube,
-    controller,
-    fit_empirical,
-    tube_from_frd,
-    tube_from_tf,
-    tube_tf,
-)
-from .robustness import SweepConfig, Uncertainty, run_sweep, stability_frame, summary_frame
-from .tuning import TuningSpec, scenario_box, tune, tune_robust
+from .model._lazy import lazy_names
 
 try:
     __version__ = _version("pmbc")
@@ -58,3 +36,16 @@ __all__ = [
     "SweepConfig", "Uncertainty", "run_sweep", "summary_frame", "stability_frame",
     "TuningSpec", "scenario_box", "tune", "tune_robust",
 ]
+
+# tuning and robustness load on first use (pmbc.model._lazy): `import pmbc` imports the model core only, and a sweep
+# worker that unpickles a function of pmbc.robustness imports what computing a chunk needs, no more
+_EXPORTS = {
+    ".model": ("PAPER_DESIGN", "PAPER_EMPIRICAL", "PAPER_PHYSICAL", "PAPER_SCAN", "PAPER_TUBE", "ClosedLoop",
+               "Design", "EmpiricalFit", "FRFData", "PhysicalParams", "Rational", "Scan", "Tube", "controller",
+               "fit_empirical", "tube_from_frd", "tube_from_tf", "tube_tf"),
+    ".robustness": ("SweepConfig", "Uncertainty", "run_sweep", "stability_frame", "summary_frame"),
+    ".tuning": ("TuningSpec", "scenario_box", "tune", "tune_robust"),
+}
+_LAZY = {name: mod for mod, names in _EXPORTS.items() for name in names}
+_LAZY.update({"model": ".model", "robustness": ".robustness", "tuning": ".tuning"})
+__getattr__, __dir__ = lazy_names(globals(), _LAZY)
