@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from . import kernels, kernels_loop
+from . import kernels, kernels_loop, kernels_roots
 
 Poly = list  # list of coefficients, highest power first
 
@@ -372,7 +372,11 @@ def roots_rows(C: np.ndarray, polish: int = 2) -> np.ndarray:
 
     Eigenvalues of the batched companion matrices (what ``numpy.roots`` does
     for one polynomial), followed by ``polish`` Newton steps on the original
-    coefficients.
+    coefficients. With the compiled kernels on, rows are first solved by
+    :func:`model.kernels_roots.aberth_rows` (Aberth iteration, the same polish,
+    a verified inclusion radius of at most ``kernels_roots.RTOL`` relative per
+    root); only the rows it cannot verify go to the eigenvalues. Within a row
+    the roots are in no set order (the two paths order them differently).
 
     Rows may have fewer roots than columns suggest: leading zero
     coefficients are trimmed row by row (a degree drop, e.g. a cancelled
@@ -409,6 +413,13 @@ def roots_rows(C: np.ndarray, polish: int = 2) -> np.ndarray:
     for k in np.unique(deg[deg >= 1]):
         idx = np.flatnonzero(deg == k)
         B = Cs[idx, d - k:]  # trimmed rows, leading coefficient nonzero
+        if kernels.ENABLED:
+            # verified Aberth roots; the rows it cannot verify take the LAPACK path below
+            z, ok = kernels_roots.aberth_rows(B, polish)
+            r[idx[ok], :k] = z[ok]
+            idx, B = idx[~ok], B[~ok]
+            if idx.size == 0:
+                continue
         comp = np.zeros((idx.size, k, k))
         comp[:, 0, :] = -B[:, 1:] / B[:, :1]
         if k > 1:
