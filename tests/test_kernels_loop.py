@@ -152,10 +152,12 @@ def test_polished_roots_match_the_numpy_reference_and_numpy_roots():
     # multiple roots, where a Newton step can raise the residual and must be refused
     C[-3:] = [np.poly([1, 1, 1, -0.5, 2, -3]), np.poly([0.3, 0.3, -1, -1, 2, 1e-3]), np.poly([1, 1, 1, 1, 2, 3])]
     got, ref = _both_paths(lambda: poly.roots_rows(C))
-    np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+    # the kernel path's Aberth roots come in another order within a row than LAPACK's
+    got_s, ref = np.sort_complex(got), np.sort_complex(ref)
+    np.testing.assert_array_equal(np.isnan(got_s), np.isnan(ref))
     fin = np.isfinite(ref)
     fin[-3:] = False  # clusters are conditioned to eps^(1/multiplicity): checked by residual below
-    np.testing.assert_allclose(got[fin], ref[fin], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(got_s[fin], ref[fin], rtol=1e-12, atol=1e-14)
     unpolished = poly.roots_rows(C[-3:], polish=0)
     for r in range(3):
         z0 = unpolished[r]
