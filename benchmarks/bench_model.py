@@ -10,6 +10,10 @@ grid for the peaks, and the harmonic sum for tracking).
 Run: ``python benchmarks/bench_model.py [--samples 100000] [--baseline 200] [--repeats 3]``
 Prints median times per sample, the ratio, and the agreement on the subset.
 
+``--roots`` times ``model.poly.roots_rows`` on the polynomials of one sweep
+chunk: the verified Aberth kernel against LAPACK ``eigvals`` plus the compiled
+Newton polish (what it replaced), per polynomial and per sample of ``evaluate``.
+
 ``--metrics`` instead times ``ClosedLoop.metrics(extended=False)`` alone and the
 whole ``robustness.evaluate`` on one sweep chunk (default ``SweepConfig``,
 2048 samples), compiled kernels against the numpy reference path
@@ -153,6 +157,70 @@ def metrics_section(chunk: int, repeats: int) -> None:
         print(f"  {label:<36} kernels {on:8.1f}   numpy reference {off:8.1f}   ({off / on:.2f}x)")
 
 
+def _lapack_only(B: np.ndarray, polish: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Stand-in for ``kernels_roots.aberth_rows`` that verifies no row: ``roots_rows`` as before the kernel."""
+    return np.zeros((B.shape[0], B.shape[1] - 1), complex), np.zeros(B.shape[0], bool)
+
+
+def roots_section(chunk: int, repeats: int) -> None:
+    """Per-polynomial time of ``roots_rows``: Aberth kernel against LAPACK ``eigvals`` + compiled polish.
+
+    The polynomials are those one default sweep chunk hands to ``roots_rows`` (recorded
+    from ``robustness.evaluate``); both variants run on the compiled path, interleaved.
+    """
+    from pmbc import robustness as rb
+    from pmbc.model import kernels_roots, poly
+
+    ev = rb.Evaluator(rb.SweepConfig(chunk_size=chunk))
+    pert = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
+    calls: list[np.ndarray] = []
+    aberth = kernels_roots.aberth_rows
+
+    def record(B, polish=2):
+        calls.append(np.array(B))
+        return aberth(B, polish)
+
+    saved = kernels.ENABLED
+    kernels.ENABLED = True
+    times: dict[str, list] = {"aberth": [], "lapack": [], "eval_aberth": [], "eval_lapack": []}
+    try:
+        kernels_roots.aberth_rows = record
+        rb.evaluate(ev, pert)
+        kernels_roots.aberth_rows = aberth
+        rows = sum(B.shape[0] for B in calls)
+        verified = sum(int(aberth(B)[1].sum()) for B in calls)
+        with threadpool_limits(limits=1, user_api="blas"):
+            for _ in range(max(repeats, 5)):
+                for name, fn in (("aberth", aberth), ("lapack", _lapack_only)):
+                    kernels_roots.aberth_rows = fn
+                    t0 = time.perf_counter()
+                    out = [poly.roots_rows(B) for B in calls]
+                    times[name].append(time.perf_counter() - t0)
+                    t0 = time.perf_counter()
+                    rb.evaluate(ev, pert)
+                    times["eval_" + name].append(time.perf_counter() - t0)
+                    if name == "aberth":
+                        got = out
+                    else:
+                        ref = out
+    finally:
+        kernels_roots.aberth_rows = aberth
+        kernels.ENABLED = saved
+    # per LAPACK root, the nearest kernel root (the two paths order a row's roots differently)
+    dev = max(float(np.nanmax(np.min(np.abs(r[:, :, None] - g[:, None, :]), axis=2) / np.abs(r)))
+              for g, r in zip(got, ref))
+    med = {k: statistics.median(v) for k, v in times.items()}
+    print(f"roots_rows on one sweep chunk's polynomials ({len(calls)} calls, {rows} rows, degrees "
+          f"{sorted({B.shape[1] - 1 for B in calls})}), one BLAS thread, median of {max(repeats, 5)}:")
+    print(f"  verified by the kernel: {verified} of {rows} rows (the rest take the LAPACK path)")
+    print(f"  Aberth kernel       : {med['aberth'] / rows * 1e6:7.2f} us/row   {med['aberth'] * 1e3:7.2f} ms/chunk")
+    print(f"  eigvals + polish    : {med['lapack'] / rows * 1e6:7.2f} us/row   {med['lapack'] * 1e3:7.2f} ms/chunk"
+          f"   ({med['lapack'] / med['aberth']:.2f}x)")
+    print(f"  robustness.evaluate : {med['eval_aberth'] / chunk * 1e6:7.1f} us/sample with the kernel, "
+          f"{med['eval_lapack'] / chunk * 1e6:.1f} without ({med['eval_lapack'] / med['eval_aberth']:.2f}x)")
+    print(f"  largest relative distance of a LAPACK root to the nearest kernel root: {dev:.2e}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=100_000)
@@ -160,8 +228,13 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--metrics", action="store_true",
                     help="time ClosedLoop.metrics and robustness.evaluate on one sweep chunk instead")
-    ap.add_argument("--chunk", type=int, default=2048, help="chunk size for --metrics")
+    ap.add_argument("--roots", action="store_true",
+                    help="time roots_rows on one sweep chunk's polynomials, Aberth kernel against eigvals")
+    ap.add_argument("--chunk", type=int, default=2048, help="chunk size for --metrics and --roots")
     args = ap.parse_args()
+    if args.roots:
+        roots_section(args.chunk, args.repeats)
+        return
     if args.metrics:
         metrics_section(args.chunk, args.repeats)
         return

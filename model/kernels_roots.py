@@ -56,22 +56,24 @@ _EPS = float(np.finfo(float).eps)
 
 
 @_jit
-def _start(B, k, z, hull):
-    """Starting points on the circles of the upper convex hull of ``(power, log|b_power|)``."""
-    # hull[0..m] holds powers, ascending; coefficient of s^p is B[k - p]
+def _start(B, k, zr, zi, hull, lg, trig):
+    """Starting points on the circles of the upper convex hull of ``(power, log|b_power|)``.
+
+    ``trig[e]`` holds ``cos, sin`` of edge ``e``'s offset angle and ``trig[k + c]`` of
+    ``2 pi / c`` (computed once per call): no trigonometry per row.
+    """
+    # hull[0..m] holds powers, ascending; the coefficient of s^p is B[k - p]
     m = 0
     for p in range(k + 1):
         a = abs(B[k - p])
         if a == 0.0:
             continue
-        lp = math.log(a)
+        lg[p] = math.log(a)
         while m >= 2:
             p1 = hull[m - 2]
             p2 = hull[m - 1]
-            l1 = math.log(abs(B[k - p1]))
-            l2 = math.log(abs(B[k - p2]))
             # drop p2 unless it lies strictly above the chord p1 -> p
-            if (l2 - l1) * (p - p1) <= (lp - l1) * (p2 - p1):
+            if (lg[p2] - lg[p1]) * (p - p1) <= (lg[p] - lg[p1]) * (p2 - p1):
                 m -= 1
             else:
                 break
@@ -79,19 +81,22 @@ def _start(B, k, z, hull):
         m += 1
     idx = 0
     for e in range(m - 1):
-        p_lo = hull[e]
-        p_hi = hull[e + 1]
-        cnt = p_hi - p_lo
-        radius = (abs(B[k - p_lo]) / abs(B[k - p_hi])) ** (1.0 / cnt)
+        cnt = hull[e + 1] - hull[e]
+        radius = math.exp((lg[hull[e]] - lg[hull[e + 1]]) / cnt)
         # an offset keeps every start off the real axis and the circles' points apart
-        phase = 0.4 + 2.0 * math.pi * e / k
-        for q in range(cnt):
-            t = phase + 2.0 * math.pi * q / cnt
-            z[idx] = complex(radius * math.cos(t), radius * math.sin(t))
+        x = radius * trig[e, 0]
+        y = radius * trig[e, 1]
+        c = trig[k + cnt, 0]
+        sn = trig[k + cnt, 1]
+        for _ in range(cnt):
+            zr[idx] = x
+            zi[idx] = y
+            x, y = x * c - y * sn, x * sn + y * c
             idx += 1
     # a zero constant term leaves roots at 0 the hull does not place: start them near 0
     while idx < k:
-        z[idx] = complex(1e-3 * (idx + 1), 1e-3)
+        zr[idx] = 1e-3 * (idx + 1)
+        zi[idx] = 1e-3
         idx += 1
 
 
@@ -121,11 +126,13 @@ def _eval(B, k, x, y):
 
 
 @_jit
-def _aberth_row(B, k, zr, zi, res, iterations):
-    """Gauss-Seidel Aberth sweeps in place; ``res`` gets each final ``|B(z)|`` + rounding bound.
+def _aberth_row(B, k, zr, zi, res, last, iterations):
+    """Gauss-Seidel Aberth sweeps in place.
 
-    A root stops when its residual is rounding noise (no step can improve it) or its
-    correction is below the last bit. Returns False on a non-finite step.
+    A root stops when its residual is rounding noise (no step can improve it; ``res``
+    then holds ``|B(z)|`` + rounding bound and ``last`` the evaluation at ``z``) or
+    when its correction is below the last bit (``res`` -2). Returns False on a
+    non-finite step.
     """
     for i in range(k):
         res[i] = -1.0  # not yet stopped
@@ -140,6 +147,11 @@ def _aberth_row(B, k, zr, zi, res, iterations):
             p2 = pr * pr + pi * pi
             if p2 <= bound * bound:
                 res[i] = math.sqrt(p2) + bound
+                last[i, 0] = pr
+                last[i, 1] = pi
+                last[i, 2] = dr
+                last[i, 3] = di
+                last[i, 4] = bound
                 continue
             sr = 0.0
             si = 0.0
@@ -174,7 +186,7 @@ def _aberth_row(B, k, zr, zi, res, iterations):
 
 
 @_jit
-def _polish_row(B, k, zr, zi, res, steps):
+def _polish_row(B, k, zr, zi, res, last, steps):
     """Newton steps kept only where they lower ``|B(z)|`` (``model.poly.roots_rows``).
 
     ``res`` ends as ``|B(z)|`` + its rounding bound at the returned root.
@@ -182,7 +194,10 @@ def _polish_row(B, k, zr, zi, res, steps):
     for i in range(k):
         x = zr[i]
         y = zi[i]
-        pr, pi, dr, di, bound = _eval(B, k, x, y)
+        if res[i] >= 0.0:  # the iteration's last evaluation was at this very z
+            pr, pi, dr, di, bound = last[i, 0], last[i, 1], last[i, 2], last[i, 3], last[i, 4]
+        else:
+            pr, pi, dr, di, bound = _eval(B, k, x, y)
         p2 = pr * pr + pi * pi
         for _ in range(steps):
             d2 = dr * dr + di * di
@@ -268,10 +283,18 @@ def _symmetrise_row(k, zr, zi, rho, out, used):
 def _aberth_kernel(B, polish, rtol, iterations, out, ok):
     n, k1 = B.shape
     k = k1 - 1
-    z = np.empty(k, dtype=np.complex128)
+    trig = np.empty((2 * k + 1, 2))
+    for e in range(k):
+        trig[e, 0] = math.cos(0.4 + 2.0 * math.pi * e / k)
+        trig[e, 1] = math.sin(0.4 + 2.0 * math.pi * e / k)
+    for c in range(1, k + 1):
+        trig[k + c, 0] = math.cos(2.0 * math.pi / c)
+        trig[k + c, 1] = math.sin(2.0 * math.pi / c)
+    lg = np.empty(k + 1)
     zr = np.empty(k)
     zi = np.empty(k)
     res = np.empty(k)
+    last = np.empty((k, 5))
     rho = np.empty(k)
     dist = np.empty((k, k))
     used = np.empty(k, dtype=np.bool_)
@@ -285,12 +308,9 @@ def _aberth_kernel(B, polish, rtol, iterations, out, ok):
         if not good:
             ok[r] = False
             continue
-        _start(Br, k, z, hull)
-        for i in range(k):
-            zr[i] = z[i].real
-            zi[i] = z[i].imag
-        _aberth_row(Br, k, zr, zi, res, iterations)
-        _polish_row(Br, k, zr, zi, res, polish)
+        _start(Br, k, zr, zi, hull, lg, trig)
+        _aberth_row(Br, k, zr, zi, res, last, iterations)
+        _polish_row(Br, k, zr, zi, res, last, polish)
         ok[r] = (_verify_row(Br, k, zr, zi, res, dist, rho, rtol)
                  and _symmetrise_row(k, zr, zi, rho, out[r], used))
 
