@@ -143,6 +143,13 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant("multiloop_mu_entry_sign", "model/kernels_twoloop.py",
            "    a = 0.5 - eNv * u\n", "    a = 0.5 + eNv * u\n",
            ("tests/test_kernels_twoloop.py",), "the compiled mu(S - I/2) with S's first entry of the wrong sign"),
+    Mutant("aberth_term_dropped", "model/kernels_roots.py",
+           "qr = 1.0 - (nr * sr - ni * si)  # 1 - N S\n            qi = -(nr * si + ni * sr)\n",
+           "qr = 1.0\n            qi = 0.0\n",
+           ("tests/test_kernels_roots.py",), "the Aberth step loses its repulsion term (plain Newton per root)"),
+    Mutant("roots_radius_test_loosened", "model/kernels_roots.py",
+           "r * r <= rtol * rtol * (zr[i]", "r * r <= rtol * (zr[i]",
+           ("tests/test_kernels_roots.py",), "the verified-radius test compares with sqrt(rtol), accepting clusters"),
     # ------------------------------------------------------------------ tuning
     Mutant("nlp_modulus_backoff_loosens", "tuning/nlp_rows.py",
            "spec.min_modulus_margin * (1.0 + backoff)", "spec.min_modulus_margin * (1.0 - backoff)",
