@@ -110,6 +110,9 @@ def _complex_roots(C: np.ndarray) -> np.ndarray:
 def _factors(roots: np.ndarray, n: int) -> np.ndarray:
     """Factor coefficients ``(b_1, c_1, ..., [r])`` of the monic polynomial with these roots."""
     roots = np.asarray(roots, complex)
+    # a set order: the root finders return a row's roots in different orders (LAPACK,
+    # model.kernels_roots), and the factor order is the solver's starting point
+    roots = roots[np.lexsort((roots.imag, roots.real))]
     tol = 1e-9 * np.maximum(np.abs(roots), 1e-12)
     upper = roots[roots.imag > tol]
     real = np.sort(roots[np.abs(roots.imag) <= tol].real)[::-1]
