@@ -17,12 +17,12 @@ holds exactly one root (Braess & Hadeler 1973; Carstensen 1991). The kernel
 evaluates ``|B(z_i)|`` plus the rounding bound of Horner's rule
 (Higham 2002, eq. 5.3), so the radius ``rho_i`` bounds the true error of
 ``z_i``, and accepts a row only if every disc is disjoint from the others and
-``rho_i <= rtol |z_i|``. For a real polynomial an isolated disc that meets the
-real axis holds a real root (its conjugate would be a second root in the
-same disc), so that root is returned with imaginary part exactly 0; the
-other roots are matched with their conjugates (each conjugate disc must meet
-exactly one other disc) and returned as exact conjugate pairs, upper root
-first, as LAPACK returns them.
+``rho_i <= rtol |z_i|``. The coefficients are real, so the conjugate of a
+root is a root: a disc whose mirror image meets no other disc holds a real
+root, returned with imaginary part exactly 0; a disc whose mirror meets
+exactly one other disc holds the conjugate of that disc's root, and the two
+are returned as an exact conjugate pair, upper root first, as LAPACK returns
+them (a row where neither holds is handed back).
 
 Rows that fail (clusters and multiple roots, a root at 0, a huge dynamic range,
 no convergence within the iteration cap, non-finite values) are flagged, and
@@ -245,22 +245,23 @@ def _verify_row(B, k, zr, zi, res, dist, rho, rtol):
 
 @_jit
 def _symmetrise_row(k, zr, zi, rho, out, used):
-    """Real roots on the axis, the others as exact conjugate pairs (upper first) into ``out``."""
+    """Real roots on the axis, the others as exact conjugate pairs (upper first) into ``out``.
+
+    The conjugate of disc ``i``'s root is a root too, so it lies in a disc that meets the
+    mirror image of disc ``i``. If no other disc meets that mirror, the conjugate is disc
+    ``i``'s own (single) root, which is therefore real; if exactly one other disc does and
+    disc ``i`` stays off the real axis, that disc holds the conjugate. Anything else
+    (several candidates, a disc on the axis with a candidate) is not decided here.
+    """
     for i in range(k):
         used[i] = False
     o = 0
     for i in range(k):
         if used[i]:
             continue
-        if abs(zi[i]) <= rho[i]:
-            out[o] = complex(zr[i], 0.0)
-            used[i] = True
-            o += 1
-            continue
-        # the conjugate of root i lies in the mirror of disc i: exactly one other disc meets it
         partner = -1
         for j in range(k):
-            if j != i and not used[j]:
+            if j != i:
                 ar = zr[j] - zr[i]
                 ai = zi[j] + zi[i]
                 if math.sqrt(ar * ar + ai * ai) <= rho[i] + rho[j]:
@@ -268,6 +269,13 @@ def _symmetrise_row(k, zr, zi, rho, out, used):
                         return False
                     partner = j
         if partner < 0:
+            if abs(zi[i]) > rho[i]:
+                return False  # cannot happen for a real polynomial: it is not one, or the radii are wrong
+            out[o] = complex(zr[i], 0.0)
+            used[i] = True
+            o += 1
+            continue
+        if abs(zi[i]) <= rho[i] or used[partner]:
             return False
         used[i] = True
         used[partner] = True
