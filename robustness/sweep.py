@@ -46,6 +46,7 @@ from .evaluate import Evaluator, evaluate
 from .pool import shared_results
 from .store import RunStore, arrow_to_columns, encode_chunk, now_iso, run_lock, to_arrow
 from .uncertainty import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty, chunk_bounds
+from .writer import ChunkWriter
 
 __all__ = ["BACKENDS", "MAX_JOBS", "ChunkResult", "SweepRun", "compute_chunk", "run_sweep", "source_dict",
            "resolve_jobs", "usable_cores"]
@@ -420,22 +421,23 @@ def _run(config, source, out, n_jobs, backend, scheduler, resume, force, progres
     bar = _progress(sum(_chunk_len(config, c) for c in order),
                     sum(_chunk_len(config, c) for c in skipped), progress)
     status = "failed"
+    # chunk files are written in a thread while this one computes; the manifest at most every
+    # MANIFEST_SECONDS there (and at the end, below)
+    writer = ChunkWriter(store, MANIFEST_SECONDS) if store is not None else None
     try:
         encode_hash = None if store is None else store.config_hash
-        last_manifest = time.monotonic()
         for res in _results(config, source, todo, n_jobs, backend, scheduler, encode_hash):
-            if store is not None:
-                # the manifest is rewritten at most every MANIFEST_SECONDS (and at the end, below)
-                due = time.monotonic() - last_manifest >= MANIFEST_SECONDS
-                store.write_chunk_blob(res.chunk, res.blob, res.meta, manifest=due)
-                if due:
-                    last_manifest = time.monotonic()
+            if writer is not None:
+                writer.put(res)
             else:
                 run._memory[res.chunk] = res.columns
-            run.computed.append(res.chunk)
+                run.computed.append(res.chunk)
             bar.update(_chunk_len(config, res.chunk))
             if on_chunk is not None:
                 on_chunk(res)
+        if writer is not None:
+            writer.close()  # every chunk on disk (or its write error raised) before the check
+            run.computed[:] = writer.written
         if run.complete and store is not None:
             store.check_complete(run.computed)  # status last: complete only once every chunk verifies
         status = "complete" if run.complete else "partial"
@@ -443,6 +445,9 @@ def _run(config, source, out, n_jobs, backend, scheduler, resume, force, progres
         status = "interrupted"
         raise
     finally:
+        if writer is not None:  # what was computed is written, also on an interrupt or an error
+            writer.close(raise_error=False)
+            run.computed[:] = writer.written
         bar.close()
         run.seconds = time.perf_counter() - t0
         if store is not None:
