@@ -27,13 +27,16 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ._checks import check_choice, json_safe
+from . import kernels
+from ._checks import check_choice
 from .damping import resonance_damping
+from .kernels import _jit
+from .loop_metrics import LoopMetrics
 from .margins import AllMargins, Margins, loop_margins, margins, peak_gains
 from .params import Tube
 from .plant import g_dq_peak, tube_tf
 from .plant import as_tube
-from .poly import Rational, as_rational, pmul, pscale, psub, roots_rows, stack, to_tf
+from .poly import Rational, _jitable, as_rational, pmul, pscale, psub, roots_rows, stack, to_tf
 
 __all__ = ["ClosedLoop", "LoopMetrics", "LoopPolys", "loop_polys", "STABILITY_TOL", "OUTPUTS"]
 
@@ -76,23 +79,30 @@ class LoopPolys(NamedTuple):
         ``"open_d"``/``"open_v2"``: the tube alone; ``"K"``: the controller.
         """
         check_choice("output", output, OUTPUTS)
-        if output == "d":
-            return pmul(self.Nd, self.DK), self.char
-        if output == "v2":
-            return pmul(self.Nv, self.DK), self.char
-        if output == "S":
-            return self.A, self.char
-        if output == "KS":
-            return pmul(self.NK, self.D), self.char
-        if output == "L":
-            return pscale(self.B, -1.0), self.A
-        if output == "open_d":
-            return self.Nd, self.D
-        if output == "open_v2":
-            return self.Nv, self.D
-        return self.NK, self.DK
+        return _ratio(self, output)
 
 
+@_jitable
+def _ratio(self: LoopPolys, output: str) -> tuple[list, list]:
+    # a plain function, not only the method: the compiled frequency responses call it too
+    if output == "d":
+        return pmul(self.Nd, self.DK), self.char
+    if output == "v2":
+        return pmul(self.Nv, self.DK), self.char
+    if output == "S":
+        return self.A, self.char
+    if output == "KS":
+        return pmul(self.NK, self.D), self.char
+    if output == "L":
+        return pscale(self.B, -1.0), self.A
+    if output == "open_d":
+        return self.Nd, self.D
+    if output == "open_v2":
+        return self.Nv, self.D
+    return self.NK, self.DK
+
+
+@_jitable
 def loop_polys(D, Nv, Nd, NK, DK, sign) -> LoopPolys:
     """The closed loop of eq. (11), ``q = r + sign K v2``, written once over any scalar.
 
@@ -118,9 +128,10 @@ def loop_polys(D, Nv, Nd, NK, DK, sign) -> LoopPolys:
     Coefficients may be floats, numpy arrays (a batch, or complex values of
     the blocks at ``s = j w`` given as degree-0 polynomials) or CasADi
     expressions: only ``+ - *`` are used (:mod:`model.poly`). The batch path,
-    the frequency responses, the margins and the tuner all take the loop from here.
+    the frequency responses (numpy, and compiled by numba in
+    :func:`_freqresps_kernel`), the margins and the tuner all take the loop from here.
     """
-    D, Nv, Nd, NK, DK = (list(p) for p in (D, Nv, Nd, NK, DK))
+    D, Nv, Nd, NK, DK = list(D), list(Nv), list(Nd), list(NK), list(DK)
     A = pmul(D, DK)
     B = pscale(pmul(Nv, NK), sign)
     return LoopPolys(A, B, psub(A, B), D, Nv, Nd, NK, DK)
@@ -132,103 +143,6 @@ def _as_rows(p, n: int) -> np.ndarray:
 
 def _cols(C: np.ndarray) -> list:
     return [C[:, j] for j in range(C.shape[1])]
-
-
-@dataclass(frozen=True)
-class LoopMetrics:
-    """Closed-loop figures of one loop or a batch (fields are scalars or ``(n,)`` arrays).
-
-    Every figure comes with the verdict ``stable`` taken from the closed-loop
-    poles; margins and damping are NaN where ``stable`` is False.
-
-    Attributes
-    ----------
-    sign : feedback sign used (``q = r + sign K v2``).
-    stable : all closed-loop poles strictly in the left half plane.
-    max_real_pole : largest real part of the closed-loop poles (rad/s).
-    damping_ratio : damping ratio of the least-damped closed-loop pole.
-    damping_db : resonant-peak reduction of the tip displacement (Fig. 4),
-        ``20 log10(max|G_dq| / max|T_d|)`` with both maxima over the
-        resonance band of :mod:`model.damping` (defined from the poles).
-    damping_v2_db : the same for the sensor voltage (what Fig. 8 shows).
-    peak_open_hz, peak_closed_hz : frequencies of the open-loop resonant peak
-        and of the closed-loop all-frequency peak of the tip (the latter is
-        where ``peak_gain_change_db`` is decided; 0 for the paper design).
-    peak_gain_change_db : the all-frequency ratio of the tip,
-        ``20 log10(max_w|G_dq| / max_w|T_d|)`` (not a damping: for the paper
-        design the closed-loop maximum is the static gain rise at DC).
-    dc_gain_change_db : ``20 log10 |T_d(0) / G_dq(0)|``.
-    controller_effort : ``max |K S|`` (C/V), charge per volt of sensor noise;
-        None when not computed.
-    margins : :class:`~model.margins.Margins`.
-    """
-
-    sign: int
-    stable: Any
-    max_real_pole: Any
-    damping_ratio: Any
-    damping_db: Any
-    damping_v2_db: Any
-    peak_open_hz: Any
-    peak_closed_hz: Any
-    dc_gain_change_db: Any
-    peak_gain_change_db: Any
-    controller_effort: Any
-    margins: Margins
-
-    def to_dict(self) -> dict:
-        """JSON-safe dict of every figure and margin (inf as ``"inf"``, NaN as None: for the JSON writers)."""
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "margins"}
-        out.update({f.name: getattr(self.margins, f.name) for f in fields(self.margins)})
-        return json_safe(out)
-
-    # i10: pandas and notebooks take the results as they are
-    def _columns(self) -> dict:
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "margins"}
-        out.update({f.name: getattr(self.margins, f.name) for f in fields(self.margins)})
-        return out
-
-    def to_frame(self):
-        """The figures as a ``pandas.DataFrame``, one row per tube of the batch.
-
-        Returns
-        -------
-        pandas.DataFrame
-            ``stable`` is bool, ``sign`` and the crossover counts int, every
-            other column float (inf and NaN stay numbers; a figure not
-            computed is NaN), so ``df.median()`` works on every numeric column.
-            Figures with several values per tube (every crossover) are left
-            out; they stay on the object.
-        """
-        import pandas as pd
-
-        cols = self._columns()
-        batched = np.ndim(self.stable) == 1
-        n = np.size(self.stable)
-        data = {}
-        for name, v in cols.items():
-            if v is not None and np.ndim(v) > int(batched):
-                continue  # per-crossover lists (one row of several values per tube) stay on the object
-            arr = np.broadcast_to(np.asarray(np.nan if v is None else v), (n,))
-            kind = bool if name == "stable" else int if name == "sign" or name.startswith("n_") else float
-            data[name] = arr.astype(kind)
-        return pd.DataFrame(data)
-
-    def __repr__(self) -> str:
-        df = self.to_frame()
-        head = f"LoopMetrics(sign={self.sign:+d}, "
-        if len(df) == 1:
-            row = df.iloc[0]
-            lines = [head + f"stable={bool(row['stable'])})"]
-            keys = [c for c in df.columns if c not in ("sign", "stable")]
-            fmt = [f"{k}={float(row[k]):.6g}" for k in keys]
-        else:
-            lines = [head + f"{len(df)} tubes, {int(df['stable'].sum())} stable)"]
-            med = df.drop(columns=["sign", "stable"]).median()
-            fmt = [f"{k}={float(v):.6g}" for k, v in med.items()]
-            lines[0] += " medians:"
-        lines += ["  " + ", ".join(fmt[i:i + 4]) for i in range(0, len(fmt), 4)]
-        return "\n".join(lines)
 
 
 @dataclass(frozen=True)
@@ -279,8 +193,12 @@ class ClosedLoop:
         n = n_t or n_k or 1
         tf = tube_tf(self.tube)
         D, Nv, Nd = (_as_rows(tf.den, n), _as_rows(tf.num_v, n), _as_rows(tf.num_d, n))
-        NK, DK = _as_rows(self.controller.num, n), _as_rows(self.controller.den, n)
-        lp = loop_polys(_cols(D), _cols(Nv), _cols(Nd), _cols(NK), _cols(DK), float(self.sign))
+        # one controller for the whole batch (the usual sweep) stays one row: its coefficients
+        # enter the loop polynomials as scalars and its response is evaluated once
+        m = n if n_k is not None else 1
+        NK, DK = _as_rows(self.controller.num, m), _as_rows(self.controller.den, m)
+        ctrl = _cols if n_k is not None else (lambda C: list(C[0]))
+        lp = loop_polys(_cols(D), _cols(Nv), _cols(Nd), ctrl(NK), ctrl(DK), float(self.sign))
         char = stack(lp.char, n)
         w_ref = np.broadcast_to(np.asarray(self.tube.resonance_rad_s, float), (n,)).copy()
         object.__setattr__(self, "_p", dict(
@@ -344,6 +262,11 @@ class ClosedLoop:
         for o in outputs:
             check_choice("output", o, OUTPUTS)
         p = self._p
+        if kernels.ENABLED:
+            H = np.empty((len(outputs), p["n"], w.size), dtype=complex)
+            blocks = [_polyval_jw(p[k], w) for k in ("D", "Nv", "Nd", "NK", "DK")]
+            _freqresps_kernel(*blocks, float(self.sign), tuple(outputs), H)
+            return {o: (H[i] if p["batched"] else H[i, 0]) for i, o in enumerate(outputs)}
         # the blocks' values at s = j w as degree-0 polynomials: the same loop formula
         lp = loop_polys(*([_polyval_jw(p[k], w)] for k in ("D", "Nv", "Nd", "NK", "DK")), float(self.sign))
         out = {}
@@ -351,6 +274,8 @@ class ClosedLoop:
             for o in outputs:
                 num, den = lp.ratio(o)
                 H = num[0] / den[0]
+                if H.shape[0] != p["n"]:  # the controller alone, one row for the batch
+                    H = np.repeat(H, p["n"], axis=0)
                 out[o] = H if p["batched"] else H[0]
         return out
 
@@ -445,13 +370,56 @@ class ClosedLoop:
 
 
 def _polyval_jw(C: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Rows of ``C`` at ``s = j w`` as two real matrix products with a table of powers."""
+    """Rows of ``C`` at ``s = j w``: one real matrix product with a table of powers.
+
+    The table's real and imaginary parts are interleaved columns (the memory
+    layout of a complex array), so the real product *is* the complex result
+    (a view, no combining pass).
+    """
     d = C.shape[1] - 1
     V = (1j * w[None, :]) ** np.arange(d, -1, -1)[:, None]
-    return C @ V.real + 1j * (C @ V.imag)
+    return (np.ascontiguousarray(C, dtype=float) @ V.view(float)).view(complex)
 
 
 def _scaled_cols(C: np.ndarray, w_ref: np.ndarray) -> list:
     """Columns of ``p(w_ref z)`` in ``z`` (well-conditioned companion matrices)."""
     d = C.shape[1] - 1
     return [C[:, j] * w_ref ** (d - j) for j in range(C.shape[1])]
+
+
+#: Rows per block of the compiled frequency responses: the loop formula's temporaries
+#: (a few ``(block, m)`` complex arrays) stay in cache, and allocations stay few.
+_JW_BLOCK = 32
+
+
+@_jit
+def _freqresps_kernel(D, Nv, Nd, NK, DK, sign, outputs, out):
+    """Compiled twin of the loop formula in the numpy path of :meth:`ClosedLoop.freqresps`.
+
+    ``D ... DK`` are the five blocks' values at ``s = j w`` (``(n, m)``, the
+    controller's possibly ``(1, m)``). They go through the compiled
+    :func:`loop_polys` and :func:`_ratio` themselves (degree-0 polynomials of
+    ``(rows, m)`` arrays, a block of rows at a time), so the loop formula is
+    the same code; what is saved is the whole-batch complex temporaries.
+    """
+    n = D.shape[0]
+    for r0 in range(0, n, _JW_BLOCK):
+        r1 = min(r0 + _JW_BLOCK, n)
+        k0, k1 = (r0, r1) if NK.shape[0] > 1 else (0, 1)
+        lp = loop_polys([D[r0:r1]], [Nv[r0:r1]], [Nd[r0:r1]], [NK[k0:k1]], [DK[k0:k1]], sign)
+        for i in range(len(outputs)):
+            num, den = _ratio(lp, outputs[i])
+            out[i, r0:r1] = num[0] * _reciprocal(den[0])
+
+
+@_jit
+def _reciprocal(z):
+    """``1 / z`` elementwise, scaled by ``max(|Re|, |Im|)`` (no overflow; one real division, not numpy's two)."""
+    out = np.empty_like(z)
+    for i in range(z.shape[0]):
+        for k in range(z.shape[1]):
+            a, b = z[i, k].real, z[i, k].imag
+            t = 1.0 / max(abs(a), abs(b))
+            a, b = a * t, b * t
+            out[i, k] = complex(a, -b) * (t / (a * a + b * b))
+    return out
