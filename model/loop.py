@@ -36,7 +36,8 @@ from .margins import AllMargins, Margins, loop_margins, margins, peak_gains
 from .params import Tube
 from .plant import g_dq_peak, tube_tf
 from .plant import as_tube
-from .poly import Rational, _jitable, as_rational, pmul, pscale, psub, roots_rows, stack, to_tf
+from .poly import (Rational, _jitable, as_rational, pmul, pscale, pshift, psub, roots_rows, routh_column, stack,
+                   to_tf)
 
 __all__ = ["ClosedLoop", "LoopMetrics", "LoopPolys", "loop_polys", "STABILITY_TOL", "OUTPUTS"]
 
@@ -196,14 +197,15 @@ class ClosedLoop:
         # one controller for the whole batch (the usual sweep) stays one row: its coefficients
         # enter the loop polynomials as scalars and its response is evaluated once
         m = n if n_k is not None else 1
-        NK, DK = _as_rows(self.controller.num, m), _as_rows(self.controller.den, m)
+        NK1, DK1 = _as_rows(self.controller.num, m), _as_rows(self.controller.den, m)
         ctrl = _cols if n_k is not None else (lambda C: list(C[0]))
-        lp = loop_polys(_cols(D), _cols(Nv), _cols(Nd), ctrl(NK), ctrl(DK), float(self.sign))
+        lp = loop_polys(_cols(D), _cols(Nv), _cols(Nd), ctrl(NK1), ctrl(DK1), float(self.sign))
         char = stack(lp.char, n)
         w_ref = np.broadcast_to(np.asarray(self.tube.resonance_rad_s, float), (n,)).copy()
+        NK, DK = (np.repeat(C, n // C.shape[0], axis=0) for C in (NK1, DK1))  # per row, as the other blocks
         object.__setattr__(self, "_p", dict(
             n=n, batched=(n_t is not None or n_k is not None), D=D, Nv=Nv, Nd=Nd, NK=NK, DK=DK,
-            lp=lp, char=char, w_ref=w_ref,
+            NK1=NK1, DK1=DK1, lp=lp, char=char, w_ref=w_ref,
         ))
 
     # ------------------------------------------------------------------ shape
@@ -264,11 +266,11 @@ class ClosedLoop:
         p = self._p
         if kernels.ENABLED:
             H = np.empty((len(outputs), p["n"], w.size), dtype=complex)
-            blocks = [_polyval_jw(p[k], w) for k in ("D", "Nv", "Nd", "NK", "DK")]
+            blocks = [_polyval_jw(p[k], w) for k in ("D", "Nv", "Nd", "NK1", "DK1")]
             _freqresps_kernel(*blocks, float(self.sign), tuple(outputs), H)
             return {o: (H[i] if p["batched"] else H[i, 0]) for i, o in enumerate(outputs)}
         # the blocks' values at s = j w as degree-0 polynomials: the same loop formula
-        lp = loop_polys(*([_polyval_jw(p[k], w)] for k in ("D", "Nv", "Nd", "NK", "DK")), float(self.sign))
+        lp = loop_polys(*([_polyval_jw(p[k], w)] for k in ("D", "Nv", "Nd", "NK1", "DK1")), float(self.sign))
         out = {}
         with np.errstate(divide="ignore", invalid="ignore"):
             for o in outputs:
@@ -303,6 +305,23 @@ class ClosedLoop:
         with np.errstate(invalid="ignore"):
             ok = np.all(P.real < -STABILITY_TOL * self._p["w_ref"][:, None], axis=1)
         return ok & np.all(np.isfinite(P), axis=1)
+
+    @property
+    def hurwitz_stable(self):
+        """The verdict of :attr:`stable` without the poles: a Routh-Hurwitz test.
+
+        Every root of the characteristic polynomial lies left of
+        ``-STABILITY_TOL * w_ref`` exactly when the polynomial shifted by that
+        much (in ``z = s / w_ref``, :func:`model.poly.pshift`) is Hurwitz, i.e. when
+        the first column of its Routh array (:func:`model.poly.routh_column`)
+        has the sign of its leading entry throughout. For loops whose poles are
+        not needed (the calibration loop of a sweep). Returns a bool or a bool array.
+        """
+        p = self._p
+        col = stack(routh_column(pshift(_scaled_cols(p["char"], p["w_ref"]), STABILITY_TOL)), p["n"])
+        with np.errstate(invalid="ignore"):
+            ok = np.all(col * np.sign(col[:, :1]) > 0, axis=1)
+        return self._out(ok & np.all(np.isfinite(col), axis=1))
 
     def margins(self, skew: float = 0.0, raw: bool = False) -> AllMargins:
         """Every crossover and margin of ``L = -sign K G_v``; see :func:`pmbc.model.margins.margins`.

@@ -1,0 +1,69 @@
+"""The calibration loop's verdict: a Routh-Hurwitz test equal to the poles' verdict, and what a sweep does with it.
+
+References: the closed-loop poles (``ClosedLoop.stable``, companion
+eigenvalues) and python-control's ``feedback(...).poles()``, written in the
+test; the verdict must be identical (no tolerance: a bool). The sweep rows
+follow the status rules of :mod:`robustness.evaluate`.
+"""
+
+import control as ct
+import numpy as np
+import pytest
+
+from pmbc import model
+from pmbc import robustness as rb
+from pmbc.model import STABILITY_TOL, ClosedLoop
+
+from .conftest import random_loops
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_hurwitz_verdict_equals_the_poles_verdict(sign):
+    own = random_loops(400, seed=9)
+    loop = ClosedLoop(own.tube, own.controller, sign=sign)
+    stable = loop.stable
+    assert 0 < stable.sum() < stable.size  # both verdicts occur
+    np.testing.assert_array_equal(loop.hurwitz_stable, stable)
+
+
+def test_hurwitz_verdict_keeps_the_stability_margin_of_the_poles(paper_K):
+    """A pole between -STABILITY_TOL w_ref and 0 is marginal for both tests, one just left of it stable."""
+    tube = model.PAPER_TUBE
+    w_ref = float(tube.resonance_rad_s)
+    for shift, want in ((0.5, False), (2.0, True)):
+        # the controller's own denominator with an extra pole at -shift * tol * w_ref, no feedback (K = 0)
+        den = np.polymul([1.0, shift * STABILITY_TOL * w_ref], [1.0, 1.0])
+        K = model.Rational.of([0.0], list(den))
+        loop = ClosedLoop(tube, K, sign=1)
+        assert loop.stable is want
+        assert loop.hurwitz_stable is want
+
+
+@pytest.fixture(scope="module")
+def calibration_rows():
+    """Drifted tubes whose calibration loop (feedthrough 0.5, piston pole 0.3 rad/s) is unstable, and one whose is not."""
+    cfg = rb.SweepConfig(chunk_size=64, methods=("feedback_shaping", "feedback_shaping_calibrated"))
+    ev = rb.Evaluator(cfg)
+    pert = rb.Perturbations(resonance_factor=np.array([1.05, 1.05]), gain_factor=np.array([0.8, 0.8]),
+                            damping_factor=np.array([1.0, 1.0]), piston_pole=np.array([0.3, 50.0]),
+                            feedthrough_factor=np.array([0.5, 0.5]))
+    return cfg, ev, pert, rb.evaluate(ev, pert)
+
+
+def test_unstable_calibration_loop_fails_only_the_calibrated_method(calibration_rows):
+    cfg, ev, pert, table = calibration_rows
+    # python-control: the perturbed loops are stable, the first calibration loop is not
+    K = ct.tf(list(ev.controller.num), list(ev.controller.den))
+    for i, (cal_stable, piston) in enumerate(((False, 0.3), (True, 50.0))):
+        drifted = cfg.tube.perturbed(resonance_factor=1.05, gain_factor=0.8, feedthrough_factor=0.5, piston_pole=piston)
+        cal = cfg.tube.perturbed(feedthrough_factor=0.5, piston_pole=piston)
+        for tube, want in ((drifted, True), (cal, cal_stable)):
+            tf = model.tube_tf(tube)
+            poles = ct.feedback(ct.tf(list(tf.num_v), list(tf.den)), K, sign=cfg.feedback_sign).poles()
+            assert bool(np.all(poles.real < 0)) is want
+    status = table["status"].reshape(2, 2)
+    assert list(status[0]) == [rb.STATUS_OK, "failed: calibration loop unstable (no closed-loop FRF to measure)"]
+    assert list(status[1]) == [rb.STATUS_OK, rb.STATUS_OK]
+    rms = table["rms_error"].reshape(2, 2)
+    assert np.isnan(rms[0, 1]) and np.all(np.isfinite(rms[1])) and np.isfinite(rms[0, 0])
+    assert table["stable"].reshape(2, 2)[0, 1]  # the loop itself is stable: only its reference failed
