@@ -301,18 +301,23 @@ def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: 
             for c in _MARGIN_FIELDS:  # the headline margins: the tracking loop's, the inner one closed
                 out[c][rows, j] = tl[f"outer_{c}"]
     # statuses: verdict from the poles, then any figure that should exist but does not
-    sub = {c: out[c][rows] for c in METRIC_COLUMNS + ("stable",)}
-    status = np.where(sub["stable"], STATUS_OK, STATUS_UNSTABLE).astype(object)
-    status[~np.isfinite(sub["max_real_pole"])] = "failed: non-finite closed-loop poles"
-    status[cal_failed & (status == STATUS_OK)] = STATUS_CALIBRATION_UNSTABLE
+    stable, finite = out["stable"][rows], np.isfinite(out["max_real_pole"][rows])
+    status = np.where(stable, STATUS_OK, STATUS_UNSTABLE).astype(object)
+    status[~finite] = "failed: non-finite closed-loop poles"
+    ok = stable & finite
+    status[cal_failed & ok] = STATUS_CALIBRATION_UNSTABLE
+    ok &= ~cal_failed
     for j, m in enumerate(methods):
         if m in two_loop:
             expected = TRACKING_COLUMNS + _MARGIN_FIELDS + MULTILOOP_COLUMNS
         else:
             expected = TRACKING_COLUMNS + (LOOP_COLUMNS if m in FEEDBACK_METHODS else ())
-        for c in expected:
-            bad = sub["stable"][:, j] & np.isnan(sub[c][:, j]) & (status[:, j] == STATUS_OK)
-            status[bad, j] = f"failed: {c} is NaN for a stable loop"
+        # boolean masks, not string compares per column: the first missing figure names the failure
+        nan = np.isnan(np.stack([out[c][rows, j] for c in expected], axis=1)) & ok[:, j, None]
+        bad = np.flatnonzero(nan.any(axis=1))
+        if bad.size:
+            reasons = np.array([f"failed: {c} is NaN for a stable loop" for c in expected], dtype=object)
+            status[bad, j] = reasons[np.argmax(nan[bad], axis=1)]
     out["status"][rows] = status
 
 

@@ -67,3 +67,37 @@ def test_unstable_calibration_loop_fails_only_the_calibrated_method(calibration_
     rms = table["rms_error"].reshape(2, 2)
     assert np.isnan(rms[0, 1]) and np.all(np.isfinite(rms[1])) and np.isfinite(rms[0, 0])
     assert table["stable"].reshape(2, 2)[0, 1]  # the loop itself is stable: only its reference failed
+
+
+def test_a_missing_figure_of_a_stable_row_names_the_first_one(monkeypatch):
+    """A NaN tracking figure of a stable row fails it, naming the first missing column of TRACKING_COLUMNS."""
+    from dataclasses import replace
+
+    import pmbc.model
+
+    from pmbc.robustness.evaluate import TRACKING_COLUMNS
+
+    cfg = rb.SweepConfig(chunk_size=64, methods=("shaping", "feedback_shaping"))
+    ev = rb.Evaluator(cfg)
+    pert = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, 6, 6, seed=3)
+    clean = rb.evaluate(ev, pert)
+    original = pmbc.model.tracking_metrics
+    first, second = TRACKING_COLUMNS[0], TRACKING_COLUMNS[3]
+
+    def holed(*args, **kwargs):
+        tr = original(*args, **kwargs)
+        a, b = np.array(getattr(tr, first), float), np.array(getattr(tr, second), float)
+        a[0] = np.nan  # row 0: the first column missing
+        b[[0, 1]] = np.nan  # row 1: a later one only (row 0 has both: the first is named)
+        return replace(tr, **{first: a, second: b})
+
+    monkeypatch.setattr(pmbc.model, "tracking_metrics", holed)
+    table = rb.evaluate(ev, pert)
+    status, was = table["status"].reshape(6, 2), clean["status"].reshape(6, 2)
+    stable = table["stable"].reshape(6, 2)
+    for j in range(2):
+        want = [f"failed: {first} is NaN for a stable loop", f"failed: {second} is NaN for a stable loop"]
+        for i in (0, 1):
+            assert status[i, j] == (want[i] if stable[i, j] else was[i, j])
+        assert list(status[2:, j]) == list(was[2:, j])
+    assert stable[:2].any()  # the check above saw at least one stable row
