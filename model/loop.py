@@ -267,7 +267,9 @@ class ClosedLoop:
         if kernels.ENABLED:
             H = np.empty((len(outputs), p["n"], w.size), dtype=complex)
             blocks = [_polyval_jw(p[k], w) for k in ("D", "Nv", "Nd", "NK1", "DK1")]
-            _freqresps_kernel(*blocks, float(self.sign), tuple(outputs), H)
+            # always eight names ("" unused): one compiled specialisation for any request
+            names = tuple(outputs) + ("",) * (len(OUTPUTS) - len(outputs))
+            _freqresps_kernel(*blocks, float(self.sign), names, H)
             return {o: (H[i] if p["batched"] else H[i, 0]) for i, o in enumerate(outputs)}
         # the blocks' values at s = j w as degree-0 polynomials: the same loop formula
         lp = loop_polys(*([_polyval_jw(p[k], w)] for k in ("D", "Nv", "Nd", "NK1", "DK1")), float(self.sign))
@@ -426,7 +428,7 @@ def _freqresps_kernel(D, Nv, Nd, NK, DK, sign, outputs, out):
         r1 = min(r0 + _JW_BLOCK, n)
         k0, k1 = (r0, r1) if NK.shape[0] > 1 else (0, 1)
         lp = loop_polys([D[r0:r1]], [Nv[r0:r1]], [Nd[r0:r1]], [NK[k0:k1]], [DK[k0:k1]], sign)
-        for i in range(len(outputs)):
+        for i in range(out.shape[0]):
             num, den = _ratio(lp, outputs[i])
             out[i, r0:r1] = num[0] * _reciprocal(den[0])
 
