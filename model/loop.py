@@ -27,17 +27,14 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from . import kernels
 from ._checks import check_choice
 from .damping import resonance_damping
-from .kernels import _jit
 from .loop_metrics import LoopMetrics
 from .margins import AllMargins, Margins, loop_margins, margins, peak_gains
 from .params import Tube
 from .plant import g_dq_peak, tube_tf
 from .plant import as_tube
-from .poly import (Rational, _jitable, as_rational, pmul, pscale, pshift, psub, roots_rows, routh_column, stack,
-                   to_tf)
+from .poly import Rational, as_rational, pmul, pscale, psub, roots_rows, stack, to_tf
 
 __all__ = ["ClosedLoop", "LoopMetrics", "LoopPolys", "loop_polys", "STABILITY_TOL", "OUTPUTS"]
 
@@ -80,30 +77,23 @@ class LoopPolys(NamedTuple):
         ``"open_d"``/``"open_v2"``: the tube alone; ``"K"``: the controller.
         """
         check_choice("output", output, OUTPUTS)
-        return _ratio(self, output)
+        if output == "d":
+            return pmul(self.Nd, self.DK), self.char
+        if output == "v2":
+            return pmul(self.Nv, self.DK), self.char
+        if output == "S":
+            return self.A, self.char
+        if output == "KS":
+            return pmul(self.NK, self.D), self.char
+        if output == "L":
+            return pscale(self.B, -1.0), self.A
+        if output == "open_d":
+            return self.Nd, self.D
+        if output == "open_v2":
+            return self.Nv, self.D
+        return self.NK, self.DK
 
 
-@_jitable
-def _ratio(self: LoopPolys, output: str) -> tuple[list, list]:
-    # a plain function, not only the method: the compiled frequency responses call it too
-    if output == "d":
-        return pmul(self.Nd, self.DK), self.char
-    if output == "v2":
-        return pmul(self.Nv, self.DK), self.char
-    if output == "S":
-        return self.A, self.char
-    if output == "KS":
-        return pmul(self.NK, self.D), self.char
-    if output == "L":
-        return pscale(self.B, -1.0), self.A
-    if output == "open_d":
-        return self.Nd, self.D
-    if output == "open_v2":
-        return self.Nv, self.D
-    return self.NK, self.DK
-
-
-@_jitable
 def loop_polys(D, Nv, Nd, NK, DK, sign) -> LoopPolys:
     """The closed loop of eq. (11), ``q = r + sign K v2``, written once over any scalar.
 
@@ -129,8 +119,7 @@ def loop_polys(D, Nv, Nd, NK, DK, sign) -> LoopPolys:
     Coefficients may be floats, numpy arrays (a batch, or complex values of
     the blocks at ``s = j w`` given as degree-0 polynomials) or CasADi
     expressions: only ``+ - *`` are used (:mod:`model.poly`). The batch path,
-    the frequency responses (numpy, and compiled by numba in
-    :func:`_freqresps_kernel`), the margins and the tuner all take the loop from here.
+    the frequency responses, the margins and the tuner all take the loop from here.
     """
     D, Nv, Nd, NK, DK = list(D), list(Nv), list(Nd), list(NK), list(DK)
     A = pmul(D, DK)
@@ -264,13 +253,6 @@ class ClosedLoop:
         for o in outputs:
             check_choice("output", o, OUTPUTS)
         p = self._p
-        if kernels.ENABLED:
-            H = np.empty((len(outputs), p["n"], w.size), dtype=complex)
-            blocks = [_polyval_jw(p[k], w) for k in ("D", "Nv", "Nd", "NK1", "DK1")]
-            # always eight names ("" unused): one compiled specialisation for any request
-            names = tuple(outputs) + ("",) * (len(OUTPUTS) - len(outputs))
-            _freqresps_kernel(*blocks, float(self.sign), names, H)
-            return {o: (H[i] if p["batched"] else H[i, 0]) for i, o in enumerate(outputs)}
         # the blocks' values at s = j w as degree-0 polynomials: the same loop formula
         lp = loop_polys(*([_polyval_jw(p[k], w)] for k in ("D", "Nv", "Nd", "NK1", "DK1")), float(self.sign))
         out = {}
@@ -307,23 +289,6 @@ class ClosedLoop:
         with np.errstate(invalid="ignore"):
             ok = np.all(P.real < -STABILITY_TOL * self._p["w_ref"][:, None], axis=1)
         return ok & np.all(np.isfinite(P), axis=1)
-
-    @property
-    def hurwitz_stable(self):
-        """The verdict of :attr:`stable` without the poles: a Routh-Hurwitz test.
-
-        Every root of the characteristic polynomial lies left of
-        ``-STABILITY_TOL * w_ref`` exactly when the polynomial shifted by that
-        much (in ``z = s / w_ref``, :func:`model.poly.pshift`) is Hurwitz, i.e. when
-        the first column of its Routh array (:func:`model.poly.routh_column`)
-        has the sign of its leading entry throughout. For loops whose poles are
-        not needed (the calibration loop of a sweep). Returns a bool or a bool array.
-        """
-        p = self._p
-        col = stack(routh_column(pshift(_scaled_cols(p["char"], p["w_ref"]), STABILITY_TOL)), p["n"])
-        with np.errstate(invalid="ignore"):
-            ok = np.all(col * np.sign(col[:, :1]) > 0, axis=1)
-        return self._out(ok & np.all(np.isfinite(col), axis=1))
 
     def margins(self, skew: float = 0.0, raw: bool = False) -> AllMargins:
         """Every crossover and margin of ``L = -sign K G_v``; see :func:`pmbc.model.margins.margins`.
@@ -406,41 +371,3 @@ def _scaled_cols(C: np.ndarray, w_ref: np.ndarray) -> list:
     """Columns of ``p(w_ref z)`` in ``z`` (well-conditioned companion matrices)."""
     d = C.shape[1] - 1
     return [C[:, j] * w_ref ** (d - j) for j in range(C.shape[1])]
-
-
-#: Rows per block of the compiled frequency responses: the loop formula's temporaries
-#: (a few ``(block, m)`` complex arrays) stay in cache, and allocations stay few.
-_JW_BLOCK = 32
-
-
-@_jit
-def _freqresps_kernel(D, Nv, Nd, NK, DK, sign, outputs, out):
-    """Compiled twin of the loop formula in the numpy path of :meth:`ClosedLoop.freqresps`.
-
-    ``D ... DK`` are the five blocks' values at ``s = j w`` (``(n, m)``, the
-    controller's possibly ``(1, m)``). They go through the compiled
-    :func:`loop_polys` and :func:`_ratio` themselves (degree-0 polynomials of
-    ``(rows, m)`` arrays, a block of rows at a time), so the loop formula is
-    the same code; what is saved is the whole-batch complex temporaries.
-    """
-    n = D.shape[0]
-    for r0 in range(0, n, _JW_BLOCK):
-        r1 = min(r0 + _JW_BLOCK, n)
-        k0, k1 = (r0, r1) if NK.shape[0] > 1 else (0, 1)
-        lp = loop_polys([D[r0:r1]], [Nv[r0:r1]], [Nd[r0:r1]], [NK[k0:k1]], [DK[k0:k1]], sign)
-        for i in range(out.shape[0]):
-            num, den = _ratio(lp, outputs[i])
-            out[i, r0:r1] = num[0] * _reciprocal(den[0])
-
-
-@_jit
-def _reciprocal(z):
-    """``1 / z`` elementwise, scaled by ``max(|Re|, |Im|)`` (no overflow; one real division, not numpy's two)."""
-    out = np.empty_like(z)
-    for i in range(z.shape[0]):
-        for k in range(z.shape[1]):
-            a, b = z[i, k].real, z[i, k].imag
-            t = 1.0 / max(abs(a), abs(b))
-            a, b = a * t, b * t
-            out[i, k] = complex(a, -b) * (t / (a * a + b * b))
-    return out

@@ -41,13 +41,6 @@ __all__ = [
 # --------------------------------------------------------------------------
 
 
-def _jitable(fn):
-    """Let compiled kernels (:func:`model.loop.loop_polys` in numba) call ``fn`` too; ``fn`` is unchanged."""
-    if kernels.numba is not None:
-        kernels.numba.extending.register_jitable(fn)
-    return fn
-
-
 def _pad(p: Sequence[Any], n: int) -> list:
     return [0.0] * (n - len(p)) + list(p)
 
@@ -58,18 +51,12 @@ def padd(p: Sequence[Any], q: Sequence[Any]) -> Poly:
     return [a + b for a, b in zip(_pad(p, n), _pad(q, n))]
 
 
-@_jitable
 def psub(p: Sequence[Any], q: Sequence[Any]) -> Poly:
     """Difference ``p - q``."""
-    n = max(len(p), len(q))  # padded by index: a list of zeros cannot hold a kernel's arrays
-    out = []
-    for k in range(n):
-        i, j = k - (n - len(p)), k - (n - len(q))
-        out.append(p[i] - 0.0 if j < 0 else (0.0 - q[j] if i < 0 else p[i] - q[j]))
-    return out
+    n = max(len(p), len(q))
+    return [a - b for a, b in zip(_pad(p, n), _pad(q, n))]
 
 
-@_jitable
 def pmul(p: Sequence[Any], q: Sequence[Any]) -> Poly:
     """Product of two polynomials (a convolution of the coefficients)."""
     out = []
@@ -82,7 +69,6 @@ def pmul(p: Sequence[Any], q: Sequence[Any]) -> Poly:
     return out
 
 
-@_jitable
 def pscale(p: Sequence[Any], c: Any) -> Poly:
     """``c * p(s)``."""
     return [c * a for a in p]

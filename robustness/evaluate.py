@@ -195,10 +195,8 @@ def _calibrated_reference(ev: Evaluator, p: Perturbations, piston_present: bool,
     """Eq. (5) on the loop measured at calibration, per sample, and whether it could be measured.
 
     The calibration tube is the nominal tube with the sample's fixed
-    properties (piston pole, feedthrough) and nominal drift factors. Of its
-    loop only the response at the scan harmonics and the verdict are needed,
-    so the verdict is the Routh-Hurwitz test (:attr:`model.ClosedLoop.hurwitz_stable`,
-    the poles' criterion without computing them).
+    properties (piston pole, feedthrough) and nominal drift factors; its
+    verdict is taken from its closed-loop poles, as every other one.
     """
     cfg = ev.config
     tube = cfg.tube.perturbed(feedthrough_factor=p.feedthrough_factor,
@@ -206,7 +204,7 @@ def _calibrated_reference(ev: Evaluator, p: Perturbations, piston_present: bool,
     K = ev.controller if loop else _ZERO_K
     cal = model.ClosedLoop(tube, K, cfg.feedback_sign)
     Hc = cal.freqresp("d" if loop else "open_d", cfg.scan.harmonic_rad_s)
-    ok = np.asarray(cal.hurwitz_stable) & np.all(np.isfinite(Hc) & (Hc != 0), axis=1)
+    ok = np.asarray(cal.stable) & np.all(np.isfinite(Hc) & (Hc != 0), axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         ref = model.triangle_harmonics(cfg.scan)[None, :] / Hc
     return np.where(ok[:, None], ref, np.nan), ok

@@ -1,9 +1,7 @@
-"""The calibration loop's verdict: a Routh-Hurwitz test equal to the poles' verdict, and what a sweep does with it.
+"""The calibration loop's verdict and what a sweep does with it.
 
-References: the closed-loop poles (``ClosedLoop.stable``, companion
-eigenvalues) and python-control's ``feedback(...).poles()``, written in the
-test; the verdict must be identical (no tolerance: a bool). The sweep rows
-follow the status rules of :mod:`robustness.evaluate`.
+Reference: python-control's ``feedback(...).poles()``, written in the test.
+The sweep rows follow the status rules of :mod:`robustness.evaluate`.
 """
 
 import control as ct
@@ -12,31 +10,6 @@ import pytest
 
 from pmbc import model
 from pmbc import robustness as rb
-from pmbc.model import STABILITY_TOL, ClosedLoop
-
-from .conftest import random_loops
-
-
-@pytest.mark.parametrize("sign", [1, -1])
-def test_hurwitz_verdict_equals_the_poles_verdict(sign):
-    own = random_loops(400, seed=9)
-    loop = ClosedLoop(own.tube, own.controller, sign=sign)
-    stable = loop.stable
-    assert 0 < stable.sum() < stable.size  # both verdicts occur
-    np.testing.assert_array_equal(loop.hurwitz_stable, stable)
-
-
-def test_hurwitz_verdict_keeps_the_stability_margin_of_the_poles(paper_K):
-    """A pole between -STABILITY_TOL w_ref and 0 is marginal for both tests, one just left of it stable."""
-    tube = model.PAPER_TUBE
-    w_ref = float(tube.resonance_rad_s)
-    for shift, want in ((0.5, False), (2.0, True)):
-        # the controller's own denominator with an extra pole at -shift * tol * w_ref, no feedback (K = 0)
-        den = np.polymul([1.0, shift * STABILITY_TOL * w_ref], [1.0, 1.0])
-        K = model.Rational.of([0.0], list(den))
-        loop = ClosedLoop(tube, K, sign=1)
-        assert loop.stable is want
-        assert loop.hurwitz_stable is want
 
 
 @pytest.fixture(scope="module")
