@@ -37,16 +37,31 @@ import math
 
 import numpy as np
 
-from .kernels import _jit
+from .kernels import _jit, numba
 
 __all__: list[str] = []
+
+
+def _jit_inline(fn):
+    """``kernels._jit``, inlined into every caller at numba's IR level (``inline="always"``).
+
+    A call from one compiled function to another passes its arrays with an
+    atomic reference-count increment and decrement each (``NRT_incref`` /
+    ``NRT_decref``), and LLVM does not inline across the two; for the small
+    helpers called per seed and per block below, that overhead was about a
+    third of the fused kernel's time. Inlined, the counts are pruned and the
+    arithmetic is the same (the results are the same floats).
+    """
+    if numba is None:  # pragma: no cover - exercised only where numba is missing
+        return fn
+    return numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
 
 # bound slack relative to the row's coefficient scale: far above the rounding of the
 # sums (~64 eps), far below any gap that decides a seed
 _ROUNDING = 1e-9
 
 
-@_jit
+@_jit_inline
 def _series4(c, w, w2, f0, t):
     """``sum Im(c_k e^{j k w0 t})`` and its two time derivatives at ``t`` (``kernels._series_at``).
 
@@ -100,7 +115,7 @@ def _series4(c, w, w2, f0, t):
     return (v0 + v1) + (v2 + v3), (a0 + a1) + (a2 + a3), (b0 + b1) + (b2 + b3)
 
 
-@_jit
+@_jit_inline
 def _bounds(c, wq2, wq3, ab):
     """``sum |c_k|`` and the slack ``M2 dt^2 / 8 + M3 dt^3 / 6`` (``wq2 = w^2 dt^2 / 8``, ``wq3 = w^3 dt^3 / 6``)."""
     M = c.shape[0]
@@ -123,14 +138,14 @@ def _bounds(c, wq2, wq3, ab):
     return m0, s + (u0 + u1) + (u2 + u3)
 
 
-@_jit
+@_jit_inline
 def _slack(s, m0, extra):
     """The bound's slack plus the rounding allowance; non-finite rows never prune."""
     s = s + _ROUNDING * (m0 + extra)
     return s if math.isfinite(s) else np.inf
 
 
-@_jit
+@_jit_inline
 def _block_max(score, j0, j1):
     if j1 - j0 == 8:  # a tree, not a chain of dependent comparisons
         a = max(score[j0], score[j0 + 1])
@@ -144,14 +159,14 @@ def _block_max(score, j0, j1):
     return top
 
 
-@_jit
+@_jit_inline
 def _block_maxima(score, bmax, B):
     L = score.shape[0]
     for k in range(bmax.shape[0]):
         bmax[k] = _block_max(score, k * B, min(k * B + B, L))
 
 
-@_jit
+@_jit_inline
 def _crest(x, score, bmax, B, c, w, w2, f0, dt, t_lo, t_hi, seeds, slack, floor, memo, n_memo, store):
     """``max |x(t)|`` of a half-period waveform: ``model.scan._peak_abs_numpy``, pruned.
 
@@ -240,7 +255,7 @@ def _crest(x, score, bmax, B, c, w, w2, f0, dt, t_lo, t_hi, seeds, slack, floor,
     return best, n_memo
 
 
-@_jit
+@_jit_inline
 def _pow2(sumsq):
     """A power of two near ``sqrt(sumsq)`` (exact to divide by); 1 for zero or non-finite."""
     if not (sumsq > 0.0 and math.isfinite(sumsq)):
@@ -271,7 +286,7 @@ def _pack_kernel(c1, src1, c2, src2, scale, L, D):
             D[r, L - 1 - m] = 0.5 * complex(u.imag - v.real, u.real + v.imag)
 
 
-@_jit
+@_jit_inline
 def _unpack(S, s, part, scale, z, x):
     """The real (``part`` 0) or imaginary part of ``z_n S_n``, times its power-of-two scale."""
     sc = scale[part, s]
