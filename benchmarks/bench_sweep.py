@@ -216,7 +216,7 @@ def profile_chunk(chunk: int) -> str:
         "ClosedLoop.metrics (poles, peaks, margins)": ("loop.py", "metrics"),
         "tracking_metrics (4 methods; waveforms, stats)": ("scan.py", "tracking_metrics"),
         "  of which inverse FFTs (numpy path)": ("scan.py", "_waveform"),
-        "  of which the fused kernel path": ("kernels_scan.py", "tracking_block"),
+        "  of which the fused kernel path": ("kernels_scan.py", "tracking_rows"),
         "freqresps (d, S, open_d at 64 harmonics)": ("loop.py", "freqresps"),
         "ClosedLoop construction (2 loops)": ("loop.py", "__post_init__"),
         "Tube.perturbed": ("params.py", "perturbed"),

@@ -160,13 +160,6 @@ def _block_max(score, j0, j1):
 
 
 @_jit_inline
-def _block_maxima(score, bmax, B):
-    L = score.shape[0]
-    for k in range(bmax.shape[0]):
-        bmax[k] = _block_max(score, k * B, min(k * B + B, L))
-
-
-@_jit_inline
 def _crest(x, score, bmax, B, c, w, w2, f0, dt, t_lo, t_hi, seeds, slack, floor, memo, n_memo, store):
     """``max |x(t)|`` of a half-period waveform: ``model.scan._peak_abs_numpy``, pruned.
 
@@ -263,27 +256,32 @@ def _pow2(sumsq):
     return math.ldexp(1.0, math.frexp(math.sqrt(sumsq))[1])
 
 
-@_jit
-def _pack_kernel(c1, src1, c2, src2, scale, L, D):
-    """Fill ``D`` (rows of ``L`` bins) with the pair identity of the module docstring.
+@_jit_inline
+def _pack_row(c1, r1, c2, r2, s1, s2, D, r):
+    """Row ``r`` of ``D``: the pair identity of the module docstring for ``c1[r1] / s1`` and ``c2[r2] / s2``.
 
-    Waveform ``c[src]`` is divided by its power of two ``scale[part, row]``
-    (exact), so that the FFT's rounding stays relative to each of the two, not
-    to the larger one; ``src < 0`` packs zeros.
+    Each waveform is divided by its power of two (exact), so that the FFT's
+    rounding stays relative to each of the two, not to the larger one; a
+    source row ``< 0`` packs zeros.
     """
     M = c1.shape[1]
+    L = D.shape[1]
+    i1 = 1.0 / s1
+    i2 = 1.0 / s2
+    for k in range(M, L - M):
+        D[r, k] = 0.0
+    for m in range(M):
+        u = c1[r1, m] * i1 if r1 >= 0 else 0j  # a non-finite row times 0 would still be NaN
+        v = c2[r2, m] * i2 if r2 >= 0 else 0j
+        D[r, m] = 0.5 * complex(v.real + u.imag, v.imag - u.real)
+        D[r, L - 1 - m] = 0.5 * complex(u.imag - v.real, u.real + v.imag)
+
+
+@_jit
+def _pack_kernel(c1, src1, c2, src2, scale, L, D):
+    """Fill ``D`` (rows of ``L`` bins) with :func:`_pack_row` of ``c1[src1]`` and ``c2[src2]``, scaled by ``scale``."""
     for r in range(D.shape[0]):
-        r1 = src1[r]
-        r2 = src2[r]
-        i1 = 1.0 / scale[0, r]
-        i2 = 1.0 / scale[1, r]
-        for b in range(M, L - M):
-            D[r, b] = 0.0
-        for m in range(M):
-            u = c1[r1, m] * i1 if r1 >= 0 else 0j  # a non-finite row times 0 would still be NaN
-            v = c2[r2, m] * i2 if r2 >= 0 else 0j
-            D[r, m] = 0.5 * complex(v.real + u.imag, v.imag - u.real)
-            D[r, L - 1 - m] = 0.5 * complex(u.imag - v.real, u.real + v.imag)
+        _pack_row(c1, src1[r], c2, src2[r], scale[0, r], scale[1, r], D, r)
 
 
 @_jit_inline
@@ -299,95 +297,153 @@ def _unpack(S, s, part, scale, z, x):
 
 
 @_jit
-def _prep_kernel(ref, Ho, Hq, q_mode, a, a_norm, amplitude, b, bs, cq, g, sums, ok, out):
-    """Per sample the harmonics and the Parseval figures of ``model.scan.tracking_metrics``.
+def _front_kernel(ref, Ho, Hq, rows, q_mode, a, a_norm, amplitude, b, bs, cq, g, scale, src, D, out):
+    """One block's harmonics, Parseval figures and FFT spectra, for the samples ``rows``.
 
     ``y = r H``, ``b = y - f_d``, ``g* = <y, f_d> / <f_d, f_d>``, ``bs = y / g* - f_d``
-    and the charge ``cq`` (``q_mode`` 1: the reference, 2: ``r H_q``); ``sums``
-    gets the FFT scales of ``b`` and ``cq`` (:func:`_pow2`), ``ok`` their rows' finiteness, and
-    ``out`` rows 4, 6, 7 the shape rms, gain error and rms error.
+    and the charge ``cq`` (``q_mode`` 1: the reference, 2: ``r H_q``), in the
+    block's rows; ``out`` columns ``rows`` get rows 4, 6, 7 (shape rms, gain
+    error, rms error). A one-row ``ref``, ``Ho`` or ``Hq`` serves every sample.
+    Then the spectra ``D`` (:func:`_pack_row`): without the charge the errors of
+    block rows ``k`` and ``h + k`` share FFT row ``k`` (``h`` half the block),
+    else each row's error and charge share one. ``src`` gets, per block row,
+    where its waveforms lie: FFT row and part of the error, then of the charge
+    (``-1``: none, the harmonics are not finite). Returns the FFT rows used.
     """
-    n, M = b.shape
-    for r in range(n):
+    n = rows.shape[0]
+    M = b.shape[1]
+    sums = np.empty((2, n))
+    ok = np.empty((2, n), dtype=np.bool_)
+    for i in range(n):
+        r = rows[i]
+        rr = r if ref.shape[0] > 1 else 0
+        ro = r if Ho.shape[0] > 1 else 0
+        rq = r if Hq.shape[0] > 1 else 0
         gy = 0.0
         e2 = 0.0
         bad = False
         for m in range(M):
-            yv = ref[r, m] * Ho[r, m]
-            bs[r, m] = yv
+            yv = ref[rr, m] * Ho[ro, m]
+            bs[i, m] = yv
             bv = yv - a[m]
-            b[r, m] = bv
+            b[i, m] = bv
             gy += yv.real * a[m]
             e2 += bv.real * bv.real + bv.imag * bv.imag
             bad |= not (math.isfinite(bv.real) and math.isfinite(bv.imag))
         gr = gy / a_norm
-        g[r] = gr
+        g[i] = gr
         ig = 1.0 / gr
         s2 = 0.0
         for m in range(M):
             # numpy's y / g (complex by real-valued complex) is y * (1 / g)
-            v = complex(bs[r, m].real * ig - a[m], bs[r, m].imag * ig)
-            bs[r, m] = v
+            v = complex(bs[i, m].real * ig - a[m], bs[i, m].imag * ig)
+            bs[i, m] = v
             s2 += v.real * v.real + v.imag * v.imag
         out[4, r] = math.sqrt(0.5 * s2) / amplitude
         out[6, r] = gr - 1.0
         out[7, r] = math.sqrt(0.5 * e2) / amplitude
-        ok[0, r] = not bad
+        ok[0, i] = not bad
         q2 = 0.0
         bad = False
         if q_mode > 0:
             for m in range(M):
-                qv = ref[r, m] if q_mode == 1 else ref[r, m] * Hq[r, m]
-                cq[r, m] = qv
+                qv = ref[rr, m] if q_mode == 1 else ref[rr, m] * Hq[rq, m]
+                cq[i, m] = qv
                 q2 += qv.real * qv.real + qv.imag * qv.imag
                 bad |= not (math.isfinite(qv.real) and math.isfinite(qv.imag))
-        sums[0, r] = _pow2(e2)
-        sums[1, r] = _pow2(q2)
-        ok[1, r] = not bad
+        sums[0, i] = _pow2(e2)
+        sums[1, i] = _pow2(q2)
+        ok[1, i] = not bad
+    if q_mode == 0:
+        h = (n + 1) // 2
+        for k in range(h):
+            k2 = k + h if k + h < n and ok[0, k + h] else -1
+            scale[0, k] = sums[0, k]
+            scale[1, k] = sums[0, k2] if k2 >= 0 else 1.0
+            _pack_row(b, k if ok[0, k] else -1, b, k2, scale[0, k], scale[1, k], D, k)
+        for i in range(n):
+            src[0, i] = i % h if ok[0, i] else -1
+            src[1, i] = i // h
+            src[2, i] = -1
+            src[3, i] = -1
+        return h
+    for i in range(n):
+        scale[0, i] = sums[0, i]
+        scale[1, i] = sums[1, i]
+        src[0, i] = i if ok[0, i] else -1
+        src[1, i] = 0
+        src[2, i] = i if ok[1, i] else -1
+        src[3, i] = 1
+        _pack_row(b, src[0, i], cq, src[2, i], scale[0, i], scale[1, i], D, i)
+    return n
 
 
 @_jit
-def _tracking_kernel(S, scale, z, e_src, e_part, q_src, q_part, b, bs, g, cq, a_abs, f, w, w2, wq2, wq3, f0,
-                     dt, cadd, cmul, c_lo, c_hi, w_lo, w_hi, edges, n_central, amplitude, B, prune, out):
+def _tracking_kernel(S, scale, src, rows, b, bs, g, cq, cols, harm, z, edges, consts, prune, out):
+    """The peak figures of one block (rows 0-3 and 5 of ``out``, columns ``rows``), from its FFT ``S``.
+
+    ``src`` is :func:`_front_kernel`'s; ``cols`` holds per half-period sample
+    the triangle ``f``, the central part's ``-inf`` mask and 0/1 weight, and
+    the time bounds of the whole and the central searches; ``harm`` per
+    harmonic ``w``, ``w^2``, ``(w dt)^2 / 8``, ``(w dt)^3 / 6``; ``consts``
+    ``sum |a_k|``, ``f0``, ``dt``, the central sample count and the amplitude.
+    """
     n, M = b.shape
     L = z.shape[0]
-    nb = (L + B - 1) // B
+    B = min(8, L)  # L is a power of two >= 4
+    nb = L // B
+    f, cadd, cmul, w_lo, w_hi, c_lo, c_hi = cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6]
+    w, w2, wq2, wq3 = harm[0], harm[1], harm[2], harm[3]
+    a_abs, f0, dt, n_central, amplitude = consts[0], consts[1], consts[2], consts[3], consts[4]
     xe = np.empty(L)
     xs = np.empty(L)
     sw = np.empty(L)
     sc = np.empty(L)
     ss = np.empty(L)
-    bmax = np.empty(nb)
+    bw = np.empty(nb)
+    bc = np.empty(nb)
+    bsh = np.empty(nb)
     ab = np.empty(M)
     memo = np.empty((4, 4))
-    for r in range(n):
-        s = e_src[r]
+    for i in range(n):
+        r = rows[i]
+        s = src[0, i]
         if s >= 0:
-            gr = g[r]
+            gr = g[i]
             inv = 1.0 / gr - 1.0
-            _unpack(S, s, e_part[r], scale, z, xe)
-            bad_s = 0
+            _unpack(S, s, src[1, i], scale, z, xe)
             q0 = q1 = q2 = q3 = 0.0
-            for j in range(0, L, 4):  # L is a power of two >= 4
+            for j in range(0, L, 4):
                 q0 += xe[j] * xe[j] * cmul[j]
                 q1 += xe[j + 1] * xe[j + 1] * cmul[j + 1]
                 q2 += xe[j + 2] * xe[j + 2] * cmul[j + 2]
                 q3 += xe[j + 3] * xe[j + 3] * cmul[j + 3]
-            # finite harmonics (e_src >= 0) give finite samples of e; e / g need not be
-            for j in range(L):
-                v = xe[j]
-                u = v / gr + inv * f[j]  # the reference's e / g + (1 / g - 1) f_d
-                xs[j] = u
-                av = abs(v)
-                sw[j] = av
-                sc[j] = av + cadd[j]
-                ss[j] = abs(u)
-                bad_s += u != u
-            br = b[r]
+            # the three scores of the searches and their block maxima, in one pass;
+            # finite harmonics (src >= 0) give finite samples of e; e / g need not be
+            bad_s = 0
+            for k in range(nb):
+                mw = mc = ms = -np.inf
+                for j in range(k * B, k * B + B):
+                    v = xe[j]
+                    u = v / gr + inv * f[j]  # the reference's e / g + (1 / g - 1) f_d
+                    xs[j] = u
+                    av = abs(v)
+                    sw[j] = av
+                    cv = av + cadd[j]
+                    sc[j] = cv
+                    au = abs(u)
+                    ss[j] = au
+                    bad_s += u != u
+                    mw = max(mw, av)
+                    mc = max(mc, cv)
+                    ms = max(ms, au)
+                bw[k] = mw
+                bc[k] = mc
+                bsh[k] = ms
+            br = b[i]
             m0, sl = _bounds(br, wq2, wq3, ab)
             sl = _slack(sl, m0, 0.0) if prune else np.inf
-            _block_maxima(sw, bmax, B)
-            pe, n_memo = _crest(xe, sw, bmax, B, br, w, w2, f0, dt, w_lo, w_hi, 2, sl, 0.0, memo, 0, True)
+            pe, n_memo = _crest(xe, sw, bw, B, br, w, w2, f0, dt, w_lo, w_hi, 2, sl, 0.0, memo, 0, True)
             # the central peak may sit on a ramp's end, between samples: its exact value there
             ends = 0.0
             for k in range(edges.shape[1]):
@@ -395,33 +451,35 @@ def _tracking_kernel(S, scale, z, e_src, e_part, q_src, q_part, b, bs, g, cq, a_
                 for m in range(M):
                     v += br[m].real * edges[m, k].imag + br[m].imag * edges[m, k].real
                 ends = max(ends, abs(v))
-            _block_maxima(sc, bmax, B)
-            pc, n_memo = _crest(xe, sc, bmax, B, br, w, w2, f0, dt, c_lo, c_hi, 2, sl, ends, memo, n_memo, False)
+            pc, n_memo = _crest(xe, sc, bc, B, br, w, w2, f0, dt, c_lo, c_hi, 2, sl, ends, memo, n_memo, False)
             out[0, r] = pe / amplitude
             out[1, r] = max(pc, ends) / amplitude
             out[2, r] = math.sqrt(((q0 + q1) + (q2 + q3)) / n_central) / amplitude
             if bad_s:
                 out[3, r] = np.nan  # whole-period search: one NaN sample makes the peak NaN
             else:
-                ms, sl = _bounds(bs[r], wq2, wq3, ab)
+                ms, sl = _bounds(bs[i], wq2, wq3, ab)
                 # the shape waveform's samples carry the rounding of e / g: allow for it in the bound
                 sl = _slack(sl, ms, m0 / abs(gr) + abs(inv) * a_abs) if prune else np.inf
-                _block_maxima(ss, bmax, B)
-                ps, n_memo = _crest(xs, ss, bmax, B, bs[r], w, w2, f0, dt, w_lo, w_hi, 4, sl, 0.0, memo, 0, False)
+                ps, n_memo = _crest(xs, ss, bsh, B, bs[i], w, w2, f0, dt, w_lo, w_hi, 4, sl, 0.0, memo, 0, False)
                 out[3, r] = ps / amplitude
         else:
             for k in range(4):
                 out[k, r] = np.nan
-        s = q_src[r]
+        s = src[2, i]
         if s >= 0:
-            _unpack(S, s, q_part[r], scale, z, xe)
-            for j in range(L):
-                sw[j] = abs(xe[j])
-            cr = cq[r]
+            _unpack(S, s, src[3, i], scale, z, xe)
+            for k in range(nb):
+                mw = -np.inf
+                for j in range(k * B, k * B + B):
+                    av = abs(xe[j])
+                    sw[j] = av
+                    mw = max(mw, av)
+                bw[k] = mw
+            cr = cq[i]
             m0, sl = _bounds(cr, wq2, wq3, ab)
             sl = _slack(sl, m0, 0.0) if prune else np.inf
-            _block_maxima(sw, bmax, B)
-            pq, n_memo = _crest(xe, sw, bmax, B, cr, w, w2, f0, dt, w_lo, w_hi, 2, sl, 0.0, memo, 0, False)
+            pq, n_memo = _crest(xe, sw, bw, B, cr, w, w2, f0, dt, w_lo, w_hi, 2, sl, 0.0, memo, 0, False)
             out[5, r] = pq
         else:
             out[5, r] = np.nan

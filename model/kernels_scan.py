@@ -46,9 +46,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.fft
 
-from .kernels_crest import _pack_kernel, _prep_kernel, _tracking_kernel
+from .kernels_crest import _front_kernel, _pack_kernel, _tracking_kernel
 
-__all__ = ["half_period_waveforms", "pack_pairs", "tracking_block"]
+__all__ = ["geometry", "half_period_waveforms", "kernel_rows", "pack_pairs", "tracking_rows"]
 
 
 def pack_pairs(c1: np.ndarray, c2: np.ndarray | None, L: int) -> tuple[np.ndarray, np.ndarray]:
@@ -115,67 +115,101 @@ def half_period_waveforms(c1: np.ndarray, c2: np.ndarray | None, samples_per_per
     return S.real * scale[0][:, None], S.imag * scale[1][:, None]
 
 
-#: rows per block of the kernel path: its (block, N / 2) complex spectra stay in cache
+def kernel_rows(x, full: np.ndarray) -> np.ndarray:
+    """``x`` as the kernel path takes it: C-contiguous ``(1, M)`` (one row for every sample) or ``(n, M)``.
+
+    ``full`` is ``x`` broadcast to ``(n, M)`` (which checked the shapes); a real
+    array stays real, as the numpy path multiplies it.
+    """
+    x = np.atleast_2d(x)
+    x = x if x.shape[0] == 1 else full
+    dtype = x.dtype if x.dtype in (np.float64, np.complex128) else np.complex128
+    return np.ascontiguousarray(x, dtype=dtype)
+
+
+def geometry(scan, a: np.ndarray) -> dict:
+    """The constants of the kernel path for one scan (``model.scan.Scan``), arrays read-only.
+
+    Per half-period sample (``cols``): the triangle, the central part's
+    ``-inf`` mask and 0/1 weight, the time bounds of the whole and the central
+    searches; per harmonic (``harm``): ``w``, ``w^2``, ``(w dt)^2 / 8``,
+    ``(w dt)^3 / 6``; the ramp ends within the half period; scalars.
+    """
+    N2 = scan.samples_per_period // 2
+    half = 0.25 * scan.central_fraction
+    central_mask = scan.central_mask[:N2]
+    first_part = scan.time_s[:N2] < 0.25 * scan.period_s
+    c_lo = np.where(first_part, 0.0, (0.5 - half) * scan.period_s)
+    c_hi = np.where(first_part, half * scan.period_s, 0.5 * scan.period_s)
+    w, dt = scan.harmonic_rad_s, scan.period_s / scan.samples_per_period
+    f = half_period_waveforms(a, None, scan.samples_per_period)[0][0]
+    edges_t = scan.period_s * np.array([half, 0.5 - half])
+    geometry = {
+        "L": N2, "a": a, "a_norm": float(np.dot(a, a)), "amplitude": float(scan.amplitude),
+        "z": np.exp(1j * np.pi * np.arange(N2) / N2),
+        "cols": np.ascontiguousarray([f, np.where(central_mask, 0.0, -np.inf), central_mask.astype(float),
+                                      np.zeros(N2), np.full(N2, 0.5 * scan.period_s), c_lo, c_hi]),
+        "harm": np.ascontiguousarray([w, w * w, (w * dt) ** 2 / 8.0, (w * dt) ** 3 / 6.0]),
+        "edges": np.exp(1j * np.outer(w, edges_t)),
+        "consts": np.array([float(np.abs(a).sum()), float(scan.frequency_hz), dt, float(central_mask.sum()),
+                            float(scan.amplitude)]),
+    }
+    for v in geometry.values():
+        if isinstance(v, np.ndarray):
+            v.setflags(write=False)
+    return geometry
+
+
+#: samples per block of the kernel path: its (block, N / 2) complex spectra stay in cache
+#: (block sizes 128 to 512 time the same; the block's arrays are a few hundred kB)
 BLOCK = 128
 
 _FIGURES = ("peak_error", "peak_error_central", "rms_error_central", "peak_shape_error", "rms_shape_error",
             "peak_charge", "gain_error", "rms_error")
 
 
-def tracking_block(ref: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | None, charge: bool,
-                   geometry: dict, prune: bool = True) -> np.ndarray:
-    """Tracking figures of one block of samples: the kernel path of ``model.scan.tracking_metrics``.
+def tracking_rows(ref: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | None, charge: bool,
+                  rows: np.ndarray, geometry: dict, out: np.ndarray, prune: bool = True) -> None:
+    """Tracking figures of the samples ``rows``: the kernel path of ``model.scan.tracking_metrics``.
+
+    Blocks of :data:`BLOCK` samples each take one compiled pass for the
+    harmonics, the Parseval figures and the FFT spectra, one complex inverse
+    FFT, and one compiled pass for the peaks.
 
     Parameters
     ----------
-    ref, H_out : ndarray (n, M), complex
-        Harmonics of the applied reference and the response to the tip.
-    H_charge : ndarray (n, M), complex, or None
+    ref, H_out : ndarray (n or 1, M), C-contiguous
+        Harmonics of the applied reference and the response to the tip; one row
+        serves every sample.
+    H_charge : ndarray (n or 1, M), complex, or None
         Response to the tube charge; None: the charge is the reference.
     charge : bool
         Compute the charge peak (False leaves it NaN: the caller knows it).
+    rows : ndarray (k,), int64
+        The samples to evaluate (indices into ``out``'s columns).
     geometry : dict
-        The scan's constants (built by ``model.scan.tracking_metrics``).
+        The scan's constants (``model.scan._kernel_geometry``).
+    out : ndarray (8, n), float
+        Filled in place at columns ``rows``: the figures :data:`_FIGURES` in
+        that order, errors relative to the amplitude, the charge peak in C.
+        Samples with non-finite harmonics get NaN peaks, as on the numpy path.
     prune : bool
         Skip refinements that provably cannot raise a peak (exact; False only to test that).
-
-    Returns
-    -------
-    ndarray (8, n)
-        The figures :data:`_FIGURES` in that order: errors relative to the
-        amplitude, the charge peak in C. Samples with non-finite harmonics get
-        NaN peaks, as on the numpy path.
     """
-    n, M = ref.shape
     G = geometry
+    M = ref.shape[1]
     L = G["L"]
-    b, bs, cq = (np.empty((n, M), dtype=complex) for _ in range(3))
-    g, sums, ok, out = np.empty(n), np.empty((2, n)), np.empty((2, n), dtype=np.bool_), np.empty((8, n))
     q_mode = 0 if not charge else (1 if H_charge is None else 2)
-    _prep_kernel(ref, H_out, H_out if H_charge is None else H_charge, q_mode, G["a"], G["a_norm"],
-                 G["amplitude"], b, bs, cq, g, sums, ok, out)
-    scale_of = sums
-    rows = np.arange(n)
-    if not charge:
-        # the errors of two samples share one FFT: rows r and h + r
-        h = (n + 1) // 2
-        src1, src2 = rows[:h], np.where(rows[:h] + h < n, rows[:h] + h, -1)
-        src1, src2 = np.where(ok[0, src1], src1, -1), np.where((src2 >= 0) & ok[0, src2 % n], src2, -1)
-        scale = np.stack([scale_of[0, :h], np.where(src2 >= 0, scale_of[0, src2 % n], 1.0)])
-        _pack = (b, src1, b, src2)
-        e_src, e_part = rows % h, rows // h
-        q_src = q_part = np.full(n, -1)
-    else:
-        src1, src2 = np.where(ok[0], rows, -1), np.where(ok[1], rows, -1)
-        scale = scale_of
-        _pack = (b, src1, cq, src2)
-        e_src, e_part = rows.copy(), np.zeros(n, np.int64)
-        q_src, q_part = src2, np.ones(n, np.int64)
-    e_src = np.where(ok[0], e_src, -1)
-    D = np.empty((scale.shape[1], L), dtype=complex)
-    _pack_kernel(*_pack, scale, L, D)
-    S = scipy.fft.ifft(D, axis=1, norm="forward", overwrite_x=True)
-    _tracking_kernel(S, scale, G["z"], e_src, e_part, q_src, q_part, b, bs, g, cq, G["a_abs"], G["f"], G["w"],
-                     G["w2"], G["wq2"], G["wq3"], G["f0"], G["dt"], G["cadd"], G["cmul"], G["c_lo"], G["c_hi"],
-                     G["w_lo"], G["w_hi"], G["edges"], G["n_central"], G["amplitude"], min(8, L), bool(prune), out)
-    return out
+    Hq = H_out if H_charge is None else H_charge
+    n = min(BLOCK, rows.size)
+    b, bs, cq = (np.empty((n, M), dtype=complex) for _ in range(3))
+    g, scale, src = np.empty(n), np.empty((2, n)), np.empty((4, n), dtype=np.int64)
+    D = np.empty((n, L), dtype=complex)
+    for start in range(0, rows.size, BLOCK):
+        blk = rows[start:start + BLOCK]
+        k = blk.size
+        used = _front_kernel(ref, H_out, Hq, blk, q_mode, G["a"], G["a_norm"], G["amplitude"], b[:k], bs[:k], cq[:k],
+                             g[:k], scale[:, :k], src[:, :k], D[:k], out)
+        S = scipy.fft.ifft(D[:used], axis=1, norm="forward", overwrite_x=True)
+        _tracking_kernel(S, scale[:, :used], src[:, :k], blk, b[:k], bs[:k], g[:k], cq[:k], G["cols"], G["harm"],
+                         G["z"], G["edges"], G["consts"], bool(prune), out)

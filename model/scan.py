@@ -26,6 +26,7 @@ Scan conventions (identical for every method, so that they compare):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -319,6 +320,12 @@ def _peak_abs_numpy(x: np.ndarray, c: np.ndarray, scan: Scan, mask: np.ndarray, 
     return best
 
 
+@functools.lru_cache(maxsize=16)
+def _kernel_geometry(scan: Scan) -> dict:
+    """:func:`model.kernels_scan.geometry` of ``scan``, computed once per scan."""
+    return kernels_scan.geometry(scan, triangle_harmonics(scan))
+
+
 # rows per inverse FFT block: keeps the (block, samples_per_period) arrays in cache
 _BLOCK = 512
 
@@ -329,7 +336,7 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
 
     The whole-period RMS error follows from the harmonics by Parseval; peaks
     and the central-ramp figures from one inverse FFT per sample, in blocks
-    (on the kernel path: :func:`model.kernels_scan.tracking_block`, the same
+    (on the kernel path: :func:`model.kernels_scan.tracking_rows`, the same
     algorithm, equal to rounding).
 
     Parameters
@@ -355,6 +362,28 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
     Ho = np.broadcast_to(np.atleast_2d(H_out), (n, n_h))
     Hq = None if H_charge is None else np.broadcast_to(np.atleast_2d(H_charge), (n, n_h))
     ok = np.broadcast_to(np.asarray(valid, bool), (n,))
+    # |x| repeats every half period (odd harmonics), so peaks are searched in the first half;
+    # the central parts there are [0, h T] and [(1/2 - h) T, T/2], h = central_fraction / 4
+    N2 = scan.samples_per_period // 2
+    central_mask = scan.central_mask[:N2]
+    if not central_mask.any():
+        raise ValueError("central_fraction leaves no sample of the ramps' centres; raise samples_per_period")
+    whole = (np.ones(N2, bool), np.full(N2, 0.0), np.full(N2, 0.5 * scan.period_s))
+    idx = np.flatnonzero(ok)
+    # open loop with one reference for every sample: the charge is that reference, once
+    shared_q = None
+    if Hq is None and np.ndim(reference) == 1 and idx.size:
+        c0 = np.atleast_2d(np.asarray(reference, dtype=complex))
+        shared_q = float(_peak_abs(_waveform(c0, scan), c0, scan, *whole)[0])
+    if kernels.ENABLED:
+        fig = np.full((len(kernels_scan._FIGURES), n), np.nan)
+        kernels_scan.tracking_rows(kernels_scan.kernel_rows(reference, ref), kernels_scan.kernel_rows(H_out, Ho),
+                                   None if Hq is None else kernels_scan.kernel_rows(H_charge, Hq), shared_q is None, idx,
+                                   _kernel_geometry(scan), fig)
+        out = dict(zip(kernels_scan._FIGURES, fig))
+        if shared_q is not None:
+            out["peak_charge"][idx] = shared_q
+        return _tracking_result(out, batched)
     a = triangle_harmonics(scan)
     names = ("rms_error", "peak_error", "rms_error_central", "peak_error_central", "peak_charge",
              "gain_error", "rms_shape_error", "peak_shape_error")
@@ -362,50 +391,17 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
     f_wave = _waveform(a, scan)[0]
     out = {k: np.full(n, np.nan) for k in names}
     slices = _ramp_slices(scan)
-    # |x| repeats every half period (odd harmonics), so peaks are searched in the first half;
-    # the central parts there are [0, h T] and [(1/2 - h) T, T/2], h = central_fraction / 4
-    N2 = scan.samples_per_period // 2
     half = 0.25 * scan.central_fraction
-    t_col = scan.time_s[:N2]
-    whole = (np.ones(N2, bool), np.full(N2, 0.0), np.full(N2, 0.5 * scan.period_s))
-    central_mask = scan.central_mask[:N2]
-    first_part = t_col < 0.25 * scan.period_s
+    first_part = scan.time_s[:N2] < 0.25 * scan.period_s
     central = (central_mask, np.where(first_part, 0.0, (0.5 - half) * scan.period_s),
                np.where(first_part, half * scan.period_s, 0.5 * scan.period_s))
-    if not central_mask.any():
-        raise ValueError("central_fraction leaves no sample of the ramps' centres; raise samples_per_period")
     edges_t = scan.period_s * np.array([half, 0.5 - half, 0.5 + half, 1.0 - half])
     edge_basis = np.exp(1j * np.outer(scan.harmonic_rad_s, edges_t))
     n_central = sum(s.stop - s.start for s in slices)
-    idx = np.flatnonzero(ok)
-    # open loop with one reference for every sample: the charge is that reference, once
-    shared_q = None
-    if Hq is None and np.ndim(reference) == 1 and idx.size:
-        c0 = np.atleast_2d(np.asarray(reference, dtype=complex))
-        shared_q = float(_peak_abs(_waveform(c0, scan), c0, scan, *whole)[0])
     contiguous = idx.size == n  # every sample valid: blocks are views, not copies
-    if kernels.ENABLED:
-        w, dt = scan.harmonic_rad_s, scan.period_s / scan.samples_per_period
-        geometry = {"L": N2, "z": np.exp(1j * np.pi * np.arange(N2) / N2), "a": a, "a_abs": float(np.abs(a).sum()),
-                    "f": kernels_scan.half_period_waveforms(a, None, scan.samples_per_period)[0][0], "a_norm": a_norm,
-                    "w": w, "w2": w * w, "f0": float(scan.frequency_hz), "dt": dt,
-                    "wq2": (w * dt) ** 2 / 8.0, "wq3": (w * dt) ** 3 / 6.0,
-                    "cadd": np.where(central[0], 0.0, -np.inf), "cmul": central[0].astype(float),
-                    "c_lo": central[1], "c_hi": central[2], "w_lo": whole[1], "w_hi": whole[2],
-                    "edges": np.ascontiguousarray(edge_basis[:, :2]),  # the ramp ends within the half period
-                    "n_central": float(central[0].sum()), "amplitude": float(scan.amplitude)}
-    block = kernels_scan.BLOCK if kernels.ENABLED else _BLOCK
-    for start in range(0, idx.size, block):
-        rows = slice(start, min(start + block, n)) if contiguous else idx[start:start + block]
+    for start in range(0, idx.size, _BLOCK):
+        rows = slice(start, min(start + _BLOCK, n)) if contiguous else idx[start:start + _BLOCK]
         r = ref[rows]
-        if kernels.ENABLED:
-            fig = kernels_scan.tracking_block(r, Ho[rows], None if Hq is None else Hq[rows], shared_q is None,
-                                              geometry)
-            for k, name in enumerate(kernels_scan._FIGURES):
-                out[name][rows] = fig[k]
-            if shared_q is not None:
-                out["peak_charge"][rows] = shared_q
-            continue
         y = r * Ho[rows]
         b = y - a[None, :]
         # <y, f_d> = sum 0.5 Re(y_k) a_k over a period (a_k real): Parseval, harmonic by harmonic
@@ -435,6 +431,11 @@ def tracking_metrics(reference: np.ndarray, H_out: np.ndarray, H_charge: np.ndar
             continue
         cq = r if Hq is None else r * Hq[rows]
         out["peak_charge"][rows] = _peak_abs(_waveform(cq, scan), cq, scan, *whole)
+    return _tracking_result(out, batched)
+
+
+def _tracking_result(out: dict, batched: bool) -> Tracking:
+    """The figures as :class:`Tracking`: ``(n,)`` arrays, or floats for unbatched input."""
     if not batched:
         out = {k: float(v[0]) for k, v in out.items()}
     return Tracking(**out)

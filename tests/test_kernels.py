@@ -249,31 +249,35 @@ def test_tracking_kernel_path_matches_the_numpy_reference(numpy_path, kind):
         np.testing.assert_allclose(g[valid], w[valid], rtol=1e-12, atol=atol, err_msg=name)
 
 
-def _geometry_and_block(kind, n=200, seed=4):
-    """The kernel path's inputs for one block, captured from ``tracking_metrics`` itself."""
+def _kernel_calls(kind, n=200, seed=4):
+    """The kernel path's inputs, captured from ``tracking_metrics`` itself."""
     rng = np.random.default_rng(seed)
     ref_, H, Hq = _tracking_inputs(n, rng, kind)
     seen = []
-    real = kernels_scan.tracking_block
+    real = kernels_scan.tracking_rows
 
     def spy(*args, **kw):
         seen.append(args)
         return real(*args, **kw)
 
-    kernels_scan.tracking_block = spy
+    kernels_scan.tracking_rows = spy
     try:
         model.tracking_metrics(ref_, H, Hq, SCAN)
     finally:
-        kernels_scan.tracking_block = real
+        kernels_scan.tracking_rows = real
     return seen
 
 
 @pytest.mark.parametrize("kind", ["closed", "per_sample", "shared"])
 def test_pruned_refinements_change_no_figure(kind):
     """Skipping the refinements the bound rules out gives the same floats as refining every seed."""
-    for args in _geometry_and_block(kind):
-        np.testing.assert_array_equal(kernels_scan.tracking_block(*args, prune=True),
-                                      kernels_scan.tracking_block(*args, prune=False))
+    for args in _kernel_calls(kind):
+        got = {}
+        for prune in (True, False):
+            out = np.full_like(args[-1], np.nan)
+            kernels_scan.tracking_rows(*args[:-1], out, prune=prune)
+            got[prune] = out
+        np.testing.assert_array_equal(got[True], got[False])
 
 
 def test_tracking_kernel_peaks_are_the_continuous_peaks():
