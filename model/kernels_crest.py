@@ -418,28 +418,23 @@ def _tracking_kernel(S, scale, src, rows, b, bs, g, cq, cols, harm, z, edges, co
                 q1 += xe[j + 1] * xe[j + 1] * cmul[j + 1]
                 q2 += xe[j + 2] * xe[j + 2] * cmul[j + 2]
                 q3 += xe[j + 3] * xe[j + 3] * cmul[j + 3]
-            # the three scores of the searches and their block maxima, in one pass;
-            # finite harmonics (src >= 0) give finite samples of e; e / g need not be
+            # the three scores of the searches in one elementwise pass (the compiler vectorises
+            # it), then their block maxima; finite harmonics (src >= 0) give finite samples
+            # of e; e / g need not be
             bad_s = 0
+            for j in range(L):
+                v = xe[j]
+                u = v / gr + inv * f[j]  # the reference's e / g + (1 / g - 1) f_d
+                xs[j] = u
+                av = abs(v)
+                sw[j] = av
+                sc[j] = av + cadd[j]
+                ss[j] = abs(u)
+                bad_s += u != u
             for k in range(nb):
-                mw = mc = ms = -np.inf
-                for j in range(k * B, k * B + B):
-                    v = xe[j]
-                    u = v / gr + inv * f[j]  # the reference's e / g + (1 / g - 1) f_d
-                    xs[j] = u
-                    av = abs(v)
-                    sw[j] = av
-                    cv = av + cadd[j]
-                    sc[j] = cv
-                    au = abs(u)
-                    ss[j] = au
-                    bad_s += u != u
-                    mw = max(mw, av)
-                    mc = max(mc, cv)
-                    ms = max(ms, au)
-                bw[k] = mw
-                bc[k] = mc
-                bsh[k] = ms
+                bw[k] = _block_max(sw, k * B, k * B + B)
+                bc[k] = _block_max(sc, k * B, k * B + B)
+                bsh[k] = _block_max(ss, k * B, k * B + B)
             br = b[i]
             m0, sl = _bounds(br, wq2, wq3, ab)
             sl = _slack(sl, m0, 0.0) if prune else np.inf
@@ -469,13 +464,10 @@ def _tracking_kernel(S, scale, src, rows, b, bs, g, cq, cols, harm, z, edges, co
         s = src[2, i]
         if s >= 0:
             _unpack(S, s, src[3, i], scale, z, xe)
+            for j in range(L):
+                sw[j] = abs(xe[j])
             for k in range(nb):
-                mw = -np.inf
-                for j in range(k * B, k * B + B):
-                    av = abs(xe[j])
-                    sw[j] = av
-                    mw = max(mw, av)
-                bw[k] = mw
+                bw[k] = _block_max(sw, k * B, k * B + B)
             cr = cq[i]
             m0, sl = _bounds(cr, wq2, wq3, ab)
             sl = _slack(sl, m0, 0.0) if prune else np.inf
