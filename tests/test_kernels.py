@@ -373,3 +373,25 @@ def test_near_equal_lobes_and_crests_beside_t0_match_the_reference(numpy_path):
         got[flag] = model.tracking_metrics(a, H, Hq, SCAN)
     for name in ("peak_error", "peak_error_central", "peak_shape_error", "peak_charge"):
         np.testing.assert_allclose(getattr(got[True], name), getattr(got[False], name), rtol=1e-12, err_msg=name)
+
+
+def test_kernel_geometry_is_per_scan_and_read_only(numpy_path):
+    """Scans of other grids and central parts, interleaved, each match the numpy path (the cache keys on the scan)."""
+    scans = [model.Scan(central_fraction=0.5), model.Scan(samples_per_period=1024), SCAN]
+    rng = np.random.default_rng(31)
+    for scan in scans + scans[::-1]:
+        k = scan.orders.astype(float)
+        a = model.triangle_harmonics(scan)
+        H = (1.0 + 0.05 * rng.normal(size=(150, 1))) * np.exp(-1j * 1e-3 * k[None, :])
+        Hq = 1e-3 / (1.0 + 1j * k / 30.0)
+        got = {}
+        for flag in (False, True):
+            numpy_path(flag)
+            got[flag] = model.tracking_metrics(a, H, Hq[None, :] * np.ones((150, 1)), scan)
+        for name in _FIGS:
+            np.testing.assert_allclose(getattr(got[True], name), getattr(got[False], name), rtol=1e-12, atol=1e-14,
+                                       err_msg=name)
+    G = scan_mod._kernel_geometry(SCAN)
+    assert G is scan_mod._kernel_geometry(model.Scan())
+    with pytest.raises(ValueError):
+        G["cols"][0, 0] = 1.0
