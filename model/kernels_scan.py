@@ -1,4 +1,4 @@
-"""Compiled tracking figures of a scan: half-period waveforms in pairs and one fused kernel per block.
+"""Compiled tracking figures of a scan: half-period waveforms in pairs, two compiled passes per block.
 
 The numpy path of :func:`model.scan.tracking_metrics` (``kernels.ENABLED =
 False``) stays the reference; this module computes the same figures with the
@@ -29,10 +29,13 @@ part of ``z_n S_n``. The reference path spends one ``N``-point inverse real
 FFT per waveform. :func:`half_period_waveforms` is this identity;
 ``tests/test_kernels.py`` holds it against ``model.scan._waveform``.
 
-The fused kernel
-----------------
-Per sample it builds the error waveform ``e`` from its FFT row, the
-shape-error waveform ``e / g + (1 / g - 1) f_d`` on the fly (no ``(n, N)``
+The compiled passes
+-------------------
+Per block of :data:`BLOCK` samples, a front pass (``kernels_crest._front_kernel``)
+forms each sample's harmonics in place (no gathered copies of the inputs), the
+Parseval figures and the FFT spectra; after one inverse FFT the fused kernel
+(``kernels_crest._tracking_kernel``), per sample, builds the error waveform
+``e`` from its FFT row, the shape-error waveform ``e / g + (1 / g - 1) f_d`` on the fly (no ``(n, N)``
 temporary, the formula of the reference path), the central sum of squares,
 and runs the peak searches of the reference (whole period, 2 seeds; central
 part, 2 seeds, plus the exact values at the ramps' ends; shape error, 4
@@ -160,8 +163,10 @@ def geometry(scan, a: np.ndarray) -> dict:
     return geometry
 
 
-#: samples per block of the kernel path: its (block, N / 2) complex spectra stay in cache
-#: (block sizes 128 to 512 time the same; the block's arrays are a few hundred kB)
+#: samples per block of the kernel path: its (block, N / 2) complex spectra stay in cache.
+#: Blocks of 128 to 512 samples time the same (benchmarks/bench_sweep.py --tracking); the
+#: block fixes which two errors share an FFT without the charge (block rows k and h + k),
+#: hence the FFT's rounding, so 128 keeps the figures those of earlier releases, bit for bit
 BLOCK = 128
 
 _FIGURES = ("peak_error", "peak_error_central", "rms_error_central", "peak_shape_error", "rms_shape_error",
