@@ -48,9 +48,11 @@ def _jit_inline(fn):
     A call from one compiled function to another passes its arrays with an
     atomic reference-count increment and decrement each (``NRT_incref`` /
     ``NRT_decref``), and LLVM does not inline across the two; for the small
-    helpers called per seed and per block below, that overhead was about a
-    third of the fused kernel's time. Inlined, the counts are pruned and the
-    arithmetic is the same (the results are the same floats).
+    helpers called per seed and per block below that overhead was a good part
+    of the fused kernel's time. Inlined, the counts are pruned and the
+    arithmetic is the same (the results are the same floats). ``_crest``
+    itself stays a call: inlined four times it tripled the first compile for
+    2 % of the kernel's time.
     """
     if numba is None:  # pragma: no cover - exercised only where numba is missing
         return fn
@@ -159,7 +161,7 @@ def _block_max(score, j0, j1):
     return top
 
 
-@_jit_inline
+@_jit
 def _crest(x, score, bmax, B, c, w, w2, f0, dt, t_lo, t_hi, seeds, slack, floor, memo, n_memo, store):
     """``max |x(t)|`` of a half-period waveform: ``model.scan._peak_abs_numpy``, pruned.
 

@@ -208,13 +208,14 @@ def tracking_rows(ref: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | Non
     Hq = H_out if H_charge is None else H_charge
     n = min(BLOCK, rows.size)
     b, bs, cq = (np.empty((n, M), dtype=complex) for _ in range(3))
-    g, scale, src = np.empty(n), np.empty((2, n)), np.empty((4, n), dtype=np.int64)
-    D = np.empty((n, L), dtype=complex)
+    g, D = np.empty(n), np.empty((n, L), dtype=complex)
     for start in range(0, rows.size, BLOCK):
         blk = rows[start:start + BLOCK]
         k = blk.size
+        # per block, so that every array the kernels take is C-contiguous: one compiled signature
+        scale, src = np.empty((2, k)), np.empty((4, k), dtype=np.int64)
         used = _front_kernel(ref, H_out, Hq, blk, q_mode, G["a"], G["a_norm"], G["amplitude"], b[:k], bs[:k], cq[:k],
-                             g[:k], scale[:, :k], src[:, :k], D[:k], out)
+                             g[:k], scale, src, D[:k], out)
         S = scipy.fft.ifft(D[:used], axis=1, norm="forward", overwrite_x=True)
-        _tracking_kernel(S, scale[:, :used], src[:, :k], blk, b[:k], bs[:k], g[:k], cq[:k], G["cols"], G["harm"],
-                         G["z"], G["edges"], G["consts"], bool(prune), out)
+        _tracking_kernel(S, scale, src, blk, b[:k], bs[:k], g[:k], cq[:k], G["cols"], G["harm"], G["z"], G["edges"],
+                         G["consts"], bool(prune), out)
