@@ -249,31 +249,35 @@ def test_tracking_kernel_path_matches_the_numpy_reference(numpy_path, kind):
         np.testing.assert_allclose(g[valid], w[valid], rtol=1e-12, atol=atol, err_msg=name)
 
 
-def _geometry_and_block(kind, n=200, seed=4):
-    """The kernel path's inputs for one block, captured from ``tracking_metrics`` itself."""
+def _kernel_calls(kind, n=200, seed=4):
+    """The kernel path's inputs, captured from ``tracking_metrics`` itself."""
     rng = np.random.default_rng(seed)
     ref_, H, Hq = _tracking_inputs(n, rng, kind)
     seen = []
-    real = kernels_scan.tracking_block
+    real = kernels_scan.tracking_rows
 
     def spy(*args, **kw):
         seen.append(args)
         return real(*args, **kw)
 
-    kernels_scan.tracking_block = spy
+    kernels_scan.tracking_rows = spy
     try:
         model.tracking_metrics(ref_, H, Hq, SCAN)
     finally:
-        kernels_scan.tracking_block = real
+        kernels_scan.tracking_rows = real
     return seen
 
 
 @pytest.mark.parametrize("kind", ["closed", "per_sample", "shared"])
 def test_pruned_refinements_change_no_figure(kind):
     """Skipping the refinements the bound rules out gives the same floats as refining every seed."""
-    for args in _geometry_and_block(kind):
-        np.testing.assert_array_equal(kernels_scan.tracking_block(*args, prune=True),
-                                      kernels_scan.tracking_block(*args, prune=False))
+    for args in _kernel_calls(kind):
+        got = {}
+        for prune in (True, False):
+            out = np.full_like(args[-1], np.nan)
+            kernels_scan.tracking_rows(*args[:-1], out, prune=prune)
+            got[prune] = out
+        np.testing.assert_array_equal(got[True], got[False])
 
 
 def test_tracking_kernel_peaks_are_the_continuous_peaks():
@@ -369,3 +373,25 @@ def test_near_equal_lobes_and_crests_beside_t0_match_the_reference(numpy_path):
         got[flag] = model.tracking_metrics(a, H, Hq, SCAN)
     for name in ("peak_error", "peak_error_central", "peak_shape_error", "peak_charge"):
         np.testing.assert_allclose(getattr(got[True], name), getattr(got[False], name), rtol=1e-12, err_msg=name)
+
+
+def test_kernel_geometry_is_per_scan_and_read_only(numpy_path):
+    """Scans of other grids and central parts, interleaved, each match the numpy path (the cache keys on the scan)."""
+    scans = [model.Scan(central_fraction=0.5), model.Scan(samples_per_period=1024), SCAN]
+    rng = np.random.default_rng(31)
+    for scan in scans + scans[::-1]:
+        k = scan.orders.astype(float)
+        a = model.triangle_harmonics(scan)
+        H = (1.0 + 0.05 * rng.normal(size=(150, 1))) * np.exp(-1j * 1e-3 * k[None, :])
+        Hq = 1e-3 / (1.0 + 1j * k / 30.0)
+        got = {}
+        for flag in (False, True):
+            numpy_path(flag)
+            got[flag] = model.tracking_metrics(a, H, Hq[None, :] * np.ones((150, 1)), scan)
+        for name in _FIGS:
+            np.testing.assert_allclose(getattr(got[True], name), getattr(got[False], name), rtol=1e-12, atol=1e-14,
+                                       err_msg=name)
+    G = scan_mod._kernel_geometry(SCAN)
+    assert G is scan_mod._kernel_geometry(model.Scan())
+    with pytest.raises(ValueError):
+        G["cols"][0, 0] = 1.0
