@@ -5,7 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
-__all__ = ["to_arrow", "arrow_to_columns"]
+__all__ = ["DICTIONARY_COLUMNS", "to_arrow", "arrow_to_columns"]
+
+
+#: Dictionary-encoded string columns of the sample table (also its only Parquet dictionary pages).
+DICTIONARY_COLUMNS = ("method", "status", "inverse")
 
 
 def to_arrow(columns: dict[str, np.ndarray], methods: tuple, metadata_: dict[str, str] | None = None) -> pa.Table:
@@ -33,7 +37,7 @@ def to_arrow(columns: dict[str, np.ndarray], methods: tuple, metadata_: dict[str
     for name, v in columns.items():
         if name == "method":
             arr = pa.DictionaryArray.from_arrays(pa.array(v, pa.int8()), pa.array(list(methods), pa.string()))
-        elif name in ("status", "inverse"):
+        elif name in DICTIONARY_COLUMNS:
             arr = pa.array(list(v), pa.string()).dictionary_encode()
         else:
             arr = pa.array(v)

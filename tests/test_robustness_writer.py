@@ -64,3 +64,26 @@ def test_a_write_error_reaches_the_caller_and_nothing_after_it_is_written():
     with pytest.raises(OSError):
         w.put(_res(9))
     w.close(raise_error=False)  # a caller already unwinding does not get it again
+
+
+def test_chunk_files_keep_dictionary_pages_for_the_string_columns_only(tmp_path):
+    """The encoding choice of robustness.store.encode_chunk: strings dictionary-coded, figures plain, values exact."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from pmbc import robustness as rb
+    from pmbc.robustness.sample_table import DICTIONARY_COLUMNS
+    from pmbc.robustness.store import encode_chunk
+
+    cfg = rb.SweepConfig(samples=64, chunk_size=64, seed=2)
+    cols = rb.evaluate(rb.Evaluator(cfg), rb.DEFAULT_UNCERTAINTY.sample_chunk(0, 64, 64, seed=2))
+    blob, _ = encode_chunk(0, cols, cfg.methods, "hash")
+    path = tmp_path / "c.parquet"
+    path.write_bytes(blob)
+    md = pq.ParquetFile(path).metadata.row_group(0)
+    coded = {md.column(i).path_in_schema: "RLE_DICTIONARY" in md.column(i).encodings for i in range(md.num_columns)}
+    assert {c for c, d in coded.items() if d} == set(DICTIONARY_COLUMNS)
+    back = pq.read_table(path)
+    for c in ("rms_error", "peak_error", "max_real_pole", "gain_margin"):
+        np.testing.assert_array_equal(back.column(c).to_numpy(), cols[c])
+    assert back.column("status").to_pylist() == list(cols["status"])
