@@ -121,26 +121,37 @@ def baseline_seconds_per_sample(n: int, repeats: int) -> float:
 
 
 # --------------------------------------------------------------------------------- pmbc
-def pmbc_seconds_per_sample(chunk: int, repeats: int, methods: tuple = rb.METHODS) -> tuple[float, float]:
-    """Median seconds per sample with the compiled kernels and with the numpy reference path, interleaved."""
-    cfg = rb.SweepConfig(chunk_size=chunk, methods=methods)
-    ev = rb.Evaluator(cfg)
-    p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
-    times = {True: [], False: []}
+def _interleaved_runs(ev, p, repeats: int, before=lambda: None):
+    """Yield ``(kernels on?, seconds)`` of ``rb.evaluate(ev, p)``, the compiled and numpy paths interleaved.
+
+    One warm-up (and compile) per path first; one BLAS thread, as in a sweep
+    worker (:func:`robustness.sweep.compute_chunk`); ``before()`` runs just
+    before each timed call. The kernel switch is restored afterwards.
+    """
     saved = kernels.ENABLED
     try:
-        with threadpool_limits(limits=1, user_api="blas"):  # as in a sweep worker (robustness.sweep.compute_chunk)
+        with threadpool_limits(limits=1, user_api="blas"):
             for flag in (True, False):
                 kernels.ENABLED = flag
-                rb.evaluate(ev, p)  # warm-up (and compile)
+                rb.evaluate(ev, p)
             for _ in range(repeats):
                 for flag in (True, False):
                     kernels.ENABLED = flag
+                    before()
                     t0 = time.perf_counter()
                     rb.evaluate(ev, p)
-                    times[flag].append((time.perf_counter() - t0) / chunk)
+                    yield flag, time.perf_counter() - t0
     finally:
         kernels.ENABLED = saved
+
+
+def pmbc_seconds_per_sample(chunk: int, repeats: int, methods: tuple = rb.METHODS) -> tuple[float, float]:
+    """Median seconds per sample with the compiled kernels and with the numpy reference path, interleaved."""
+    cfg = rb.SweepConfig(chunk_size=chunk, methods=methods)
+    p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
+    times = {True: [], False: []}
+    for flag, seconds in _interleaved_runs(rb.Evaluator(cfg), p, repeats):
+        times[flag].append(seconds / chunk)
     return statistics.median(times[True]), statistics.median(times[False])
 
 
@@ -151,7 +162,6 @@ def tracking_seconds_per_sample(chunk: int, repeats: int) -> dict:
     the time inside ``tracking_metrics`` is summed over its calls (one per method).
     """
     cfg = rb.SweepConfig(chunk_size=chunk)
-    ev = rb.Evaluator(cfg)
     p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
     real = model.tracking_metrics
     spent = [0.0]
@@ -163,25 +173,17 @@ def tracking_seconds_per_sample(chunk: int, repeats: int) -> dict:
         finally:
             spent[0] += time.perf_counter() - t0
 
+    def reset():
+        spent[0] = 0.0
+
     times = {(flag, part): [] for flag in (True, False) for part in ("tracking", "evaluate")}
-    saved = kernels.ENABLED
     model.tracking_metrics = timed  # robustness.evaluate looks it up on pmbc.model at call time
     try:
-        with threadpool_limits(limits=1, user_api="blas"):
-            for flag in (True, False):
-                kernels.ENABLED = flag
-                rb.evaluate(ev, p)  # warm-up (and compile)
-            for _ in range(repeats):
-                for flag in (True, False):
-                    kernels.ENABLED = flag
-                    spent[0] = 0.0
-                    t0 = time.perf_counter()
-                    rb.evaluate(ev, p)
-                    times[flag, "evaluate"].append((time.perf_counter() - t0) / chunk)
-                    times[flag, "tracking"].append(spent[0] / chunk)
+        for flag, seconds in _interleaved_runs(rb.Evaluator(cfg), p, repeats, before=reset):
+            times[flag, "evaluate"].append(seconds / chunk)
+            times[flag, "tracking"].append(spent[0] / chunk)
     finally:
         model.tracking_metrics = real
-        kernels.ENABLED = saved
     return {key: statistics.median(v) for key, v in times.items()}
 
 
