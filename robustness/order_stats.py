@@ -52,30 +52,67 @@ def _proportion(k: int, n: int) -> dict:
     return {"k": int(k), "n": int(n), "estimate": (k / n if n else math.nan), "wilson95": [lo, hi]}
 
 
-def _order_stats(v: np.ndarray) -> dict:
-    """Quantiles and mean of gathered values (no NaN); ``v`` is scratch, reordered in place."""
+def _cdf_index(n: int, q) -> np.ndarray:
+    """Positions (0-based) of the ``q`` quantiles by the inverted empirical CDF in ``n`` sorted values.
+
+    The index ``numpy.quantile(method="inverted_cdf")`` takes, by its own
+    float arithmetic: the virtual index ``n q - 1``, rounded up unless it is
+    an integer, clipped to ``[0, n - 1]``.
+    """
+    v = n * np.asarray(q, dtype=float) - 1
+    lo = np.floor(v)
+    return np.clip(np.where(v - lo == 0, lo, lo + 1), 0, max(n - 1, 0)).astype(np.intp)
+
+
+_LEVELS = np.array(list(QUANTILES.values()))
+
+
+def _sorted_quantiles(v: np.ndarray) -> dict:
+    """:data:`QUANTILES` of the sorted values ``v`` (at least one)."""
+    return dict(zip(QUANTILES, (float(q) for q in v[_cdf_index(v.size, _LEVELS)])))
+
+
+def _order_stats(v: np.ndarray, presorted: bool = False) -> dict:
+    """Quantiles and mean of gathered values (no NaN); ``v`` is scratch, sorted in place.
+
+    One sort serves every level (cheaper than numpy's partition at nine
+    levels), and leaves ``v`` sorted for :func:`_all_stats`.
+    """
     out: dict[str, Any] = {"n": int(v.size)}
     if v.size == 0:
         out.update({k: None for k in QUANTILES})
         out["mean"] = None
         return out
-    qs = np.quantile(v, list(QUANTILES.values()), method="inverted_cdf", overwrite_input=True)
-    out.update(dict(zip(QUANTILES, (float(q) for q in qs))))
-    finite = np.isfinite(v)
-    fin = v if finite.all() else v[finite]  # the mean in the order the partition left (no copy if all finite)
-    out["mean"] = float(np.mean(fin)) if fin.size else None
+    if not presorted:
+        v.sort()
+    out.update(_sorted_quantiles(v))
+    # sorted: the infinite values, if any, are at the two ends
+    lo, hi = int(np.searchsorted(v, -np.inf, side="right")), int(np.searchsorted(v, np.inf, side="left"))
+    out["mean"] = float(np.mean(v[lo:hi])) if hi > lo else None
     return out
 
 
-def _all_stats(x: np.ndarray, n_unstable: int) -> dict:
-    """Quantiles over every evaluated sample: ``x`` holds the ``ok`` values and one ``+inf`` per unstable one."""
+def _all_stats(x: np.ndarray, n_unstable: int, presorted: bool = False) -> dict:
+    """Quantiles over every evaluated sample: ``x`` holds the ``ok`` values and one ``+inf`` per unstable one.
+
+    With ``presorted``, ``x`` is already in order (the sorted ``ok`` values
+    followed by the ``+inf``: :func:`_order_stats` left them so); else it is
+    sorted in place.
+    """
     out: dict[str, Any] = {"n": int(x.size), "n_unstable": int(n_unstable)}
     if x.size == 0:
         out.update({k: None for k in QUANTILES})
         return out
-    qs = np.quantile(x, list(QUANTILES.values()), method="inverted_cdf", overwrite_input=True)
-    out.update(dict(zip(QUANTILES, (float(q) for q in qs))))
+    if not presorted:
+        x.sort()
+    out.update(_sorted_quantiles(x))
     return out
+
+
+def _sorted_median(x: np.ndarray) -> float:
+    """``numpy.median`` of the sorted values ``x`` (the mean of the two middle ones for an even count)."""
+    n = x.size
+    return float(x[n // 2]) if n % 2 else float(np.mean(x[n // 2 - 1:n // 2 + 1]))
 
 
 def median_interval(x: np.ndarray, z: float = _Z95, overwrite: bool = False) -> tuple[float, float]:
@@ -89,13 +126,16 @@ def median_interval(x: np.ndarray, z: float = _Z95, overwrite: bool = False) -> 
     n = x.size
     if n == 0:
         return (math.nan, math.nan)
-    half = 0.5 * z * math.sqrt(n)
-    lo, hi = max(0, int(math.floor(n / 2 - half)) - 1), min(n - 1, int(math.ceil(n / 2 + half)))
-    if overwrite:  # reorder the caller's scratch array instead of copying it
-        x.partition((lo, hi))
-        return (float(x[lo]), float(x[hi]))
-    part = np.partition(x, (lo, hi))
+    lo, hi = _median_ranks(n, z)
+    part = x if overwrite else x.copy()  # reorder the caller's scratch array instead of copying it
+    part.partition((lo, hi))
     return (float(part[lo]), float(part[hi]))
+
+
+def _median_ranks(n: int, z: float = _Z95) -> tuple[int, int]:
+    """The order statistics (0-based) of :func:`median_interval` among ``n`` values."""
+    half = 0.5 * z * math.sqrt(n)
+    return max(0, int(math.floor(n / 2 - half)) - 1), min(n - 1, int(math.ceil(n / 2 + half)))
 
 
 def _paired(c, sample_set: str) -> dict:
@@ -118,8 +158,13 @@ def _paired(c, sample_set: str) -> dict:
         diff = c.buffer[:c.k]
     n = int(diff.size)
     better = int(np.count_nonzero(diff < 0))
-    lo, hi = median_interval(diff, overwrite=True)
-    med = float(np.quantile(diff, 0.5, method="inverted_cdf", overwrite_input=True)) if n else math.nan
+    if n:  # the median and its interval's two order statistics: one partition
+        lo, hi = _median_ranks(n)
+        mid = int(_cdf_index(n, 0.5))
+        diff.partition(sorted({lo, mid, hi}))
+        med, lo, hi = float(diff[mid]), float(diff[lo]), float(diff[hi])
+    else:
+        med = lo = hi = math.nan
     return {"a": c.a, "b": c.b, "figure": c.column, "sample_set": sample_set, "n": n,
             "frac_a_better": (better / n if n else math.nan), "ci": list(wilson_interval(better, n)),
             "median_diff": med, "median_diff_ci": [lo, hi]}

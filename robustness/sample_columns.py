@@ -30,6 +30,11 @@ __all__ = ["FIGURES"]
 FIGURES = LOOP_COLUMNS + TRACKING_COLUMNS + MULTILOOP_COLUMNS
 
 
+#: Samples of one part of a pass at most when consecutive chunk files are merged (:meth:`_Table._runs`):
+#: eight default chunks; a part of ``c`` columns holds ``8 c`` bytes per row, two parts at a time.
+_RUN_SAMPLES = 16384
+
+
 class _Table:
     """Bounded-memory access to a sample table: status codes at once, figure columns in passes.
 
@@ -153,17 +158,50 @@ class _Table:
                 size = c.nbytes
         return groups
 
+    def _runs(self) -> list[list[int]]:
+        """The non-empty parts in order, consecutive chunk files merged up to :data:`_RUN_SAMPLES` samples.
+
+        A collector's work per part is a dozen numpy calls whatever the
+        part's size; on one chunk file (2048 samples) their fixed cost was
+        most of the summary. Chunk files are sample major with the methods
+        in table order, so their concatenation is too (the same per-method
+        slices apply) and a merged run is read as one part.
+        """
+        runs: list[list[int]] = []
+        size = 0
+        for k in range(self._n_parts()):
+            if not self._sizes[k]:
+                continue
+            strided = isinstance(self._parts[k][0], slice) if self._parts[k] else False
+            if (runs and strided and runs[-1][-1] == k - 1 and isinstance(self._parts[runs[-1][0]][0], slice)
+                    and size + self._sizes[k] <= _RUN_SAMPLES):
+                runs[-1].append(k)
+                size += self._sizes[k]
+            else:
+                runs.append([k])
+                size = self._sizes[k]
+        return runs
+
+    def _read_run(self, run: list[int], columns) -> dict:
+        if len(run) == 1:
+            return self._read(run[0], columns)
+        # per column the files' arrays, one each (a file's row groups combined): :meth:`_Part.values`
+        # takes each method's slice of each file, so a slice never spans two files
+        tables = [self._read(k, columns) for k in run]
+        return {c: [t[c].combine_chunks() if isinstance(t[c], pa.ChunkedArray) else t[c] for t in tables]
+                for c in tables[0]}
+
     def _pass(self, batch: list, finish) -> None:
         columns = [c for col in batch for c in col.columns]
-        parts = [k for k in range(self._n_parts()) if self._sizes[k]]
+        runs = self._runs()
         # the next part is read in a thread while the collectors take this one: Arrow decodes
         # without the GIL, so reading and gathering overlap (two parts held at most)
         with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pmbc-summary-read") as pool:
-            ahead = pool.submit(self._read, parts[0], columns) if parts else None
-            for i, k in enumerate(parts):
+            ahead = pool.submit(self._read_run, runs[0], columns) if runs else None
+            for i, run in enumerate(runs):
                 cols = ahead.result()
-                ahead = pool.submit(self._read, parts[i + 1], columns) if i + 1 < len(parts) else None
-                part = _Part(self, k, cols)
+                ahead = pool.submit(self._read_run, runs[i + 1], columns) if i + 1 < len(runs) else None
+                part = _Part(self, run, cols)
                 for c in batch:
                     c.add(part)
                 del part, cols
@@ -203,18 +241,25 @@ class _Part:
     :attr:`_Table.status` and :attr:`_Table.jointly`).
     """
 
-    def __init__(self, table: _Table, k: int, cols: dict):
-        self._table, self._k, self._cols = table, k, cols
-        self.start, self.stop = int(table._starts[k]), int(table._starts[k + 1])
+    def __init__(self, table: _Table, run: list[int], cols: dict):
+        self._table, self._cols = table, cols
+        self.start, self.stop = int(table._starts[run[0]]), int(table._starts[run[-1] + 1])
+        # per method: its rows of the part (the same slices for a run of merged chunk files)
+        self._rows = table._parts[run[0]]
         self._cache: dict = {}
 
     def values(self, column: str, method: str) -> np.ndarray:
         """Float values of ``column`` for ``method``'s rows of this part (sample order)."""
         key = (column, method)
         if key not in self._cache:
-            if column not in self._cache:
-                self._cache[column] = _numeric(self._cols[column])
-            self._cache[key] = self._cache[column][self._table._parts[self._k][self._table.methods.index(method)]]
+            rows = self._rows[self._table.methods.index(method)]
+            col = self._cols[column]
+            if isinstance(col, list):  # a run of chunk files: each file's rows of the method, joined
+                self._cache[key] = np.concatenate([_numeric(a)[rows] for a in col])
+            else:
+                if column not in self._cache:
+                    self._cache[column] = _numeric(col)
+                self._cache[key] = self._cache[column][rows]
         return self._cache[key]
 
     def status(self, method: str) -> np.ndarray:

@@ -34,7 +34,8 @@ from pmbc.model import json_safe
 from .config import FEEDBACK_METHODS, METHOD_BY_NAME, METHOD_TABLE, SweepConfig
 from .evaluate import (MULTILOOP_COLUMNS, TRACKING_COLUMNS, Evaluator,
                        evaluate)
-from .order_stats import QUANTILES, _all_stats, _order_stats, _paired, _proportion, median_interval, wilson_interval
+from .order_stats import (QUANTILES, _all_stats, _cdf_index, _order_stats, _paired, _proportion, _sorted_median,
+                          median_interval, wilson_interval)
 from .pool import shared_results
 from .sample_columns import FIGURES, _bin_specs, _Diff, _Gather, _MostUnstable, _Table
 from .sensitivity import sensitivity as sensitivity_analysis
@@ -265,10 +266,10 @@ def _outcome(c) -> Any:
         same = bool(c.joint[:c.k].all())
         res: dict[str, Any] = {"stable": None if same else _order_stats(c.jointly)}  # a copy, freed here
         res["binned"] = _binned(c)  # before the values are reordered
-        res["quantiles"] = _order_stats(c.values)
+        res["quantiles"] = _order_stats(c.values)  # sorts the values in place
         if c.column in ERROR_FIGURES:
-            c.buffer[c.k:] = np.inf  # the unstable loops' errors
-            res["all"] = _all_stats(c.buffer, c.extra)
+            c.buffer[c.k:] = np.inf  # the unstable loops' errors, after the sorted values: still in order
+            res["all"] = _all_stats(c.buffer, c.extra, presorted=True)
         res["pos"] = c.pos if c.worst is not None and c.k else None
         return res
     if isinstance(c, _Diff):
@@ -358,8 +359,9 @@ def _binned(c: _Gather) -> dict:
                 med.append(math.nan)
                 p95.append(math.nan)
             elif x.size:
-                med.append(float(np.median(x)))
-                p95.append(float(np.quantile(x, 0.95, method="inverted_cdf")))
+                x.sort()  # a copy: one sort for both statistics
+                med.append(_sorted_median(x))
+                p95.append(float(x[_cdf_index(x.size, 0.95)]))
             else:
                 med.append(None)
                 p95.append(None)

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from pmbc import robustness as rb
+from pmbc.robustness import sample_columns
 
 #: The levels the summary names, written here.
 LEVELS = {"min": 0.0, "p01": 0.01, "p05": 0.05, "p25": 0.25, "median": 0.5, "p75": 0.75,
@@ -126,7 +127,14 @@ def stored(tmp_path_factory):
         one = rb.summarise(run, cfg, unc)
         # one pass per collector, the passes shared with a loky worker (robustness.pool)
         two = rb.summarise(run, cfg, unc, n_jobs=2)
-    return cfg, unc, run.table(), s, one, two
+    with pytest.MonkeyPatch.context() as mp:
+        # consecutive chunk files are read as one part of up to _RUN_SAMPLES samples (360 here: all 12 at
+        # once); with 1, each file is a part of its own, with 100, runs of three files
+        mp.setattr(sample_columns, "_RUN_SAMPLES", 1)
+        per_file = rb.summarise(run, cfg, unc)
+        mp.setattr(sample_columns, "_RUN_SAMPLES", 100)
+        by_three = rb.summarise(run, cfg, unc)
+    return cfg, unc, run.table(), s, one, two, (per_file, by_three)
 
 
 def _by_method(t, m, column):
@@ -135,15 +143,17 @@ def _by_method(t, m, column):
 
 
 def test_the_summary_does_not_depend_on_how_the_table_is_read(stored):
-    cfg, unc, t, s, one, two = stored
+    cfg, unc, t, s, one, two, runs = stored
     assert json.dumps(one) == json.dumps(s)  # one pass per collector: identical, order included
+    for merged in runs:  # chunk files read one by one or in runs of three: identical
+        assert json.dumps(merged) == json.dumps(s)
     assert json.dumps(two) == json.dumps(s)  # passes computed in two processes, applied in order
     shuffled = t.sample(frac=1.0, random_state=1).reset_index(drop=True)  # one part, rows in any order
     assert json.dumps(rb.summarise(shuffled, cfg, unc)) == json.dumps(s)
 
 
 def test_stable_and_all_sample_quantiles_are_numpys(stored):
-    cfg, _, t, s, _, _ = stored
+    cfg, _, t, s, _, _, _ = stored
     status = {m: _by_method(t, m, "rms_error")[1] for m in cfg.methods}
     jointly = np.logical_and.reduce([status[m] == "ok" for m in cfg.methods])
     assert 0 < jointly.sum() < 300 and any((status[m] == "unstable").sum() > 100 for m in cfg.methods)
@@ -172,7 +182,7 @@ def test_stable_and_all_sample_quantiles_are_numpys(stored):
 
 
 def test_paired_statistics_are_numpys(stored):
-    cfg, _, t, s, _, _ = stored
+    cfg, _, t, s, _, _, _ = stored
     seen = set()
     for p in s["paired"]:
         va, sa = _by_method(t, p["a"], p["figure"])
@@ -194,7 +204,7 @@ def test_paired_statistics_are_numpys(stored):
 
 
 def test_worst_samples_are_the_extremes(stored):
-    cfg, _, t, s, _, _ = stored
+    cfg, _, t, s, _, _, _ = stored
     for m in cfg.methods:
         w = s["per_method"][m]["worst_samples"]
         v, st = _by_method(t, m, "rms_error")
@@ -205,3 +215,26 @@ def test_worst_samples_are_the_extremes(stored):
             assert w["most_unstable"]["sample"] == samples[np.nanargmax(np.where(st == "unstable", pole, np.nan))]
         else:
             assert "most_unstable" not in w
+
+
+def test_sorted_positions_are_numpys_inverted_cdf_at_every_count():
+    # the summary sorts once and reads positions; numpy.quantile picks the same sample for every count
+    # and level, including levels where n q is an integer up to rounding (0.01 * 300 = 3.0000000000000004)
+    from pmbc.robustness.order_stats import _cdf_index
+
+    levels = np.concatenate([list(LEVELS.values()), np.linspace(0, 1, 101), [0.07, 0.13, 0.29, 0.57, 0.999]])
+    for n in range(1, 402):
+        x = np.arange(n, dtype=float)  # the value is its own position
+        ref = np.quantile(x, levels, method="inverted_cdf").astype(int)
+        assert np.array_equal(_cdf_index(n, levels), ref), n
+
+
+@pytest.mark.parametrize("values", [[3.0], [2.0, 1.0], [5.0, -1.0, 2.0, 7.0], [1.0, np.inf], [-np.inf, 0.0, 1.0, np.inf],
+                                    list(np.random.default_rng(3).standard_normal(1000))])
+def test_sorted_median_is_numpys(values):
+    from pmbc.robustness.order_stats import _sorted_median
+
+    x = np.sort(np.asarray(values))
+    ref = float(np.median(values))
+    got = _sorted_median(x)
+    assert got == ref or (np.isnan(got) and np.isnan(ref))
