@@ -99,7 +99,8 @@ def _baseline_sample(lam, gam, zeta, pole, Kc, refs, scan, grid):
     return out
 
 
-def baseline_seconds_per_sample(n: int, repeats: int) -> float:
+def _baseline_runs(n: int):
+    """Yield seconds per sample of the python-control loop over ``n`` tubes, one pass per ``next`` (one BLAS thread)."""
     import control
 
     cfg = rb.SweepConfig()
@@ -108,19 +109,16 @@ def baseline_seconds_per_sample(n: int, repeats: int) -> float:
     Kc = control.tf(np.asarray(K.num, float), np.asarray(K.den, float))
     p = rb.DEFAULT_UNCERTAINTY.sample(n, seed=1)
     grid = np.concatenate([[0.0], np.logspace(-1, 5, 4000)])
-    times = []
-    with threadpool_limits(limits=1, user_api="blas"):  # one core means one BLAS thread, for both
-        for _ in range(repeats):
+    refs = {m: r for m, r in ev.references.items() if r is not None}  # per-sample refs skipped
+    while True:
+        with threadpool_limits(limits=1, user_api="blas"):  # one core means one BLAS thread, for both
             t0 = time.perf_counter()
             for i in range(n):
                 _baseline_sample(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i],
-                                 Kc, {m: r for m, r in ev.references.items() if r is not None},  # per-sample refs skipped
-                                 cfg.scan, grid)
-            times.append((time.perf_counter() - t0) / n)
-    return statistics.median(times)
+                                 Kc, refs, cfg.scan, grid)
+            yield (time.perf_counter() - t0) / n
 
 
-# --------------------------------------------------------------------------------- pmbc
 def _interleaved_runs(ev, p, repeats: int, before=lambda: None):
     """Yield ``(kernels on?, seconds)`` of ``rb.evaluate(ev, p)``, the compiled and numpy paths interleaved.
 
@@ -145,14 +143,27 @@ def _interleaved_runs(ev, p, repeats: int, before=lambda: None):
         kernels.ENABLED = saved
 
 
-def pmbc_seconds_per_sample(chunk: int, repeats: int, methods: tuple = rb.METHODS) -> tuple[float, float]:
-    """Median seconds per sample with the compiled kernels and with the numpy reference path, interleaved."""
+def per_sample_rounds(n_base: int, chunk: int, repeats: int, methods: tuple = rb.METHODS) -> dict:
+    """Seconds per sample of the python-control loop, pmbc's kernels and its numpy path, in interleaved rounds.
+
+    Each round times one pass of the baseline over ``n_base`` tubes, then one
+    chunk with the kernels and one on the numpy path, back to back, so that a
+    slow spell of the shared machine hits all three; the ratios are taken per
+    round and their medians reported (with the medians of the times).
+    """
     cfg = rb.SweepConfig(chunk_size=chunk, methods=methods)
     p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
-    times = {True: [], False: []}
-    for flag, seconds in _interleaved_runs(rb.Evaluator(cfg), p, repeats):
-        times[flag].append(seconds / chunk)
-    return statistics.median(times[True]), statistics.median(times[False])
+    base, runs = _baseline_runs(n_base), _interleaved_runs(rb.Evaluator(cfg), p, repeats)
+    rows = []
+    for _ in range(repeats):
+        b = next(base)
+        (f1, t1), (f2, t2) = next(runs), next(runs)
+        assert (f1, f2) == (True, False)
+        rows.append((b, t1 / chunk, t2 / chunk))
+    b, k, n = (np.array(c) for c in zip(*rows))
+    return {"base": float(np.median(b)), "kernels": float(np.median(k)), "numpy": float(np.median(n)),
+            "ratio": float(np.median(b / k)), "ratio_numpy": float(np.median(b / n)),
+            "ratio_range": (float(np.min(b / k)), float(np.max(b / k)))}
 
 
 def tracking_seconds_per_sample(chunk: int, repeats: int) -> dict:
@@ -289,7 +300,7 @@ def sweep_subprocess(samples: int, jobs: int, chunk: int, summary: bool = True) 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--samples", type=int, default=100_000, help="samples of the main sweep (default 1e5)")
+    ap.add_argument("--samples", type=int, default=100_000, help="samples of the main sweep (0 skips; default 1e5)")
     ap.add_argument("--big", type=int, default=1_000_000, help="samples of the large sweep (0 skips; default 1e6)")
     ap.add_argument("--jobs", type=int, default=2, help="loky workers (default 2)")
     ap.add_argument("--chunk-size", type=int, default=2048)
@@ -325,18 +336,19 @@ def main(argv=None) -> int:
     print(f"first evaluate in a fresh process: {cold['first']:.1f} s with an empty numba cache (compile), "
           f"{warm['first']:.1f} s with the cache, {ref['first']:.1f} s on the numpy path; "
           f"compile cost {cold['first'] - ref['first']:.1f} s, paid once per machine")
-    base = baseline_seconds_per_sample(args.baseline_samples, args.repeats)
-    ours, ours_numpy = pmbc_seconds_per_sample(args.chunk_size, args.repeats, tuple(args.methods.split(",")))
-    print(f"python-control loop, one core ({args.baseline_samples} samples, median of {args.repeats}): "
-          f"{1e6 * base:9.1f} us/sample = {1 / base:9.1f} samples/s")
-    print(f"pmbc batched evaluate of {args.methods}, one core (chunk of {args.chunk_size}, median of {args.repeats}):")
-    print(f"  compiled kernels   {1e6 * ours:9.1f} us/sample = {1 / ours:9.1f} samples/s")
-    print(f"  numpy reference    {1e6 * ours_numpy:9.1f} us/sample  (kernels {ours_numpy / ours:.2f}x faster)")
-    print(f"ratio per sample on one core: {base / ours:.1f}x with kernels, {base / ours_numpy:.1f}x numpy "
+    r = per_sample_rounds(args.baseline_samples, args.chunk_size, args.repeats, tuple(args.methods.split(",")))
+    base, ours, ours_numpy = r["base"], r["kernels"], r["numpy"]
+    print(f"per-sample timing, one core, {args.repeats} interleaved rounds (python-control loop over "
+          f"{args.baseline_samples} tubes, then one chunk of {args.chunk_size} each way; medians):")
+    print(f"  python-control loop {1e6 * base:9.1f} us/sample = {1 / base:9.1f} samples/s")
+    print(f"  pmbc, kernels      {1e6 * ours:9.1f} us/sample = {1 / ours:9.1f} samples/s  ({args.methods})")
+    print(f"  pmbc, numpy path   {1e6 * ours_numpy:9.1f} us/sample  (kernels {ours_numpy / ours:.2f}x faster)")
+    print(f"ratio per sample on one core (median of the rounds' ratios): {r['ratio']:.1f}x with kernels "
+          f"(rounds {r['ratio_range'][0]:.0f}-{r['ratio_range'][1]:.0f}x), {r['ratio_numpy']:.1f}x numpy "
           "(target >= 300x)")
     if args.profile:
         print(profile_chunk(args.chunk_size))
-    if args.scaling:
+    if args.scaling and (args.scaling_samples or args.samples):
         walls = {1: [], args.jobs: []}
         n_scal = args.scaling_samples or args.samples
         for _ in range(args.scaling):
@@ -347,7 +359,7 @@ def main(argv=None) -> int:
         print(f"scaling (sweep + summary), {n_scal:.0e} samples, median of {args.scaling} interleaved: "
               f"--jobs 1 {w1:.1f} s, "
               f"--jobs {args.jobs} {wj:.1f} s; ratio {w1 / wj:.2f}x (target >= 1.8)")
-    runs = [args.samples] + ([args.big] if args.big else [])
+    runs = ([args.samples] if args.samples else []) + ([args.big] if args.big else [])
     for n in runs:
         r = sweep_subprocess(n, args.jobs, args.chunk_size)
         print(f"sweep of {n:.0e} samples, --jobs {args.jobs}: {r['samples_per_second']:9.0f} samples/s, "
