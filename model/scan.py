@@ -71,8 +71,15 @@ class Scan:
     samples_per_period : int
         Time grid of the metrics; a power of two > 2 * max_harmonic. Peaks
         are refined between samples from the harmonics themselves (a Newton
-        step on the derivative), so they are those of the continuous waveform
-        to about 1e-4 (relative), never above it.
+        step on the derivative) at the crests the grid picks out, so they are
+        those of the continuous waveform except where the grid misses the
+        highest crest for a neighbour of nearly the same height. On perturbed
+        tubes of the default sweep the default grid's error peaks agree
+        with a 32 times finer grid's to a median of about 1e-10 (relative)
+        and the charge peak, at the triangle's rounded corners, to about
+        1e-5; the largest differences seen are some 1e-4 for the peak error
+        and 1e-3 for the peak shape error (``tests/test_scan.py`` holds
+        them to 2e-3).
     central_fraction : float
         Fraction of each ramp, centred, used by the "central" metrics (0.8).
     """

@@ -147,3 +147,25 @@ def test_simulate_validates():
         simulate(model.Rational.of([1.0, 0.0, 0.0], [1.0, 1.0]), np.ones(3), 0.1)
     with pytest.raises(ValueError, match="dt"):
         simulate(model.Rational.of([1.0], [1.0, 1.0]), np.ones(3), 0.0)
+
+
+def test_default_grid_peaks_are_the_continuous_waveforms_to_the_stated_accuracy():
+    # Scan docstring: the refined error peaks agree with a 32x finer grid's to a median of ~1e-10, the
+    # charge peak (at the triangle's rounded corner) to ~1e-5, all at most 2e-3 (relative). Reference: the same waveforms searched on 16384 samples per period, where the
+    # refinement starts within 1/16384 of a period of every crest.
+    import dataclasses
+
+    from pmbc import robustness as rb
+
+    cfg = rb.SweepConfig()
+    fine = dataclasses.replace(cfg, scan=dataclasses.replace(cfg.scan, samples_per_period=16384))
+    p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, 256, 256, seed=3)
+    a, b = rb.evaluate(rb.Evaluator(cfg), p), rb.evaluate(rb.Evaluator(fine), p)
+    for c in ("peak_error", "peak_error_central", "peak_shape_error", "peak_charge"):
+        x, y = np.asarray(a[c], float), np.asarray(b[c], float)
+        ok = np.isfinite(y) & (y > 0)
+        assert ok.sum() > 500, c
+        assert np.array_equal(np.isfinite(x), np.isfinite(y)), c
+        rel = np.abs(x[ok] - y[ok]) / y[ok]
+        assert np.max(rel) < 2e-3, (c, np.max(rel))
+        assert np.median(rel) < (3e-5 if c == "peak_charge" else 1e-8), (c, np.median(rel))
