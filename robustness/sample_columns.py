@@ -61,8 +61,8 @@ class _Table:
         self.failures = {m: {} for m in self.methods}
         self.n_samples = 0
         lows = {p: [] for p in parameters}
-        for k in range(self._n_parts()):
-            cols = self._read(k, ("sample", "method", "status") + tuple(parameters))
+        wanted = ("sample", "method", "status") + tuple(parameters)
+        for k, cols in enumerate(self._read_ahead([[k] for k in range(self._n_parts())], wanted)):
             code = _codes(cols["method"], self.methods)
             sample = np.asarray(cols["sample"])
             n_m = len(self.methods)
@@ -81,7 +81,8 @@ class _Table:
                 elif not np.array_equal(sample[rows], ref):
                     raise ValueError("the sample table does not hold every method for the same samples")
                 idx.append(rows)
-            self.n_samples += 0 if ref is None else int(np.unique(ref).size)
+            # a chunk file's samples are strictly increasing (checked above): all distinct
+            self.n_samples += 0 if ref is None else (ref.size if strided else int(np.unique(ref).size))
             st_names, st_code = _categories(cols["status"])
             kind = np.array([0 if n == STATUS_OK else 1 if n == STATUS_UNSTABLE else 2 for n in st_names],
                             dtype=np.int8)
@@ -191,20 +192,28 @@ class _Table:
         return {c: [t[c].combine_chunks() if isinstance(t[c], pa.ChunkedArray) else t[c] for t in tables]
                 for c in tables[0]}
 
+    def _read_ahead(self, runs: list[list[int]], columns):
+        """Yield the columns of each run of parts in turn, the next one read in a thread meanwhile.
+
+        Arrow decodes without the GIL, so reading and the caller's work on
+        the run before overlap (two runs held at most).
+        """
+        with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pmbc-summary-read") as pool:
+            ahead = pool.submit(self._read_run, runs[0], columns) if runs else None
+            for i in range(len(runs)):
+                cols = ahead.result()
+                ahead = pool.submit(self._read_run, runs[i + 1], columns) if i + 1 < len(runs) else None
+                yield cols
+                del cols
+
     def _pass(self, batch: list, finish) -> None:
         columns = [c for col in batch for c in col.columns]
         runs = self._runs()
-        # the next part is read in a thread while the collectors take this one: Arrow decodes
-        # without the GIL, so reading and gathering overlap (two parts held at most)
-        with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pmbc-summary-read") as pool:
-            ahead = pool.submit(self._read_run, runs[0], columns) if runs else None
-            for i, run in enumerate(runs):
-                cols = ahead.result()
-                ahead = pool.submit(self._read_run, runs[i + 1], columns) if i + 1 < len(runs) else None
-                part = _Part(self, run, cols)
-                for c in batch:
-                    c.add(part)
-                del part, cols
+        for run, cols in zip(runs, self._read_ahead(runs, columns)):
+            part = _Part(self, run, cols)
+            for c in batch:
+                c.add(part)
+            del part, cols
         for c in batch:
             finish(c)
             c.release()
