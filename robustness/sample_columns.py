@@ -346,8 +346,7 @@ class _Gather:
             self.counts[p] += np.stack([n.sum(axis=1), n[:, :4].sum(axis=1), n[:, 2:4].sum(axis=1), n[:, 1]])
         if self.worst is not None and v.size:
             fill = np.inf if self.worst == "min" else -np.inf
-            masked = np.where(ok, v, fill)
-            masked[nan] = fill
+            masked = np.where(keep, v, fill)
             j = int(np.argmin(masked) if self.worst == "min" else np.argmax(masked))
             if self.best is None or (masked[j] < self.best if self.worst == "min" else masked[j] > self.best):
                 self.best, self.pos = masked[j], part.start + j
