@@ -301,8 +301,9 @@ def _grid_top_maxima_kernel(P, Q, y, k, out):
     m = y.shape[0]
     qg = np.empty(m)
     F = np.empty(m)
-    score = np.empty(m)
     acc = np.empty(m)
+    top_v = np.empty(k)
+    top_i = np.empty(k, dtype=np.intp)
     for r in range(n):
         # Horner over the whole grid one coefficient at a time: the inner loop runs over
         # independent points, which the compiler vectorises
@@ -322,25 +323,28 @@ def _grid_top_maxima_kernel(P, Q, y, k, out):
                 for j in range(m):
                     acc[j] = acc[j] * y[j] + c
             for j in range(m):
-                v = acc[j] / qg[j]
-                F[j] = v if math.isfinite(v) else -np.inf
+                F[j] = acc[j] / qg[j]
+            for j in range(m):  # a pass of its own: the division above stays vectorised
+                F[j] = F[j] if math.isfinite(F[j]) else -np.inf
+            # the k largest local maxima in one pass, kept sorted: a value enters before the
+            # first kept one it exceeds, so equal values stay in index order, which is the order
+            # of the reference's repeated first argmax (ties to the lowest index)
+            top_v[:] = -np.inf
+            top_i[:] = 0
             for j in range(m):
-                score[j] = F[j]
-            for j in range(1, m - 1):
-                if F[j] < F[j - 1] or F[j] < F[j + 1]:
-                    score[j] = -np.inf
-            if F[0] < F[1]:
-                score[0] = -np.inf
-            if F[m - 1] < F[m - 2]:
-                score[m - 1] = -np.inf
+                v = F[j]
+                if (j > 0 and v < F[j - 1]) or (j < m - 1 and v < F[j + 1]) or not v > top_v[k - 1]:
+                    continue
+                c = k - 1
+                while c > 0 and v > top_v[c - 1]:
+                    top_v[c] = top_v[c - 1]
+                    top_i[c] = top_i[c - 1]
+                    c -= 1
+                top_v[c] = v
+                top_i[c] = j
+            # rows with fewer than k local maxima repeat their best one (index 0 if none)
             for c in range(k):
-                i = 0
-                for j in range(1, m):
-                    if score[j] > score[i]:
-                        i = j
-                # rows with fewer than k local maxima repeat their best one
-                out[p, r, c] = i if (math.isfinite(score[i]) or c == 0) else out[p, r, 0]
-                score[i] = -np.inf
+                out[p, r, c] = top_i[c] if (c == 0 or top_v[c] > -np.inf) else top_i[0]
 
 
 def grid_top_maxima(P: np.ndarray, Q: np.ndarray, y: np.ndarray, k: int) -> np.ndarray:
