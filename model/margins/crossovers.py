@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..poly import pabs2_jw, pjw_parts, pmul, pneg_s, polyval_rows, roots_rows, stack
-from .peaks import _cols, _limit_at_infinity, _normalise
+from .peaks import _cols, _limit_at_infinity, _normalise, _powers
 
 __all__ = ["gain_crossovers", "phase_crossovers", "infinite_gain_crossover"]
 
@@ -48,8 +48,9 @@ def _drop_cancelled_leading(C: np.ndarray, bound: np.ndarray) -> np.ndarray:
 
 def _loop_polys(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
     n = num_L.shape[0]
-    nz = _cols(_normalise(num_L, w_ref))
-    dz = _cols(_normalise(den_L, w_ref))
+    powers = _powers(w_ref, max(num_L.shape[1], den_L.shape[1]) - 1)
+    nz = _cols(_normalise(num_L, w_ref, powers))
+    dz = _cols(_normalise(den_L, w_ref, powers))
     s = np.max(np.abs(stack(dz, n)), axis=1)
     s[s == 0] = 1.0
     nz = [c / s for c in nz]
@@ -108,8 +109,12 @@ def gain_crossovers(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
     L : ndarray (n, k), complex
         ``L(j w)`` at each of them (NaN where ``w`` is NaN).
     """
-    nz, dz = _loop_polys(num_L, den_L, w_ref)
-    n = num_L.shape[0]
+    return _gain_crossovers_z(*_loop_polys(num_L, den_L, w_ref), w_ref)
+
+
+def _gain_crossovers_z(nz: list, dz: list, w_ref: np.ndarray):
+    """:func:`gain_crossovers` of the normalised loop of :func:`_loop_polys`."""
+    n = w_ref.shape[0]
     Pn, Qd = _right_align(n, stack(pabs2_jw(nz), n), stack(pabs2_jw(dz), n))
     Pb, Qb = _right_align(n, stack(_abs_bound_abs2(nz), n), stack(_abs_bound_abs2(dz), n))
     C = _drop_cancelled_leading(Pn - Qd, Pb + Qb)
@@ -174,8 +179,12 @@ def phase_crossovers(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray):
     L : ndarray (n, k + 2)
         The real, negative value of ``L`` at each of them.
     """
-    nz, dz = _loop_polys(num_L, den_L, w_ref)
-    n = num_L.shape[0]
+    return _phase_crossovers_z(*_loop_polys(num_L, den_L, w_ref), w_ref)
+
+
+def _phase_crossovers_z(nz: list, dz: list, w_ref: np.ndarray):
+    """:func:`phase_crossovers` of the normalised loop of :func:`_loop_polys`."""
+    n = w_ref.shape[0]
     _, O = pjw_parts(pmul(nz, pneg_s(dz)))
     _, Ob = pjw_parts(pmul([np.abs(c) for c in nz], [np.abs(c) for c in dz]))
     O = _drop_cancelled_leading(stack(O, n), stack(Ob, n))
@@ -208,15 +217,16 @@ def _sorted_by_frequency(w: np.ndarray, *vals: np.ndarray) -> tuple:
 def _crossover_figures(num_L: np.ndarray, den_L: np.ndarray, w_ref: np.ndarray) -> dict:
     """Gain, phase and delay margins of every crossover and the headline ones (rad/s, rad)."""
     rows = np.arange(num_L.shape[0])
+    z = _loop_polys(num_L, den_L, w_ref)  # normalised once for both kinds of crossover
     # gain margin: nearest destabilising gain factor in log scale
-    w_pc, L_pc = phase_crossovers(num_L, den_L, w_ref)
+    w_pc, L_pc = _phase_crossovers_z(*z, w_ref)
     with np.errstate(divide="ignore"):
         k = 1.0 / np.abs(L_pc)
         dist = np.abs(np.log(k))
     has_pc = np.any(np.isfinite(dist), axis=1)
     i = _nanargmin_rows(dist)
     # phase and delay margins over every gain crossover
-    w_gc, L_gc = gain_crossovers(num_L, den_L, w_ref)
+    w_gc, L_gc = _gain_crossovers_z(*z, w_ref)
     pm = np.remainder(np.angle(L_gc), 2 * np.pi) - np.pi  # in [-pi, pi)
     has_gc = np.any(np.isfinite(w_gc), axis=1)
     j = _nanargmin_rows(np.abs(pm))

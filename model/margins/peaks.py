@@ -49,14 +49,28 @@ def _cols(C: np.ndarray) -> list:
     return [C[:, j] for j in range(C.shape[1])]
 
 
-def _normalise(C: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
-    """Rows of ``p(w_ref z)`` as polynomials in ``z``."""
-    return stack(pscale_s(_cols(C), w_ref), C.shape[0])
+def _powers(w_ref: np.ndarray, d: int) -> np.ndarray | None:
+    """``(n, d + 1)`` table of ``w_ref ** k``, highest power first: the factors of :func:`model.poly.pscale_s`.
+
+    Each column is the very expression ``pscale_s`` evaluates (``w_ref ** k``, ``k`` an int),
+    so a polynomial normalised with the table has the same coefficients, without taking
+    the powers again for every polynomial of a batch. None for a scalar ``w_ref``.
+    """
+    if np.ndim(w_ref) != 1:
+        return None  # a scalar scale: pscale_s's own (Python or numpy scalar) powers, as before
+    return np.stack([w_ref ** k for k in range(d, -1, -1)], axis=1)
 
 
-def _abs2(C: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
+def _normalise(C: np.ndarray, w_ref: np.ndarray, powers: np.ndarray | None = None) -> np.ndarray:
+    """Rows of ``p(w_ref z)`` as polynomials in ``z`` (``powers``: a :func:`_powers` table of degree >= deg p)."""
+    if powers is None:
+        return stack(pscale_s(_cols(C), w_ref), C.shape[0])
+    return np.asarray(C, dtype=float) * powers[:, powers.shape[1] - C.shape[1]:]
+
+
+def _abs2(C: np.ndarray, w_ref: np.ndarray, powers: np.ndarray | None = None) -> np.ndarray:
     """``|p(j w_ref sqrt(y))|^2`` as a polynomial in ``y`` (rows)."""
-    return stack(pabs2_jw(_cols(_normalise(C, w_ref))), C.shape[0])
+    return stack(pabs2_jw(_cols(_normalise(C, w_ref, powers))), C.shape[0])
 
 
 def _limit_at_infinity(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
@@ -112,15 +126,17 @@ def peak_gains(nums: list[np.ndarray], den: np.ndarray, w_ref: np.ndarray,
         high-frequency limit).
     """
     n = den.shape[0]
-    scale = np.max(np.abs(_normalise(den, w_ref)), axis=1, keepdims=True) ** 2
+    powers = _powers(w_ref, max([den.shape[1]] + [num.shape[1] for num in nums]) - 1)
+    den_z = _normalise(den, w_ref, powers)
+    scale = np.max(np.abs(den_z), axis=1, keepdims=True) ** 2
     scale[scale == 0] = 1.0
-    Q = _abs2(den, w_ref) / scale
+    Q = stack(pabs2_jw(_cols(den_z)), n) / scale
     if poles is None:
         poles = roots_rows(den)
     on_axis = np.any(np.abs(poles.real) <= 1e-12 * np.maximum(np.abs(poles), w_ref[:, None]), axis=1)
     lo_p, hi_p = _pole_brackets(poles, w_ref)
     rows = np.arange(n)
-    Ps = [_abs2(num, w_ref) / scale for num in nums]
+    Ps = [_abs2(num, w_ref, powers) / scale for num in nums]
     tops = _grid_top_maxima(Ps, Q)
     out = []
     for P, i_top in zip(Ps, tops):
