@@ -131,18 +131,31 @@ def resonance_band(w_bend: np.ndarray, closed_poles: np.ndarray) -> tuple[np.nda
     return w_min / EDGE_FACTOR, w_max * EDGE_FACTOR
 
 
-def _even_odd(C: np.ndarray, w_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _even_odd(C: np.ndarray, w_ref: np.ndarray, powers: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Coefficients (in ``nu = z^2``, highest first) of ``E``, ``O`` with ``p(jz w_ref) = E(nu) + j z O(nu)``.
 
     ``s^k = (jz)^k``: even powers give ``(-nu)^(k/2)``, odd ones ``j z (-nu)^((k-1)/2)``, so the
-    magnitude follows in real arithmetic, half the degree (no complex numbers).
+    magnitude follows in real arithmetic, half the degree (no complex numbers). ``powers``
+    holds ``w_ref ** k`` (:func:`_powers`) of at least the degree of ``C``, if already taken.
     """
     d = C.shape[1] - 1
     k = np.arange(d, -1, -1)  # power of each column
-    Cz = C * w_ref[:, None] ** k[None, :]
+    Cz = C * (_powers(w_ref, d) if powers is None else powers[:, powers.shape[1] - d - 1:])
     sign = np.where((k // 2) % 2 == 0, 1.0, -1.0)
     even, odd = Cz[:, k % 2 == 0] * sign[k % 2 == 0], Cz[:, k % 2 == 1] * sign[k % 2 == 1]
     return even, (odd if odd.shape[1] else np.zeros((C.shape[0], 1)))
+
+
+def _powers(w_ref: np.ndarray, d: int, copies: int = 1) -> np.ndarray:
+    """``w_ref ** k`` per row for ``k = d .. 0`` (the table of :func:`_even_odd`).
+
+    With ``copies > 1`` the rows of ``w_ref`` repeat with period ``n / copies`` (a stacked
+    call over one band): the powers are taken for one period and repeated, the same values.
+    """
+    k = np.arange(d, -1, -1)
+    m = w_ref.shape[0] // copies
+    table = w_ref[:m, None] ** k[None, :]
+    return np.tile(table, (copies, 1)) if copies > 1 else table
 
 
 def _mag2(eo: tuple[np.ndarray, np.ndarray], nu: np.ndarray) -> np.ndarray:
@@ -166,7 +179,7 @@ def _gain2(num_eo, den_eo, x: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
 
 
 def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarray,
-              poles: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+              poles: np.ndarray | None = None, _copies: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Largest ``|num(jw)/den(jw)|`` for ``w`` in ``[w_lo, w_hi]``, per row.
 
     Parameters
@@ -178,6 +191,9 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
     poles : ndarray (n, p), complex, optional
         Poles near which a narrow peak may hide (lightly damped modes): each
         pole with ``Im p`` in the band gets its own bracket.
+    _copies : int
+        Internal: the rows of ``w_lo`` and ``w_hi`` repeat with period ``n / _copies``
+        (:func:`_stacked_band_peaks`), so the scale's powers are taken once per period.
 
     Returns
     -------
@@ -189,7 +205,8 @@ def band_peak(num: np.ndarray, den: np.ndarray, w_lo: np.ndarray, w_hi: np.ndarr
     w_lo = np.broadcast_to(np.asarray(w_lo, float), (n,))
     w_hi = np.broadcast_to(np.asarray(w_hi, float), (n,))
     w_ref = np.sqrt(w_lo * w_hi)
-    num_eo, den_eo = _even_odd(num, w_ref), _even_odd(den, w_ref)
+    powers = _powers(w_ref, max(num.shape[1], den.shape[1]) - 1, _copies)
+    num_eo, den_eo = _even_odd(num, w_ref, powers), _even_odd(den, w_ref, powers)
     x_lo, x_hi = np.log(w_lo), np.log(w_hi)
     lo_p, hi_p, wide_p = np.empty((n, 0)), np.empty((n, 0)), np.empty((n, 0), bool)
     if poles is not None:
@@ -318,7 +335,7 @@ def _stacked_band_peaks(problems: list, w_lo: np.ndarray, w_hi: np.ndarray) -> l
         poles.append(np.concatenate([P, np.full((n, n_p - P.shape[1]), np.nan + 0j)], axis=1))
     k = len(problems)
     pk, w = band_peak(np.concatenate(nums), np.concatenate(dens), np.tile(w_lo, k), np.tile(w_hi, k),
-                      poles=np.concatenate(poles))
+                      poles=np.concatenate(poles), _copies=k)
     return [(pk[i * n:(i + 1) * n], w[i * n:(i + 1) * n]) for i in range(k)]
 
 
