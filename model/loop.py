@@ -46,6 +46,10 @@ STABILITY_TOL = 1e-10
 #: Named transfer functions of the loop.
 OUTPUTS = ("d", "v2", "S", "KS", "L", "open_d", "open_v2", "K")
 
+#: Complex values per temporary of :meth:`ClosedLoop.freqresps` (rows x frequencies of a block):
+#: 256 kB, a block of 256 rows at the 64 harmonics of a scan.
+_BLOCK_VALUES = 16384
+
 
 class LoopPolys(NamedTuple):
     """The loop's polynomials (any scalar), from :func:`loop_polys`.
@@ -253,17 +257,23 @@ class ClosedLoop:
         for o in outputs:
             check_choice("output", o, OUTPUTS)
         p = self._p
-        # the blocks' values at s = j w as degree-0 polynomials: the same loop formula
-        lp = loop_polys(*([_polyval_jw(p[k], w)] for k in ("D", "Nv", "Nd", "NK1", "DK1")), float(self.sign))
-        out = {}
-        with np.errstate(divide="ignore", invalid="ignore"):
-            for o in outputs:
-                num, den = lp.ratio(o)
-                H = num[0] / den[0]
-                if H.shape[0] != p["n"]:  # the controller alone, one row for the batch
-                    H = np.repeat(H, p["n"], axis=0)
-                out[o] = H if p["batched"] else H[0]
-        return out
+        n, sign = p["n"], float(self.sign)
+        out = {o: np.empty((n, w.size), dtype=complex) for o in outputs}
+        K = [_polyval_jw(p[k], w) for k in ("NK1", "DK1")]  # one row for a batch, or one per row
+        # blocks of rows: the temporaries of a block stay in the cache and in memory the allocator
+        # reuses, where whole-batch ones (2 MB each for 2048 x 64) cost a page fault per 4 kB
+        # each time they are made, about as much as the arithmetic; every value is the same
+        step = max(1, _BLOCK_VALUES // max(w.size, 1))
+        for lo in range(0, n, step):
+            rows = slice(lo, min(lo + step, n))
+            Kb = [H if H.shape[0] == 1 else H[rows] for H in K]
+            # the blocks' values at s = j w as degree-0 polynomials: the same loop formula
+            lp = loop_polys(*([_polyval_jw(p[k][rows], w)] for k in ("D", "Nv", "Nd")), *([H] for H in Kb), sign)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                for o in outputs:
+                    num, den = lp.ratio(o)
+                    out[o][rows] = num[0] / den[0]  # the controller alone (one row) is broadcast
+        return out if p["batched"] else {o: H[0] for o, H in out.items()}
 
     # ------------------------------------------------------------------ poles
     def _poles_rows(self) -> np.ndarray:
