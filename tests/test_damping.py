@@ -117,3 +117,22 @@ def test_resonance_peaks_is_zero_db_without_a_loop():
     poles = np.roots(den[0])[None, :]
     r = resonance_peaks(np.array([[a2]]), den, np.array([[a2]]), den, poles, a1, a2)
     assert r.damping_db[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_the_powers_of_a_stacked_band_peak_are_those_of_every_row_bit_for_bit(paper_K):
+    """resonance_damping's stacked call takes the scale's powers once per period (``_copies``):
+    the same peaks as taking them for every row."""
+    rng = np.random.default_rng(8)
+    n = 50
+    tubes = model.PAPER_TUBE.perturbed(resonance_factor=rng.uniform(0.8, 1.2, n), damping_factor=rng.uniform(0.5, 2, n))
+    loop = model.ClosedLoop(tubes, paper_K, sign=1)
+    num_d, char = loop._rows("d")
+    P = loop.poles
+    w_lo, w_hi = resonance_band(np.sqrt(tubes.empirical.a2) * np.ones(n), P)
+    pad = lambda C: np.pad(C, ((0, 0), (char.shape[1] - C.shape[1], 0)))  # noqa: E731
+    nums = np.concatenate([pad(num_d), pad(loop._rows("v2")[0]), pad(loop._p["Nv"])])
+    dens = np.concatenate([char, char, pad(loop._p["D"])])
+    args = nums, dens, np.tile(w_lo, 3), np.tile(w_hi, 3), np.concatenate([P, P, P])
+    once, every = band_peak(*args, _copies=3), band_peak(*args)
+    assert np.isfinite(once[0]).all()
+    assert once[0].tobytes() == every[0].tobytes() and once[1].tobytes() == every[1].tobytes()

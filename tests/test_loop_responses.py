@@ -57,3 +57,20 @@ def test_single_loop_gives_one_row(paper_loop):
     H = paper_loop.freqresps(("d", "K"), W)
     assert H["d"].shape == H["K"].shape == (W.size,)
     np.testing.assert_allclose(H["d"], paper_loop.to_control("d")(1j * W), rtol=1e-9)
+
+
+def test_blocks_of_rows_give_the_whole_batch_response_bit_for_bit(paper_K, monkeypatch):
+    """freqresps works through blocks of rows; the values do not depend on the block size."""
+    rng = np.random.default_rng(21)
+    n = 700
+    tubes = PAPER_TUBE.perturbed(resonance_factor=rng.uniform(0.9, 1.1, n), gain_factor=rng.uniform(0.7, 1.3, n),
+                                 damping_factor=rng.uniform(0.5, 2.0, n), piston_pole=rng.uniform(1.0, 100.0, n))
+    loop = ClosedLoop(tubes, paper_K, sign=1)
+    got = loop.freqresps(model.loop.OUTPUTS, W)  # 256 rows a block at 64 frequencies: three blocks
+    monkeypatch.setattr(model.loop, "_BLOCK_VALUES", 10**9)  # one block
+    whole = loop.freqresps(model.loop.OUTPUTS, W)
+    monkeypatch.setattr(model.loop, "_BLOCK_VALUES", 1)  # a row a block
+    single = loop.freqresps(model.loop.OUTPUTS, W)
+    for o in model.loop.OUTPUTS:
+        assert got[o].shape == (n, W.size)
+        assert got[o].tobytes() == whole[o].tobytes() == single[o].tobytes(), o
