@@ -31,6 +31,7 @@ from ._checks import check_choice
 from .damping import resonance_damping
 from .loop_metrics import LoopMetrics
 from .margins import AllMargins, Margins, loop_margins, margins, peak_gains
+from .margins.peaks import _powers
 from .params import Tube
 from .plant import g_dq_peak, tube_tf
 from .plant import as_tube
@@ -280,7 +281,7 @@ class ClosedLoop:
         p = self._p
         if "poles" not in p:
             w_ref = p["w_ref"]
-            z = roots_rows(stack(_scaled_cols(p["char"], w_ref), p["n"]))
+            z = roots_rows(_scaled(p["char"], w_ref))
             p["poles"] = z * w_ref[:, None]
         return p["poles"]
 
@@ -377,7 +378,6 @@ def _polyval_jw(C: np.ndarray, w: np.ndarray) -> np.ndarray:
     return (np.ascontiguousarray(C, dtype=float) @ V.view(float)).view(complex)
 
 
-def _scaled_cols(C: np.ndarray, w_ref: np.ndarray) -> list:
-    """Columns of ``p(w_ref z)`` in ``z`` (well-conditioned companion matrices)."""
-    d = C.shape[1] - 1
-    return [C[:, j] * w_ref ** (d - j) for j in range(C.shape[1])]
+def _scaled(C: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
+    """Rows of ``p(w_ref z)`` in ``z`` (well-conditioned companion matrices)."""
+    return C * _powers(w_ref, C.shape[1] - 1)

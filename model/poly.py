@@ -413,8 +413,12 @@ def roots_rows(C: np.ndarray, polish: int = 2) -> np.ndarray:
     scale = np.max(np.abs(np.where(finite[:, None], C, 0.0)), axis=1, keepdims=True)
     scale[scale == 0] = 1.0
     Cs = C / scale
-    for k in np.unique(deg[deg >= 1]):
-        idx = np.flatnonzero(deg == k)
+    todo = deg >= 1
+    if kernels.ENABLED and np.all(deg == d):  # the usual batch, one degree: verified rows as they are
+        r, ok = kernels_roots.aberth_rows(Cs, polish)
+        todo = ~ok  # the others as below (Aberth fails on them again, LAPACK solves them)
+    for k in np.unique(deg[todo]):
+        idx = np.flatnonzero((deg == k) & todo)
         B = Cs[idx, d - k:]  # trimmed rows, leading coefficient nonzero
         if kernels.ENABLED:
             # verified Aberth roots; the rows it cannot verify take the LAPACK path below
