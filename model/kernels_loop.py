@@ -329,8 +329,8 @@ def _grid_top_maxima_kernel(P, Q, y, k, out):
             # the k largest local maxima in one pass, kept sorted: a value enters before the
             # first kept one it exceeds, so equal values stay in index order, which is the order
             # of the reference's repeated first argmax (ties to the lowest index)
-            top_v[:] = -np.inf
-            top_i[:] = 0
+            for c in range(k):
+                top_v[c], top_i[c] = -np.inf, 0
             for j in range(m):
                 v = F[j]
                 if (j > 0 and v < F[j - 1]) or (j < m - 1 and v < F[j + 1]) or not v > top_v[k - 1]:
