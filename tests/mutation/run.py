@@ -20,6 +20,13 @@ For each mutant the script
    so no stale bytecode is used), and
 3. restores the original file (``finally``, and on SIGINT/SIGTERM).
 
+Before a file is mutated its original text is saved in a journal
+(``tests/mutation/.applied.json``, not tracked) that is removed once the file is
+restored. If the machine stops mid-run (no ``finally`` runs then) the next start of
+this script puts the original back from the journal before it does anything else, and
+``tests/test_mutation_list.py`` fails a default test run while any mutant's original
+text is missing, so a planted bug cannot be committed unnoticed.
+
 It prints a table ``mutant -> killed/survived -> killing test`` and exits 1 if any
 mutant survived or was not applicable. It is not part of the default test run
 (pytest does not collect this folder; see ``conftest.py`` here): one full run takes
@@ -29,6 +36,7 @@ several minutes.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import signal
@@ -276,13 +284,31 @@ def _killer(output: str) -> str:
     return lines[-1] if lines else "(no output)"
 
 
+JOURNAL = ROOT / "tests" / "mutation" / ".applied.json"
+
+
+def recover(out=sys.stderr) -> bool:
+    """Put back a file left mutated by a run that was cut off; True if one was restored."""
+    if not JOURNAL.is_file():
+        return False
+    saved = json.loads(JOURNAL.read_text(encoding="utf-8"))
+    path = ROOT / saved["file"]
+    path.write_text(saved["text"], encoding="utf-8")
+    JOURNAL.unlink()
+    print(f"restored {saved['file']} (mutant {saved['mutant']} was left applied by an interrupted run)",
+          file=out)
+    return True
+
+
 class _Restore:
     """Put the original text back whatever happens (exception, Ctrl-C, SIGTERM)."""
 
-    def __init__(self, path: Path, text: str):
-        self.path, self.text = path, text
+    def __init__(self, path: Path, text: str, mutant: str = ""):
+        self.path, self.text, self.mutant = path, text, mutant
 
     def __enter__(self):
+        JOURNAL.write_text(json.dumps({"file": str(self.path.relative_to(ROOT)), "mutant": self.mutant,
+                                       "text": self.text}), encoding="utf-8")
         self._old = {s: signal.signal(s, self._signal) for s in (signal.SIGINT, signal.SIGTERM)}
         return self
 
@@ -292,6 +318,7 @@ class _Restore:
 
     def __exit__(self, *exc):
         self.path.write_text(self.text, encoding="utf-8")
+        JOURNAL.unlink(missing_ok=True)
         for s, h in self._old.items():
             signal.signal(s, h)
         return False
@@ -324,7 +351,7 @@ def run(mutants, timeout: float = 900.0, out=sys.stdout) -> list[Outcome]:
                     if rc0 != 0:
                         results.append(Outcome(mu, "baseline fails", _killer(out0), time.perf_counter() - t0))
                     else:
-                        with _Restore(path, text):
+                        with _Restore(path, text, mu.name):
                             path.write_text(text.replace(mu.original, mu.replacement), encoding="utf-8")
                             fresh = tempfile.mkdtemp(prefix="numba-", dir=cache) \
                                 if path.name.startswith("kernels") else None
@@ -360,6 +387,7 @@ def main(argv=None) -> int:
     ap.add_argument("--list", action="store_true", help="list the mutants and exit")
     ap.add_argument("--timeout", type=float, default=900.0, help="seconds per test run (default 900)")
     args = ap.parse_args(argv)
+    recover()
     names = {m.name for m in MUTANTS}
     if len(names) != len(MUTANTS):
         print("error: duplicate mutant names", file=sys.stderr)
