@@ -154,7 +154,10 @@ def summarise(data, config: SweepConfig, source: Uncertainty | Perturbations | N
     over every chunk file with only the columns it needs; what a pass keeps
     is at most :data:`_BUDGET` bytes of gathered values (one collector per
     pass if a single one is larger), plus one byte per row for the status
-    codes for the whole summary. Never the whole table, never a Python
+    codes for the whole summary. Consecutive chunk files are read as parts of
+    up to :data:`robustness.sample_columns._RUN_SAMPLES` samples, and a pass
+    holds at most two parts at once (the one in use and the one read ahead in
+    a thread). Never the whole table, never a Python
     string per row, never a column of every method at once unless it fits.
     Quantiles are exact (order statistics of the whole column, inverted
     empirical CDF): one figure of one method (8 bytes per sample) is the
