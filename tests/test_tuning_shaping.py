@@ -177,15 +177,18 @@ def test_second_solver_agrees():
     others = [s for s in ("ECOS", "SCS") if s in cp.installed_solvers()]
     if not others:
         pytest.skip("no second conic solver installed")
-    # first-order SCS is slow to high accuracy: 40 tubes, tolerance 1e-5, the same (full) program
+    # first-order SCS is slow to high accuracy: 40 tubes, the same (full) program. Its tolerance is 1e-7:
+    # at 1e-5 the worst-case shape error (about 1.7e-3) came out 1.0e-3 relative high with scs 3.4.0
+    # (4e-4 with 3.3.2), i.e. 1.7e-6 absolute, which a 1e-5 stopping rule does not promise; at 1e-7 it
+    # is within 6e-5 relative with both (about 1 s)
     small = drift(40, 0)
     ref = design_shaping(small, NOM, SCAN, spec)
-    c = design_shaping(small, NOM, SCAN, spec.replace(solver=others[0], accuracy=1e-5))
-    # stated tolerance: the worst-case shape error within 1e-3 relative, the coefficients within 1e-4 of
+    c = design_shaping(small, NOM, SCAN, spec.replace(solver=others[0], accuracy=1e-7))
+    # stated tolerance: the worst-case shape error within 2e-4 relative, the coefficients within 1e-5 of
     # eq. (5)'s largest coefficient
-    assert c.objective_value == pytest.approx(ref.objective_value, rel=1e-3)
+    assert c.objective_value == pytest.approx(ref.objective_value, rel=2e-4)
     scale = np.max(np.abs(ref.eq5.coefficients))
-    np.testing.assert_allclose(c.signal.coefficients, ref.signal.coefficients, rtol=0, atol=1e-4 * scale)
+    np.testing.assert_allclose(c.signal.coefficients, ref.signal.coefficients, rtol=0, atol=1e-5 * scale)
 
 
 def test_unstable_training_loops_are_dropped_and_counted():
