@@ -151,8 +151,9 @@ def test_simulate_validates():
 
 def test_default_grid_peaks_are_the_continuous_waveforms_to_the_stated_accuracy():
     # Scan docstring: the refined error peaks agree with a 32x finer grid's to a median of ~1e-10, the
-    # charge peak (at the triangle's rounded corner) to ~1e-5, all at most 2e-3 (relative). Reference: the same waveforms searched on 16384 samples per period, where the
-    # refinement starts within 1/16384 of a period of every crest.
+    # charge peak (at the triangle's rounded corner) to ~1e-5, all at most 2e-3 (relative). Reference:
+    # the same waveforms searched on 16384 samples per period, where the refinement starts within
+    # 1/16384 of a period of every crest.
     import dataclasses
 
     from pmbc import robustness as rb
