@@ -148,6 +148,22 @@ def test_decay_terms_hold_iff_the_roots_are_left_of_minus_sigma(b, c, sigma):
         assert all(t > 0 for t in terms) == left
 
 
+def test_decay_and_sector_terms_on_a_grid_match_the_roots():
+    # the same two criteria as the property tests above, on a fixed grid of factors s^2 + b s + c
+    # (hypothesis's 100 draws may miss a narrow wrong band, e.g. a sign slip in the sigma^2 term)
+    for b in np.linspace(0.05, 10.0, 25):
+        for c in np.linspace(0.05, 10.0, 25):
+            r = np.roots([1.0, b, c])
+            for sigma in np.linspace(0.0, 3.0, 13):
+                terms = fm.decay_terms([b, c], sigma, 2)
+                if np.min(np.abs(terms)) > 1e-9:
+                    assert all(t > 0 for t in terms) == bool(np.all(r.real < -sigma)), (b, c, sigma)
+            zeta = np.min(-r.real / np.abs(r))
+            for phi in np.linspace(0.0, 1.5, 13):
+                if abs(zeta - np.sin(phi)) > 1e-9:
+                    assert (fm.sector_terms([b, c], phi, 2)[0] >= 0) == (zeta >= np.sin(phi)), (b, c, phi)
+
+
 @given(st.floats(0.01, 10.0), st.floats(0.01, 10.0), st.floats(0.0, 1.5))
 @settings(max_examples=100, deadline=None)
 def test_sector_terms_hold_iff_the_damping_ratio_is_at_least_sin_phi(b, c, phi):
