@@ -10,6 +10,7 @@ text must update the mutant.
 from __future__ import annotations
 
 import importlib.util
+import io
 import sys
 from pathlib import Path
 
@@ -47,7 +48,7 @@ def test_an_interrupted_run_is_restored_from_its_journal(tmp_path, monkeypatch):
     restore.__enter__()
     src.write_text("x = 2\n", encoding="utf-8")   # the mutant; the machine stops here (no __exit__)
     assert mod.JOURNAL.is_file()
-    assert mod.recover(out=open("/dev/null", "w")) is True
+    assert mod.recover(out=io.StringIO()) is True
     assert src.read_text(encoding="utf-8") == "x = 1\n"
     assert not mod.JOURNAL.is_file()
-    assert mod.recover(out=open("/dev/null", "w")) is False
+    assert mod.recover(out=io.StringIO()) is False

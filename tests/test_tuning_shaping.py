@@ -177,7 +177,7 @@ def test_second_solver_agrees():
     others = [s for s in ("ECOS", "SCS") if s in cp.installed_solvers()]
     if not others:
         pytest.skip("no second conic solver installed")
-    # first-order SCS is slow to high accuracy: 40 tubes, the same (full) program. Its tolerance is 1e-7:
+    # first-order SCS on 40 tubes, the same (full) program. Its tolerance is 1e-7:
     # at 1e-5 the worst-case shape error (about 1.7e-3) came out 1.0e-3 relative high with scs 3.4.0
     # (4e-4 with 3.3.2), i.e. 1.7e-6 absolute, which a 1e-5 stopping rule does not promise; at 1e-7 it
     # is within 6e-5 relative with both (about 1 s)
