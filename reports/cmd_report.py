@@ -14,7 +14,9 @@ HELP = "re-render RUN_DIR/report.html from a study's saved results (no stage is 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_dir", metavar="RUN_DIR", help="a study run directory (holds study.json)")
-    parser.epilog = "examples:\n  pmbc report out/study\n"
+    parser.add_argument("--jobs", type=int, default=1, metavar="N",
+                        help="draw the figures on N processes: -1 = all usable cores (default 1; same page either way)")
+    parser.epilog = "examples:\n  pmbc report out/study\n  pmbc report out/study --jobs 2\n"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -25,5 +27,5 @@ def run(args: argparse.Namespace) -> int:
     # the report is drawn only from files that verify (every chunk against the manifest), and not while
     # a study is still writing them
     with run_lock(run_dir):
-        print(write_report(run_dir))
+        print(write_report(run_dir, n_jobs=args.jobs))
     return 0

@@ -13,7 +13,9 @@ byte-identical verdicts and the page shows exactly what the JSON says.
 
 All text that comes from the user (study name, design names, file names) is
 HTML-escaped by Jinja2's autoescaping; figures are inline SVG, with no
-scripts, no external fonts and no network access.
+scripts, no external fonts and no network access. The sections only record
+their figures; :func:`reports.drawing.draw_all` draws them all at the end,
+with ``n_jobs`` streams (the page's bytes do not depend on it).
 """
 
 from __future__ import annotations
@@ -25,8 +27,10 @@ from pathlib import Path
 import jinja2
 
 from pmbc.model import json_safe
+from pmbc.robustness.sweep import resolve_jobs
 
 from . import __version__
+from .drawing import draw_all
 from .sections import extras, loops, montecarlo, paper, scans
 from .sections.decision import build_verdict
 from .sections.run import Run
@@ -50,7 +54,8 @@ def _env() -> jinja2.Environment:
                               trim_blocks=False, lstrip_blocks=False)
 
 
-def _render(run: Run, verdict, generated_at: str | None, progress: Callable[[str], None] | None) -> str:
+def _render(run: Run, verdict, generated_at: str | None, progress: Callable[[str], None] | None,
+            n_jobs: int = 1) -> str:
     def say(msg: str) -> None:
         if progress:
             progress(f"  report: {msg}")
@@ -64,7 +69,6 @@ def _render(run: Run, verdict, generated_at: str | None, progress: Callable[[str
     figs = {**lp.pop("figures"), **sc.pop("figures"), **mc.pop("figures")}
     for key in _FIGURE_KEYS:
         figs.setdefault(key, None)
-    say("writing the page")
     ctx = {
         "version": __version__, "study_name": run.manifest.get("name") or run.cfg["study"]["name"],
         "generated_at": TIMESTAMP_PREFIX + (generated_at or datetime.now(timezone.utc).isoformat(timespec="seconds")),
@@ -73,11 +77,14 @@ def _render(run: Run, verdict, generated_at: str | None, progress: Callable[[str
         "certificates": extras.certificates(run), "pareto": extras.pareto(run), "definitions": extras.definitions(),
         "provenance": extras.provenance(run),
     }
+    say(f"drawing the figures ({n_jobs} stream{'s' if n_jobs > 1 else ''})")
+    draw_all(ctx, n_jobs)
+    say("writing the page")
     return _env().get_template("report.html").render(**ctx)
 
 
 def render_report(run_dir: str | Path, generated_at: str | None = None,
-                  progress: Callable[[str], None] | None = None) -> str:
+                  progress: Callable[[str], None] | None = None, n_jobs: int = 1) -> str:
     """The report of a finished study as an HTML string.
 
     Parameters
@@ -88,14 +95,19 @@ def render_report(run_dir: str | Path, generated_at: str | None = None,
         The timestamp printed on the page (default: now, UTC).
     progress : callable, optional
         Receives one line per part of the page as it is drawn.
+    n_jobs : int
+        Figures are drawn by this process and ``n_jobs - 1`` loky workers
+        (``-1``: every usable core); the page is the same either way.
     """
     run = Run(Path(run_dir))
-    return _render(run, build_verdict(run), generated_at, progress)
+    return _render(run, build_verdict(run), generated_at, progress, resolve_jobs(n_jobs))
 
 
 def write_report(run_dir: str | Path, generated_at: str | None = None,
-                 progress: Callable[[str], None] | None = None) -> Path:
+                 progress: Callable[[str], None] | None = None, n_jobs: int = 1) -> Path:
     """Write ``RUN_DIR/verdict.json`` (when the run swept any scheme), then ``RUN_DIR/report.html``.
+
+    The arguments are those of :func:`render_report`.
 
     Returns
     -------
@@ -111,4 +123,5 @@ def write_report(run_dir: str | Path, generated_at: str | None = None,
         write_json(run_dir / VERDICT, json_safe(verdict.to_dict()), root=run_dir)
     else:  # nothing swept: no verdict, and none left over from an earlier rendering
         (run_dir / VERDICT).unlink(missing_ok=True)
-    return write_text(run_dir / REPORT, _render(run, verdict, generated_at, progress), root=run_dir)
+    page = _render(run, verdict, generated_at, progress, resolve_jobs(n_jobs))
+    return write_text(run_dir / REPORT, page, root=run_dir)

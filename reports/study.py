@@ -45,6 +45,7 @@ from pmbc import robustness as rb
 from pmbc import tuning
 from pmbc.robustness.pool import warm_workers
 from pmbc.robustness.store import LOCK_NAME, file_sha256, inside, package_versions, run_lock
+from pmbc.robustness.sweep import usable_cores
 from pmbc.model import json_safe
 from pmbc.tuning.cotune import cotune
 from pmbc.tuning.shaping import ShapingError
@@ -449,7 +450,8 @@ def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, pr
     _say(progress, "[report] ...")
     t0 = time.perf_counter()
     # verifies every stage's files before drawing anything; writes verdict.json, then report.html
-    path = _report.write_report(run_dir, progress=progress)
+    # the figures on the sweeps' streams (their loky workers are warm), drawn on this machine's cores
+    path = _report.write_report(run_dir, progress=progress, n_jobs=min(config.n_jobs, usable_cores()))
     files = tuple(f for f in ("verdict.json", path.name) if (run_dir / f).is_file())
     man.record("report", time.perf_counter() - t0, files=files)
     man.finish()  # status last: after the report is written

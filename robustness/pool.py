@@ -48,13 +48,15 @@ class ChunkQueue:
             self._left.clear()
 
 
-def shared_results(todo: list[int], n_jobs: int, compute: Callable[[int], object]) -> Iterator:
+def shared_results(todo: list, n_jobs: int, compute: Callable[[object], object]) -> Iterator:
     """Yield ``compute(chunk)`` for every chunk of ``todo``, computed by this process and ``n_jobs - 1`` loky workers.
 
     Parameters
     ----------
-    todo : list of int
-        Chunks to compute (any order; each is computed exactly once).
+    todo : list
+        Chunks to compute (any order; each is computed exactly once): chunk
+        indices for a sweep, any picklable items for another caller (the
+        report's figures, :mod:`pmbc.reports.drawing`).
     n_jobs : int
         Streams, this process included (``>= 2``; 1 is a plain loop).
     compute : callable

@@ -262,7 +262,8 @@ def test_page_loads_offline_in_headless_chromium_with_every_figure_drawn(rendere
     assert v.errors == []
     assert v.requests == [(run_dir / "report.html").as_uri()]
     assert 0.05 < 1 - browser.blank_fraction(v.screenshot_png)
-    assert render_report(run_dir, generated_at="X") == render_report(run_dir, generated_at="X")
+    # the same bytes on every rendering, whichever process drew which figure
+    assert render_report(run_dir, generated_at="X", n_jobs=2) == render_report(run_dir, generated_at="X")
 
 
 def test_a_certificate_in_the_run_directory_reaches_the_ranking_and_the_page(default_run, tmp_path):

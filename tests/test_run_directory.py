@@ -537,7 +537,7 @@ def test_the_study_is_not_marked_complete_when_the_report_fails(study_dir, tmp_p
     d = tmp_path / "run"
     shutil.copytree(study_dir, d)
 
-    def broken(run_dir, generated_at=None, progress=None):
+    def broken(run_dir, generated_at=None, progress=None, n_jobs=1):
         raise RuntimeError("renderer broke")
 
     monkeypatch.setattr(report, "write_report", broken)

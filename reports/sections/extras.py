@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from .. import figures_loops
+from ..drawing import later
 from .fmt import num, table
 from .run import Run
 
@@ -66,9 +67,9 @@ def certificates(run: Run) -> dict:
         if box and nominal and lower is not None and lower != "inf":
             colour = run.design_colour(name) if name in run.designs else "#0072B2"
             figs[f"certificate_{len(figs)}"] = {
-                "svg": figures_loops.certificate(box, nominal, float(lower), sm.get("destabilising"),
-                                                 f"Certificate of the {name} design", colour=colour,
-                                                 log_params=_log_params(run)),
+                "svg": later(figures_loops.certificate, box, nominal, float(lower), sm.get("destabilising"),
+                             f"Certificate of the {name} design", colour=colour,
+                             log_params=_log_params(run)),
                 "caption": "Each parameter pair of the drift box, normalised (−1 low end, +1 high end, 0 the nominal "
                            "tube). Shaded: the box scaled by the certified margin; cross: the tube found unstable "
                            "(its poles verified)."}
@@ -94,8 +95,8 @@ def pareto(run: Run) -> dict:
             if all(isinstance(pd.get(k), (int, float)) and math.isclose(pd[k], getattr(d, k), rel_tol=1e-6)
                    for k in knobs):
                 marked[name] = (float(r["damping_db"]), float(r["worst_rms_error"]))
-    return {"figure": {"svg": figures_loops.pareto(rows, marked, "Damping against worst-case tracking error",
-                                                   styles=run.design_styles()),
+    return {"figure": {"svg": later(figures_loops.pareto, rows, marked, "Damping against worst-case tracking error",
+                                    styles=run.design_styles()),
                        "caption": "Front (pareto.json): designs that no other beats on both worst-case damping and "
                                   "worst-case rms error over the scenario tubes, per structure. Stars: the study's "
                                   "designs that lie on the front."}}

@@ -13,6 +13,7 @@ import numpy as np
 from pmbc import model
 
 from .. import figures, figures_loops
+from ..drawing import later
 from .fmt import num, table, verdict_word
 from .run import Run
 
@@ -50,15 +51,15 @@ def loops(run: Run) -> dict:
         T[name] = 1.0 - r["S"]
     spec = run.tuning.get("spec") or {}
     out: dict = {}
-    out["bode_vq"] = {"svg": figures.bode(f, vq, "Sensor voltage v₂/q: open and closed loop (Figs. 8, 9)",
-                                          "|v₂/q| (dB re 1 V/C)", styles=styles),
+    out["bode_vq"] = {"svg": later(figures.bode, f, vq, "Sensor voltage v₂/q: open and closed loop (Figs. 8, 9)",
+                                   "|v₂/q| (dB re 1 V/C)", styles=styles),
                       "caption": f"G_vq of eq. (4) and the closed loops G_vq/(1 − sign·K G_vq), sign {run.sign:+d}, "
                                  "from 0.1 Hz: the low-frequency end shows the static gain change of each loop." + note}
-    out["bode_dq"] = {"svg": figures.bode(f, dq, "Tip displacement d/q: open and closed loop (Fig. 4)",
-                                          "|d/q| (dB re 1 m/C)", styles=styles),
+    out["bode_dq"] = {"svg": later(figures.bode, f, dq, "Tip displacement d/q: open and closed loop (Fig. 4)",
+                                   "|d/q| (dB re 1 m/C)", styles=styles),
                       "caption": "The displacement output shares the bending-mode poles; the loop acts on both." + note}
-    out["bode_k"] = {"svg": figures.bode(f, K, "Controller K(s) of each design (eq. 10)", "|K| (dB re 1 C/V)",
-                                         styles=styles),
+    out["bode_k"] = {"svg": later(figures.bode, f, K, "Controller K(s) of each design (eq. 10)", "|K| (dB re 1 C/V)",
+                                  styles=styles),
                      "caption": "The charge fed back per volt of sensor signal; its high-frequency level is the "
                                 "sensor-noise gain."}
     bounds = {"|S|": (1.0 / float(spec["min_modulus_margin"]),
@@ -68,15 +69,15 @@ def loops(run: Run) -> dict:
         bounds["|KS|"] = (float(spec["max_controller_effort"]),
                           f"effort bound {num(spec['max_controller_effort'])} C/V")
     if good:
-        out["sens"] = {"svg": figures.magnitudes(f, {"|S|": S, "|T|": T, "|KS|": KS}, bounds, styles,
-                                                 "Sensitivity S = 1/(1 + L), T = 1 − S and effort KS"),
+        out["sens"] = {"svg": later(figures.magnitudes, f, {"|S|": S, "|T|": T, "|KS|": KS}, bounds, styles,
+                                    "Sensitivity S = 1/(1 + L), T = 1 − S and effort KS"),
                        "caption": "Dashed red: the tuning constraints drawn as bounds. |KS| is the charge per volt "
                                   "of sensor noise (C/V)." + note}
         disks = {n: run.tuning["designs"][n].get("disk_margin") for n in good}
         wn = 2 * np.pi * np.geomspace(0.01, 1e5, 4000)
         Ln = {n: lp.freqresp("L", np.unique(np.concatenate([wn, w]))) for n, lp in good.items()}
-        out["nyquist"] = {"svg": figures_loops.nyquist(Ln, {k: v for k, v in disks.items() if v is not None},
-                                                       "Nyquist plot of L = −sign·K·G_v near −1", styles),
+        out["nyquist"] = {"svg": later(figures_loops.nyquist, Ln, {k: v for k, v in disks.items() if v is not None},
+                                       "Nyquist plot of L = −sign·K·G_v near −1", styles),
                           "caption": "Solid: ω > 0, dotted: ω < 0. Shaded: the region L must avoid for the balanced "
                                      "disk margin α of the design (simultaneous gain and phase variations); the "
                                      "dashed unit circle marks the gain crossovers." + note}
@@ -86,8 +87,8 @@ def loops(run: Run) -> dict:
         poles[name] = np.asarray(run.loop(name).poles)
     cl = np.concatenate([np.abs(p) for n, p in poles.items() if n != "open loop"] or [np.abs(poles["open loop"])])
     slow = max(1.0, 5.0 * float(np.min(cl[cl > 0])) if np.any(cl > 0) else 1.0)
-    out["pole_zero"] = {"svg": figures_loops.pole_map(poles, zeros, "Poles of the tube and of each closed loop",
-                                                      slow, styles),
+    out["pole_zero"] = {"svg": later(figures_loops.pole_map, poles, zeros, "Poles of the tube and of each closed loop",
+                                     slow, styles),
                         "caption": "In rad/s, with lines of constant damping ratio ζ. Right: the slow poles, which "
                                    "set the start-up transient (a pole at −σ decays as e^(−σt))."}
     return {"figures": out, "crossovers": _crossovers(run, good)}

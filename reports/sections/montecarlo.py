@@ -12,6 +12,7 @@ import numpy as np
 from pmbc.robustness.summary import wilson_interval
 
 from .. import figures, figures_loops
+from ..drawing import later
 from .decision import paired_fractions
 from .fmt import interval, num, pct, table
 from .run import Run, method_label
@@ -32,7 +33,7 @@ def _distributions(run: Run) -> dict:
     if loops:
         counts = [run.status_counts(s) for s in loops]
         ci = [wilson_interval(k, n) for k, n in counts]
-        figs["p_unstable"] = {"svg": figures.probability_bars(
+        figs["p_unstable"] = {"svg": later(figures.probability_bars,
             [s.label for s in loops], [k / n if n else 0.0 for k, n in counts], [c[0] for c in ci], [c[1] for c in ci],
             "P(closed loop unstable) under drift", styles=run.styles([s.key for s in loops])),
             "caption": "Share of the drifted tubes on which the closed loop has a pole in the right half plane, "
@@ -41,9 +42,9 @@ def _distributions(run: Run) -> dict:
                               ("rms_shape_error", "cdf_shape", "rms shape error")):
         data = {s.label: v for s in run.schemes if (v := run.errors(s, column)) is not None}
         if data:
-            figs[fig] = {"svg": figures.cdf(data, f"{what} (% of the scan amplitude, log scale)",
-                                            f"Distribution of the {what} over the drifted tubes",
-                                            styles=run.styles([s.key for s in run.schemes])),
+            figs[fig] = {"svg": later(figures.cdf, data, f"{what} (% of the scan amplitude, log scale)",
+                                      f"Distribution of the {what} over the drifted tubes",
+                                      styles=run.styles([s.key for s in run.schemes])),
                          "caption": "Empirical CDF over all drifted tubes; an unstable loop counts as an infinite "
                                     "error, so its curve ends below 1 at one minus its P(unstable)."}
     ref = run.scheme("shaping")
@@ -53,7 +54,7 @@ def _distributions(run: Run) -> dict:
         ys = {run.scheme(a).label: run.errors(run.scheme(a)) for a, _ in pairs}
         frac = "; ".join(f"{run.scheme(a).label}: {pct(v['frac'])} [{pct(v['ci'][0], 2)}, {pct(v['ci'][1], 2)}]"
                          for (a, _), v in pairs.items())
-        figs["paired"] = {"svg": figures.paired_scatter(
+        figs["paired"] = {"svg": later(figures.paired_scatter,
             x, ys, f"{ref.label}: rms error (%)", "feedback scheme: rms error (%)",
             f"Paired per tube: each feedback scheme against {ref.label}", styles=run.styles([a for a, _ in pairs])),
             "caption": "One point per drifted tube (the same tube for both schemes: one seed, one uncertainty). "
@@ -77,8 +78,8 @@ def _design_histograms(run: Run) -> dict:
                          ("modulus_margin", "hist_modulus", "modulus margin 1/max|S|"),
                          ("gain_margin_db", "hist_gain", "gain margin (dB, signed)"),
                          ("phase_margin_deg", "hist_phase", "phase margin (deg)")):
-        figs[fig] = {"svg": figures.histograms({n: np.asarray(d[key], float) for n, d in data.items()}, xl,
-                                               xl.split(" (")[0], styles=styles),
+        figs[fig] = {"svg": later(figures.histograms, {n: np.asarray(d[key], float) for n, d in data.items()}, xl,
+                                  xl.split(" (")[0], styles=styles),
                      "caption": "Closed loop of each design on the drifted tubes, stable samples only; unstable "
                                 "ones have no margin and are counted in the legend."}
     return figs
@@ -104,9 +105,9 @@ def _binned(run: Run) -> dict:
                 y[s.label] = np.asarray([np.nan if v is None else v for v in bb["rms_error_median"]], float) * 100
                 keys.append(s.key)
         if y:
-            figs[fig] = {"svg": figures.binned({k: centres for k in y}, y, xl, "median rms error (%)",
-                                               f"Tracking error against the {xl}", log_y=True,
-                                               styles=run.styles(keys)),
+            figs[fig] = {"svg": later(figures.binned, {k: centres for k in y}, y, xl, "median rms error (%)",
+                                      f"Tracking error against the {xl}", log_y=True,
+                                      styles=run.styles(keys)),
                          "caption": "Median over the samples in each bin (stable ones), the other perturbations random."}
     return figs
 
@@ -134,14 +135,15 @@ def _sensitivity(run: Run) -> dict:
                 keys.append(s.key)
     styles = run.styles(list(dict.fromkeys(keys)))
     if values:
-        figs["oat"] = {"svg": figures_loops.sensitivity_curves(values, oat_curves, "One parameter at a time",
-                                                               styles=styles),
+        figs["oat"] = {"svg": later(figures_loops.sensitivity_curves, values, oat_curves, "One parameter at a time",
+                                    styles=styles),
                        "caption": "Each drifting parameter alone over its distribution, the others at their medians "
                                   "(an unstable loop is not drawn)."}
     for f, fig, what in (("rms_error", "sobol_abs", "absolute rms error"), ("rms_shape_error", "sobol_shape",
                                                                              "rms shape error")):
         if sobol[f]:
-            figs[fig] = {"svg": figures_loops.sobol_bars(sobol[f], f"Sobol indices of the {what}", styles=styles),
+            figs[fig] = {"svg": later(figures_loops.sobol_bars, sobol[f], f"Sobol indices of the {what}",
+                                      styles=styles),
                          "caption": "First-order index: the share of the error's variance explained by the "
                                     "parameter alone; total index: including its interactions (an unstable loop's "
                                     "error is set to the scan amplitude)."}

@@ -7,6 +7,7 @@ import numpy as np
 from pmbc import model
 
 from .. import figures, paper
+from ..drawing import later
 from ..verdict import Verdict
 from .decision import ranking_table
 from .fmt import interval, num, pct, table, verdict_word
@@ -72,7 +73,7 @@ def plant(run: Run) -> dict:
             f = np.asarray(data["freq_hz"])
             meas = np.asarray(data["re"]) + 1j * np.asarray(data["im"])
             fitted = model.tube_tf(run.tube).g_vq.at_jw(2 * np.pi * f)
-            fig = {"svg": figures.frf_fit(f, meas, fitted, "Measured FRF and the identified eq. (4) model"),
+            fig = {"svg": later(figures.frf_fit, f, meas, fitted, "Measured FRF and the identified eq. (4) model"),
                    "caption": f"{len(f)} points; relative RMS residual {pct(ident.get('residual_rms'))}."}
     source = f"Nominal tube: {p['source']}" + (" — the paper's tube." if run.is_paper_tube else
                                                " — not the paper's tube (Table 1).")

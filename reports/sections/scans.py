@@ -13,6 +13,7 @@ import numpy as np
 from pmbc import model
 
 from .. import figures, figures_loops
+from ..drawing import later
 from .fmt import num, pct, table
 from .run import Run
 
@@ -106,19 +107,19 @@ def scans(run: Run) -> dict:
         desired, w = _waves(run, run.tube, name)
         labels = {run.scheme(k).label: v for k, v in w.items()}
         figs["scan_nominal"] = {
-            "svg": figures.scan_plot(scan.time_s, desired, labels, f"Periodic steady state, nominal tube, {name} design "
-                                     "(Figs. 5 and 10)", scale=scan.amplitude, unit="× scan amplitude",
-                                     styles=run.styles(list(w))),
+            "svg": later(figures.scan_plot, scan.time_s, desired, labels,
+                         f"Periodic steady state, nominal tube, {name} design (Figs. 5 and 10)",
+                         scale=scan.amplitude, unit="× scan amplitude", styles=run.styles(list(w))),
             "caption": "Periodic steady state (every start-up transient has died out): the raw triangle (statically "
                        "calibrated) and eq. (5) shaping, open and closed loop. Shaping is exact on the model it "
                        "inverts, so on the nominal tube it coincides with the desired triangle."}
         t, devs, settle = _transient(run, name)
         if devs:
             figs["transient"] = {
-                "svg": figures_loops.transient(t, {run.scheme(k).label: v for k, v in devs.items()},
-                                               {run.scheme(k).label: v for k, v in settle.items()}, SETTLING_BAND,
-                                               f"Start-up from rest, nominal tube, {name} design",
-                                               styles=run.styles(list(devs))),
+                "svg": later(figures_loops.transient, t, {run.scheme(k).label: v for k, v in devs.items()},
+                             {run.scheme(k).label: v for k, v in settle.items()}, SETTLING_BAND,
+                             f"Start-up from rest, nominal tube, {name} design",
+                             styles=run.styles(list(devs))),
                 "caption": f"Time-domain simulation from rest (exact discretisation, first-order hold) of the same "
                            f"reference, minus the periodic steady state. Settling time: the last time the departure "
                            f"exceeds {pct(SETTLING_BAND)} of the scan amplitude (dashed vertical lines)."}
@@ -132,9 +133,9 @@ def scans(run: Run) -> dict:
                                   piston_pole=pole if pole is not None else None)
         desired, w = _waves(run, tube, run.first, ("shaping", "feedback_shaping"))
         figs["scan_worst"] = {
-            "svg": figures.scan_plot(scan.time_s, desired, {run.scheme(k).label: v for k, v in w.items()},
-                                     f"Worst sampled tube for feedback + shaping ({run.first}), periodic steady state",
-                                     scale=scan.amplitude, unit="× scan amplitude", styles=run.styles(list(w))),
+            "svg": later(figures.scan_plot, scan.time_s, desired, {run.scheme(k).label: v for k, v in w.items()},
+                         f"Worst sampled tube for feedback + shaping ({run.first}), periodic steady state",
+                         scale=scan.amplitude, unit="× scan amplitude", styles=run.styles(list(w))),
             "caption": f"Sample {worst['sample']}: resonance ×{num(worst['resonance_factor'], 4)}, gain "
                        f"×{num(worst['gain_factor'], 4)}, damping ×{num(worst['damping_factor'], 3)}, piston pole "
                        f"{num(pole) + ' rad/s' if pole is not None else 'absent'}; references designed on the "

@@ -253,6 +253,9 @@ MUTANTS: tuple[Mutant, ...] = (
            'rows.append([name, num(t.get("g"), 4), num(t.get("r_c_over_r"), 4)',
            'rows.append([name, num(t.get("r_c_over_r"), 4), num(t.get("g"), 4)',
            ("tests/test_report_tables.py",), "g and r_c/r columns swapped in the tuning table"),
+    Mutant("drawing_slots_in_completion_order", "reports/drawing.py",
+           "    for i, svg in results:\n", "    for i, (_, svg) in enumerate(results):\n",
+           ("tests/test_drawing.py",), "figures drawn on two streams land in the order they finish, not in their slots"),
 )
 
 
