@@ -116,6 +116,19 @@ def _peak_abs_kernel(x, c, w, f0, dt, mask, t_lo, t_hi, seeds, out):
         out[r] = best
 
 
+def _writable_c(a, dtype) -> np.ndarray:
+    """``a`` as a writable C-contiguous array of ``dtype`` (a copy only when it is not one already).
+
+    numba compiles a kernel once per argument type, and a read-only array
+    (a frozen geometry table, a cached reference) or a real array where a
+    complex one also comes is another type: each would cost the first run
+    one more compilation of the whole kernel (``_front_kernel`` was compiled
+    six times in one study). Given this one type, each kernel compiles once.
+    """
+    a = np.ascontiguousarray(a, dtype=dtype)
+    return a if a.flags.writeable else a.copy()
+
+
 def peak_abs(x: np.ndarray, c: np.ndarray, harmonic_rad_s: np.ndarray, frequency_hz: float,
              dt: float, mask: np.ndarray, t_lo: np.ndarray, t_hi: np.ndarray,
              seeds: int) -> np.ndarray:
@@ -143,13 +156,10 @@ def peak_abs(x: np.ndarray, c: np.ndarray, harmonic_rad_s: np.ndarray, frequency
     ndarray (n,)
         ``max |x(t)|`` of the continuous waveform over the masked columns.
     """
-    x = np.ascontiguousarray(x, dtype=float)
-    c = np.ascontiguousarray(c, dtype=complex)
+    x, c = _writable_c(x, float), _writable_c(c, complex)
     out = np.empty(x.shape[0])
-    _peak_abs_kernel(x, c, np.ascontiguousarray(harmonic_rad_s, dtype=float), float(frequency_hz),
-                     float(dt), np.ascontiguousarray(mask, dtype=np.bool_),
-                     np.ascontiguousarray(t_lo, dtype=float), np.ascontiguousarray(t_hi, dtype=float),
-                     int(seeds), out)
+    _peak_abs_kernel(x, c, _writable_c(harmonic_rad_s, float), float(frequency_hz), float(dt),
+                     _writable_c(mask, np.bool_), _writable_c(t_lo, float), _writable_c(t_hi, float), int(seeds), out)
     return out
 
 

@@ -49,6 +49,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.fft
 
+from .kernels import _writable_c
 from .kernels_crest import _front_kernel, _pack_kernel, _tracking_kernel
 
 __all__ = ["geometry", "half_period_waveforms", "kernel_rows", "pack_pairs", "tracking_rows"]
@@ -202,10 +203,12 @@ def tracking_rows(ref: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | Non
         Skip refinements that provably cannot raise a peak (exact; False only to test that).
     """
     G = geometry
+    # one argument type whatever the caller holds (real or read-only harmonics): one compilation
+    ref, H_out = _writable_c(ref, complex), _writable_c(H_out, complex)
     M = ref.shape[1]
     L = G["L"]
     q_mode = 0 if not charge else (1 if H_charge is None else 2)
-    Hq = H_out if H_charge is None else H_charge
+    Hq = H_out if H_charge is None else _writable_c(H_charge, complex)
     n = min(BLOCK, rows.size)
     b, bs, cq = (np.empty((n, M), dtype=complex) for _ in range(3))
     g, D = np.empty(n), np.empty((n, L), dtype=complex)

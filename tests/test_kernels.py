@@ -395,3 +395,38 @@ def test_kernel_geometry_is_per_scan_and_read_only(numpy_path):
     assert G is scan_mod._kernel_geometry(model.Scan())
     with pytest.raises(ValueError):
         G["cols"][0, 0] = 1.0
+
+
+def test_real_and_read_only_inputs_give_the_same_figures_from_one_compiled_signature():
+    """The study passes real triangles and read-only cached references as well as fresh complex arrays.
+
+    Each distinct argument type used to cost the first run one more compilation of the
+    whole front kernel (six in one default study). The entry points now convert to one
+    type: the figures are those of the plain complex inputs, bit for bit, and every
+    tracking and peak kernel holds a single compiled signature.
+    """
+    rng = np.random.default_rng(7)
+    a = model.triangle_harmonics(SCAN)  # real coefficients
+    assert not np.iscomplexobj(a)
+    _, H, Hq = _tracking_inputs(50, rng, "closed")
+    frozen = [x.copy() for x in (a, H, Hq)]
+    for x in frozen:
+        x.setflags(write=False)
+    want = model.tracking_metrics(a.astype(complex), H, Hq, SCAN)
+    for args in ((a, H, Hq), tuple(frozen), (a.astype(complex), frozen[1], None)):
+        got = model.tracking_metrics(*args, SCAN)
+        if args[2] is None:
+            want_i = model.tracking_metrics(a.astype(complex), H, None, SCAN)
+        else:
+            want_i = want
+        for name in _FIGS:
+            np.testing.assert_array_equal(getattr(got, name), getattr(want_i, name), err_msg=name)
+    c = _coefficients(4, rng)
+    x = np.fft.irfft(np.zeros((4, SCAN.samples_per_period // 2 + 1)), n=SCAN.samples_per_period)
+    x.setflags(write=False)
+    c.setflags(write=False)
+    _kernel(x, c, _masks()["whole"], 2)
+    from pmbc.model import kernels_crest
+
+    for k in (kernels_crest._front_kernel, kernels_crest._tracking_kernel, kernels._peak_abs_kernel):
+        assert len(k.signatures) == (1 if kernels.ENABLED else 0), (k.__name__, k.signatures)

@@ -256,6 +256,10 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant("drawing_slots_in_completion_order", "reports/drawing.py",
            "    for i, svg in results:\n", "    for i, (_, svg) in enumerate(results):\n",
            ("tests/test_drawing.py",), "figures drawn on two streams land in the order they finish, not in their slots"),
+    Mutant("tracking_rows_keeps_caller_types", "model/kernels_scan.py",
+           "    ref, H_out = _writable_c(ref, complex), _writable_c(H_out, complex)\n",
+           "    ref, H_out = np.ascontiguousarray(ref), np.ascontiguousarray(H_out)\n",
+           ("tests/test_kernels.py",), "real or read-only harmonics reach the front kernel: one more compilation each"),
 )
 
 
