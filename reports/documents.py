@@ -19,7 +19,7 @@ from .store import read_json
 __all__ = ["StudyError", "STAGES", "MANIFEST", "stage_problem", "verify_study", "nominal_tube", "designs_from"]
 
 #: The study's stages in order; the report stage is recorded last.
-STAGES = ("plant", "reproduce", "tune", "shape", "sweep", "report")
+STAGES = ("plant", "tune", "reproduce", "shape", "sweep", "report")
 #: The study's manifest in the run directory.
 MANIFEST = "study.json"
 

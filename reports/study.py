@@ -1,4 +1,9 @@
-"""The study pipeline: plant -> reproduction -> tuning -> sweeps -> report.
+"""The study pipeline: plant -> tuning -> reproduction -> shaping -> sweeps -> report.
+
+The reproduction comes after the tuning only for speed: on a first run (an empty numba
+cache) a sweep worker compiles the reproduction's kernels while this process tunes
+(:func:`_warm_reproduction`), and the stage then loads them; no stage reads another's
+output but the ones it names.
 
 Each stage writes its output into the run directory and records itself in
 ``study.json`` -- last, after its files are written and read back, with the
@@ -32,6 +37,7 @@ Run directory::
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import time
@@ -39,6 +45,8 @@ from collections.abc import Callable
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from pmbc import model
 from pmbc import robustness as rb
@@ -406,11 +414,25 @@ def run_study(config: StudyConfig, *, resume: bool = False, force: bool = False,
         return _run_study(config, run_dir, resume, force, progress)
 
 
+def _warm_reproduction(scan: model.Scan) -> None:
+    """In a sweep worker, while the study tunes: the kernels of the reproduction, the tracking ones first.
+
+    They are most of a first run's compilation. Compiled here (and saved to numba's
+    cache) beside the tuning, which needs other kernels, they are loaded by the
+    reproduce stage instead of compiled a second time. With a warm cache this only
+    loads them. Nothing that any result depends on is kept.
+    """
+    a = model.triangle_harmonics(scan)
+    model.tracking_metrics(a, np.ones((2, a.size), complex), None, scan)
+    reproduce(scan=scan)
+
+
 def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, progress) -> Path:
     man = _Manifest(run_dir, config, resume, force)
     write_text(run_dir / "config.toml", defaults_toml(config), root=run_dir)
     if config.backend == "loky" and not config.scheduler:
-        warm_workers(config.n_jobs)  # they start while this process tunes (single-threaded)
+        # they start (and on a first run compile the kernels) while this process tunes
+        warm_workers(config.n_jobs, first=functools.partial(_warm_reproduction, config.scan))
 
     def stage(name: str, fn: Callable[[], Any], reuse: Callable[[], Any]) -> Any:
         if resume and man.done(name):
@@ -432,9 +454,9 @@ def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, pr
         write_json(run_dir / "reproduction.json", reproduce(scan=config.scan), root=run_dir)
         return None, ("reproduction.json",)
 
-    stage("reproduce", _reproduce, lambda: None)
     tuning_doc = stage("tune", lambda: _stage_tune(config, run_dir, tube, progress),
                        lambda: read_json(run_dir / "tuning.json"))
+    stage("reproduce", _reproduce, lambda: None)
     designs = designs_from(tuning_doc)
     tracking = tracking_design_from(tuning_doc) if config.tracking.enabled else None
     shaping = stage("shape", lambda: _stage_shape(config, run_dir, tube, designs, progress),

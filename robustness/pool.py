@@ -137,7 +137,7 @@ def _warm_up() -> bool:
     return True
 
 
-def warm_workers(n_jobs: int) -> None:
+def warm_workers(n_jobs: int, first: Callable[[], object] | None = None) -> None:
     """Start the ``n_jobs - 1`` loky workers of :func:`shared_results` now, without waiting for them.
 
     A caller that knows it will sweep later (the study, before its tuning
@@ -150,6 +150,12 @@ def warm_workers(n_jobs: int) -> None:
     ----------
     n_jobs : int
         Streams the later sweeps will use; below 2 there is nothing to start.
+    first : callable, optional
+        Picklable; run in each worker before the sweep's warm-up. On a first
+        run (an empty numba cache) what it calls is compiled there and saved
+        to the cache, so this process, which is busy with something else,
+        loads it later instead of compiling it again (the study warms its
+        reproduction's kernels this way while it tunes).
     """
     if n_jobs < 2:
         return
@@ -157,4 +163,6 @@ def warm_workers(n_jobs: int) -> None:
 
     pool = get_reusable_executor(max_workers=n_jobs - 1)
     for _ in range(n_jobs - 1):
+        if first is not None:
+            pool.submit(first)
         pool.submit(_warm_up)

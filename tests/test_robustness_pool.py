@@ -92,3 +92,18 @@ def test_warm_workers_leaves_a_worker_with_the_sweep_loaded_for_shared_results()
     warm_workers(2)
     # the same executor shared_results(…, n_jobs=2) uses; its one worker ran the warm-up first
     assert get_reusable_executor(max_workers=1).submit(_kernels_loaded).result(timeout=120)
+
+
+def test_warm_workers_runs_the_callers_warm_up_in_a_worker_first(tmp_path):
+    import functools
+    import pathlib
+
+    from joblib.externals.loky import get_reusable_executor
+
+    from pmbc.robustness.pool import warm_workers
+
+    mark = tmp_path / "warmed"
+    warm_workers(2, first=functools.partial(pathlib.Path.write_text, mark, "warmed"))
+    # the worker runs its tasks in order: once this probe returns, the caller's one has run there
+    get_reusable_executor(max_workers=1).submit(_kernels_loaded).result(timeout=120)
+    assert mark.read_text() == "warmed"

@@ -504,7 +504,7 @@ def test_a_damaged_study_is_refused_by_report_and_repaired_by_resume(study_dir, 
     err = _one_line_exit_2(capsys, ["report", str(d)])
     assert "pmbc study --resume" in err
     lines = _resume(d)
-    assert [line.split("]")[0] for line in lines if "] reused" in line] == ["[plant", "[reproduce", "[tune", "[shape"]
+    assert [line.split("]")[0] for line in lines if "] reused" in line] == ["[plant", "[tune", "[reproduce", "[shape"]
     for n in ("paper", "mine"):
         last = _manifest(d / "sweeps" / n)["runs"][-1]
         assert len(_manifest(d / "sweeps" / n)["runs"]) == runs_before[n] + 1

@@ -260,6 +260,9 @@ MUTANTS: tuple[Mutant, ...] = (
            "    ref, H_out = _writable_c(ref, complex), _writable_c(H_out, complex)\n",
            "    ref, H_out = np.ascontiguousarray(ref), np.ascontiguousarray(H_out)\n",
            ("tests/test_kernels.py",), "real or read-only harmonics reach the front kernel: one more compilation each"),
+    Mutant("warm_workers_drops_first", "robustness/pool.py",
+           "        if first is not None:\n            pool.submit(first)\n", "",
+           ("tests/test_robustness_pool.py",), "the caller's warm-up (the study's reproduction kernels) never runs"),
 )
 
 
