@@ -2,8 +2,8 @@
 
 The reproduction comes after the tuning only for speed: on a first run (an empty numba
 cache) a sweep worker compiles the reproduction's kernels while this process tunes
-(:func:`_warm_reproduction`), and the stage then loads them; no stage reads another's
-output but the ones it names.
+(:func:`_warm_reproduction`), and the stage then loads them. The two stages read
+nothing of each other, so their order changes no result.
 
 Each stage writes its output into the run directory and records itself in
 ``study.json`` -- last, after its files are written and read back, with the
