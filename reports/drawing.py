@@ -51,6 +51,10 @@ def _slots(tree: Any, found: list) -> None:
             found.append((tree, k))
         elif isinstance(v, (dict, list)):
             _slots(v, found)
+        elif isinstance(v, tuple) and any(isinstance(x, Drawing) for x in v):
+            # it cannot be replaced in place, and the page would show its repr instead of the figure
+            raise TypeError(f"a figure ({next(x for x in v if isinstance(x, Drawing))!r}) sits in a tuple; "
+                            "put it in a list or a dict")
 
 
 def draw_all(tree: Any, n_jobs: int = 1) -> int:

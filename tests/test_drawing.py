@@ -45,6 +45,11 @@ def test_every_slot_gets_the_figure_of_its_own_call(n_jobs):
     assert len({ref[k] for k in ref}) == 4  # four different figures: a swapped slot would show
 
 
+def test_a_figure_in_a_tuple_is_refused_rather_than_left_undrawn():
+    with pytest.raises(TypeError, match="tuple"):
+        draw_all({"a": (later(figures.probability_bars, *_bars("t", 0.1)),)})
+
+
 def test_a_tree_without_figures_is_left_alone():
     tree = {"a": [1, {"b": "c"}], "d": None}
     assert draw_all(tree, 2) == 0
