@@ -120,15 +120,19 @@ def half_period_waveforms(c1: np.ndarray, c2: np.ndarray | None, samples_per_per
 
 
 def kernel_rows(x, full: np.ndarray) -> np.ndarray:
-    """``x`` as the kernel path takes it: C-contiguous ``(1, M)`` (one row for every sample) or ``(n, M)``.
+    """``x`` as the kernels take it: writable complex C-contiguous ``(1, M)`` (one row for all) or ``(n, M)``.
 
-    ``full`` is ``x`` broadcast to ``(n, M)`` (which checked the shapes); a real
-    array stays real, as the numpy path multiplies it.
+    ``full`` is ``x`` broadcast to ``(n, M)`` (which checked the shapes). One
+    argument type, whatever the caller holds (a real triangle, a read-only
+    cached reference), means one compilation of the kernels: each other type
+    cost a first run one more (``_front_kernel`` was compiled six times in one
+    study). A real row times a complex one gives the same floats as numba's
+    mixed product. Only a read-only or non-complex array is copied.
     """
     x = np.atleast_2d(x)
-    x = x if x.shape[0] == 1 else full
-    dtype = x.dtype if x.dtype in (np.float64, np.complex128) else np.complex128
-    return np.ascontiguousarray(x, dtype=dtype)
+    if x.shape != full.shape and x.shape[0] != 1:
+        x = full
+    return _writable_c(x, complex)
 
 
 def geometry(scan, a: np.ndarray) -> dict:
@@ -184,7 +188,7 @@ def tracking_rows(ref: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | Non
 
     Parameters
     ----------
-    ref, H_out : ndarray (n or 1, M), C-contiguous
+    ref, H_out : ndarray (n or 1, M), complex, writable, C-contiguous (:func:`kernel_rows`)
         Harmonics of the applied reference and the response to the tip; one row
         serves every sample.
     H_charge : ndarray (n or 1, M), complex, or None
@@ -203,12 +207,10 @@ def tracking_rows(ref: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | Non
         Skip refinements that provably cannot raise a peak (exact; False only to test that).
     """
     G = geometry
-    # one argument type whatever the caller holds (real or read-only harmonics): one compilation
-    ref, H_out = _writable_c(ref, complex), _writable_c(H_out, complex)
     M = ref.shape[1]
     L = G["L"]
     q_mode = 0 if not charge else (1 if H_charge is None else 2)
-    Hq = H_out if H_charge is None else _writable_c(H_charge, complex)
+    Hq = H_out if H_charge is None else H_charge
     n = min(BLOCK, rows.size)
     b, bs, cq = (np.empty((n, M), dtype=complex) for _ in range(3))
     g, D = np.empty(n), np.empty((n, L), dtype=complex)
