@@ -241,9 +241,18 @@ def _tracking(ref, H_out, H_charge, scan, valid, out, rows, j):
         out[c][rows, j] = getattr(tr, c)
 
 
-def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: dict, rows: np.ndarray):
-    """Evaluate samples that share the plant structure (piston term present or not)."""
+def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: dict, rows: np.ndarray,
+                    figures: tuple | None = None):
+    """Evaluate samples that share the plant structure (piston term present or not).
+
+    ``figures`` (:func:`evaluate`): the single-loop feedback methods' loop
+    metrics are computed only when one of them is wanted (their verdict and
+    ``max_real_pole`` come from the same poles either way), the tracking
+    figures only when one of those is, and the status check covers only them.
+    """
     cfg = ev.config
+    want_loop = figures is None or any(f in LOOP_COLUMNS for f in figures)
+    want_tracking = figures is None or any(f in TRACKING_COLUMNS for f in figures)
     methods = cfg.methods
     batch = cfg.tube.perturbed(
         resonance_factor=p.resonance_factor, gain_factor=p.gain_factor, damping_factor=p.damping_factor,
@@ -272,24 +281,30 @@ def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: 
                 ref, cal_ok = _calibrated_reference(ev, p, piston_present, loop=False)
                 valid = valid & cal_ok
                 cal_failed[:, j] = ~cal_ok
-            _tracking(ref, H_open, None, cfg.scan, valid, out, rows, j)
+            if want_tracking:
+                _tracking(ref, H_open, None, cfg.scan, valid, out, rows, j)
     if fb_methods:
-        met = loop.metrics(extended=False)
-        stable = np.asarray(met.stable)
+        if want_loop:
+            met = loop.metrics(extended=False)
+            stable, max_real_pole = np.asarray(met.stable), met.max_real_pole
+        else:  # the verdict and the spectral abscissa of the same poles, as LoopMetrics has them
+            stable, max_real_pole = np.asarray(loop.stable), np.max(np.asarray(loop.poles).real, axis=1)
         for m in fb_methods:
             j = col[m]
             out["stable"][rows, j] = stable
-            out["max_real_pole"][rows, j] = met.max_real_pole
-            for c in _METRICS_FIELDS:
-                out[c][rows, j] = getattr(met, c)
-            for c in _MARGIN_FIELDS:
-                out[c][rows, j] = getattr(met.margins, c)
+            out["max_real_pole"][rows, j] = max_real_pole
+            if want_loop:
+                for c in _METRICS_FIELDS:
+                    out[c][rows, j] = getattr(met, c)
+                for c in _MARGIN_FIELDS:
+                    out[c][rows, j] = getattr(met.margins, c)
             ref, valid = ev.references[m], stable
             if ref is None:
                 ref, cal_ok = _calibrated_reference(ev, p, piston_present, loop=True)
                 valid = valid & cal_ok
                 cal_failed[:, j] = ~cal_ok
-            _tracking(ref, H["d"], H["S"], cfg.scan, valid, out, rows, j)
+            if want_tracking:
+                _tracking(ref, H["d"], H["S"], cfg.scan, valid, out, rows, j)
     if two_loop:
         tl = model.tracking_samples(cfg.tracking_design, cfg.tube, batch, cfg.scan)
         for m in two_loop:
@@ -310,6 +325,10 @@ def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: 
             expected = TRACKING_COLUMNS + _MARGIN_FIELDS + MULTILOOP_COLUMNS
         else:
             expected = TRACKING_COLUMNS + (LOOP_COLUMNS if m in FEEDBACK_METHODS else ())
+        if figures is not None:
+            expected = tuple(c for c in expected if c in figures)
+            if not expected:
+                continue
         # boolean masks, not string compares per column: the first missing figure names the failure
         nan = np.isnan(np.stack([out[c][rows, j] for c in expected], axis=1)) & ok[:, j, None]
         bad = np.flatnonzero(nan.any(axis=1))
@@ -319,7 +338,7 @@ def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: 
     out["status"][rows] = status
 
 
-def evaluate(ev: Evaluator, pert: Perturbations) -> dict[str, np.ndarray]:
+def evaluate(ev: Evaluator, pert: Perturbations, *, figures: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
     """All per-sample figures of every configured method for one block of samples.
 
     Parameters
@@ -328,6 +347,18 @@ def evaluate(ev: Evaluator, pert: Perturbations) -> dict[str, np.ndarray]:
         The nominal design (controller and references).
     pert : Perturbations
         The block; may mix samples with and without the piston term.
+    figures : tuple of str, optional
+        Only these figures (of :data:`METRIC_COLUMNS`) are wanted, as by the
+        objectives of the worst-case search: a single-loop feedback method's
+        loop metrics (margins, peaks, damping) are skipped when none of them
+        is wanted, its tracking figures when none of those is, and what is
+        skipped stays NaN. ``stable``, ``max_real_pole`` and ``status`` are
+        always computed, from the same closed-loop poles, and the check for
+        figures that should exist covers the wanted ones alone (a row that a
+        full evaluation marks ``failed`` for a skipped figure missing is
+        ``ok`` here). Every wanted figure is the same float as without
+        ``figures``. The two-loop method computes everything. None (the
+        default): every figure.
 
     Returns
     -------
@@ -337,6 +368,12 @@ def evaluate(ev: Evaluator, pert: Perturbations) -> dict[str, np.ndarray]:
         ``config.methods``.
     """
     methods = ev.config.methods
+    if figures is not None:
+        figures = tuple(figures)
+        unknown = [f for f in figures if f not in METRIC_COLUMNS]
+        if unknown:
+            raise ValueError(f"figures {unknown} are not figures of the sample table; choose from "
+                             f"{', '.join(METRIC_COLUMNS)}")
     n, n_m = len(pert), len(methods)
     out = _blank(n, n_m)
     # "none" for the raw methods (no inverse), never a null: the column is plain strings
@@ -351,7 +388,7 @@ def evaluate(ev: Evaluator, pert: Perturbations) -> dict[str, np.ndarray]:
             continue
         try:
             with np.errstate(all="ignore"):
-                _evaluate_group(ev, pert.take(rows), has_pole, out, rows)
+                _evaluate_group(ev, pert.take(rows), has_pole, out, rows, figures)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
             out["status"][rows] = f"failed: {type(exc).__name__}: {msg}"[:200]

@@ -120,7 +120,8 @@ def _objective(ev: Evaluator, box: _Box, figure: str, sense: str):
         z = np.atleast_2d(np.asarray(z, float))
         if z.shape[0] != len(box.names):
             z = z.T
-        tab = evaluate(ev, _perturbations(box, z))
+        # the objective's figure alone: an rms_error objective skips the loop's margins and peaks
+        tab = evaluate(ev, _perturbations(box, z), figures=(figure,))
         counter["n"] += z.shape[1]
         status = tab["status"]
         v = sign * tab[figure]

@@ -450,3 +450,30 @@ def test_a_sweep_of_the_tracking_loop_alone_matches_the_mixed_sweep(designed):
     j = cfg.methods.index("tracking_loop")
     np.testing.assert_allclose(alone["rms_error"], cols["rms_error"][:, j], rtol=1e-12)
     assert list(alone["status"]) == list(cols["status"][:, j])
+
+
+@pytest.mark.parametrize("figure", ["rms_error", "damping_db", "modulus_margin", "peak_shape_error"])
+def test_wanted_figures_alone_are_the_full_evaluations_floats(case, figure):
+    """``evaluate(figures=...)`` (the worst-case objectives) skips work, never changes a wanted float.
+
+    Reference: the full evaluation of the same block (its figures are held
+    against python-control above); both plant structures, stable and
+    unstable loops, every default method (the calibrated one included).
+    """
+    cfg, p, cols = case
+    part = rb.evaluate(rb.Evaluator(cfg), p, figures=(figure,))
+    n_m = len(cfg.methods)
+    part = {c: np.asarray(v).reshape(N_CHECK, n_m) for c, v in part.items()}
+    assert (~cols["stable"]).any() and cols["stable"].any()
+    for c in ("stable", "max_real_pole", figure):
+        np.testing.assert_array_equal(part[c], cols[c], err_msg=c)
+    np.testing.assert_array_equal(part["status"], cols["status"])
+    skipped = [c for c in (LOOP_COLUMNS if figure in TRACKING_COLUMNS else TRACKING_COLUMNS) if c != figure]
+    for c in skipped:  # not computed: left NaN, never a stale or zero value
+        assert np.all(np.isnan(part[c])), c
+
+
+def test_an_unknown_wanted_figure_is_named():
+    cfg = rb.SweepConfig(methods=("shaping",))
+    with pytest.raises(ValueError, match=r"\['rms_eror'\] are not figures"):
+        rb.evaluate(rb.Evaluator(cfg), rb.Uncertainty().sample(2, seed=0), figures=("rms_eror",))

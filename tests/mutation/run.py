@@ -263,6 +263,14 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant("warm_workers_drops_first", "robustness/pool.py",
            "        if first is not None:\n            pool.submit(first)\n", "",
            ("tests/test_robustness_pool.py",), "the caller's warm-up (the study's reproduction kernels) never runs"),
+    Mutant("wanted_figures_least_real_pole", "robustness/evaluate.py",
+           "np.max(np.asarray(loop.poles).real, axis=1)", "np.min(np.asarray(loop.poles).real, axis=1)",
+           ("tests/test_robustness_evaluate.py",),
+           "the worst-case objectives' fast path ranks unstable tubes by the least real pole"),
+    Mutant("wanted_figures_skip_the_tracking", "robustness/evaluate.py",
+           "    want_tracking = figures is None or any(f in TRACKING_COLUMNS for f in figures)\n",
+           "    want_tracking = figures is None\n",
+           ("tests/test_robustness_evaluate.py",), "an rms_error objective gets no tracking figures (NaN: failed)"),
 )
 
 
