@@ -306,12 +306,14 @@ def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: 
             if want_tracking:
                 _tracking(ref, H["d"], H["S"], cfg.scan, valid, out, rows, j)
     if two_loop:
-        tl = model.tracking_samples(cfg.tracking_design, cfg.tube, batch, cfg.scan)
+        margins = figures is None or any(f in LOOP_COLUMNS or f in MULTILOOP_COLUMNS for f in figures)
+        tl = model.tracking_samples(cfg.tracking_design, cfg.tube, batch, cfg.scan, margins=margins)
         for m in two_loop:
             j = col[m]
-            for c in ("stable", "max_real_pole", "damping_db") + TRACKING_COLUMNS + MULTILOOP_COLUMNS:
+            for c in ("stable", "max_real_pole") + TRACKING_COLUMNS + (("damping_db",) + MULTILOOP_COLUMNS
+                                                                     if margins else ()):
                 out[c][rows, j] = tl[c]
-            for c in _MARGIN_FIELDS:  # the headline margins: the tracking loop's, the inner one closed
+            for c in _MARGIN_FIELDS if margins else ():  # the headline margins: the tracking loop's, inner closed
                 out[c][rows, j] = tl[f"outer_{c}"]
     # statuses: verdict from the poles, then any figure that should exist but does not
     stable, finite = out["stable"][rows], np.isfinite(out["max_real_pole"][rows])
@@ -351,14 +353,15 @@ def evaluate(ev: Evaluator, pert: Perturbations, *, figures: tuple[str, ...] | N
         Only these figures (of :data:`METRIC_COLUMNS`) are wanted, as by the
         objectives of the worst-case search: a single-loop feedback method's
         loop metrics (margins, peaks, damping) are skipped when none of them
-        is wanted, its tracking figures when none of those is, and what is
-        skipped stays NaN. ``stable``, ``max_real_pole`` and ``status`` are
-        always computed, from the same closed-loop poles, and the check for
-        figures that should exist covers the wanted ones alone (a row that a
-        full evaluation marks ``failed`` for a skipped figure missing is
-        ``ok`` here). Every wanted figure is the same float as without
-        ``figures``. The two-loop method computes everything. None (the
-        default): every figure.
+        is wanted, its tracking figures when none of those is, the two-loop
+        method's margins and damping when none of those (or of
+        :data:`MULTILOOP_COLUMNS`) is, and what is skipped stays NaN.
+        ``stable``, ``max_real_pole`` and ``status`` are always computed,
+        from the same closed-loop poles, and the check for figures that
+        should exist covers the wanted ones alone (a row that a full
+        evaluation marks ``failed`` for a skipped figure missing is ``ok``
+        here). Every wanted figure is the same float as without ``figures``.
+        None (the default): every figure.
 
     Returns
     -------

@@ -24,7 +24,7 @@ from scipy.optimize import minimize_scalar
 
 from pmbc import model
 from pmbc import robustness as rb
-from pmbc.robustness.evaluate import LOOP_COLUMNS, TRACKING_COLUMNS
+from pmbc.robustness.evaluate import LOOP_COLUMNS, MULTILOOP_COLUMNS, TRACKING_COLUMNS
 
 N_CHECK = 200
 SIGN = 1
@@ -477,3 +477,19 @@ def test_an_unknown_wanted_figure_is_named():
     cfg = rb.SweepConfig(methods=("shaping",))
     with pytest.raises(ValueError, match=r"\['rms_eror'\] are not figures"):
         rb.evaluate(rb.Evaluator(cfg), rb.Uncertainty().sample(2, seed=0), figures=("rms_eror",))
+
+
+@pytest.mark.parametrize("figure", ["rms_error", "outer_modulus_margin", "modulus_margin"])
+def test_wanted_figures_of_the_designed_and_two_loop_methods(designed, figure):
+    """The same for designed signals and the two-loop structure (``margins=False`` when no margin is wanted)."""
+    cfg, p, cols, _, _ = designed
+    part = rb.evaluate(rb.Evaluator(cfg), p, figures=(figure,))
+    part = {c: np.asarray(v).reshape(N_NEW, len(cfg.methods)) for c, v in part.items()}
+    for c in ("stable", "max_real_pole", figure, "status"):
+        np.testing.assert_array_equal(part[c], cols[c], err_msg=c)
+    j = cfg.methods.index("tracking_loop")
+    if figure == "rms_error":  # the two-loop margins and damping were not computed
+        for c in ("damping_db", "modulus_margin") + MULTILOOP_COLUMNS:
+            assert np.all(np.isnan(part[c][:, j])), c
+    else:
+        assert np.isfinite(part[figure][:, j]).any()

@@ -271,6 +271,10 @@ MUTANTS: tuple[Mutant, ...] = (
            "    want_tracking = figures is None or any(f in TRACKING_COLUMNS for f in figures)\n",
            "    want_tracking = figures is None\n",
            ("tests/test_robustness_evaluate.py",), "an rms_error objective gets no tracking figures (NaN: failed)"),
+    Mutant("wanted_figures_two_loop_never_margins", "robustness/evaluate.py",
+           "        margins = figures is None or any(f in LOOP_COLUMNS or f in MULTILOOP_COLUMNS for f in figures)\n",
+           "        margins = figures is None\n",
+           ("tests/test_robustness_evaluate.py",), "a two-loop margin objective gets NaN margins (every point failed)"),
 )
 
 
