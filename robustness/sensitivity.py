@@ -59,6 +59,7 @@ _OAT_FIGURES = ("rms_error", "rms_shape_error", "gain_error", "peak_error")
 #: Rows per evaluation block (fixed: the figures must not depend on how many processes share them).
 _BLOCK = 2048
 _KEEP = ("rms_error", "rms_shape_error", "gain_error", "peak_error", "status")
+_FIGURES = _KEEP[:-1]
 
 
 @dataclass(frozen=True)
@@ -165,7 +166,9 @@ def _medians(unc: Uncertainty) -> dict[str, float]:
 def _evaluate_block(config: SweepConfig, cols: dict[str, np.ndarray], lo: int) -> tuple[int, dict]:
     """The figures of rows ``[lo, lo + _BLOCK)`` of ``cols`` (one task of :func:`_evaluate_columns`)."""
     n_m = len(config.methods)
-    t = evaluate(Evaluator(config), Perturbations(**{k: v[lo:lo + _BLOCK] for k, v in cols.items()}))
+    # the attributed figures alone (evaluate's figures=): the loop's margins and peaks are not computed
+    t = evaluate(Evaluator(config), Perturbations(**{k: v[lo:lo + _BLOCK] for k, v in cols.items()}),
+                 figures=_FIGURES)
     return lo, {k: np.asarray(t[k]).reshape(-1, n_m) for k in _KEEP}
 
 

@@ -275,6 +275,9 @@ MUTANTS: tuple[Mutant, ...] = (
            "        margins = figures is None or any(f in LOOP_COLUMNS or f in MULTILOOP_COLUMNS for f in figures)\n",
            "        margins = figures is None\n",
            ("tests/test_robustness_evaluate.py",), "a two-loop margin objective gets NaN margins (every point failed)"),
+    Mutant("sensitivity_wants_a_loop_figure", "robustness/sensitivity.py",
+           "_FIGURES = _KEEP[:-1]\n", "_FIGURES = (\"damping_db\",)\n",
+           ("tests/test_robustness_sensitivity.py",), "the Sobol and one-at-a-time evaluations skip the tracking figures"),
 )
 
 
