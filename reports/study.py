@@ -3,7 +3,11 @@
 The reproduction comes after the tuning only for speed: on a first run (an empty numba
 cache) a sweep worker compiles the reproduction's kernels while this process tunes
 (:func:`_warm_reproduction`), and the stage then loads them. The two stages read
-nothing of each other, so their order changes no result.
+nothing of each other, so their order changes no result. For the same reason the
+worker, idle while this process tunes on one core, tunes the nominal optimum beside
+the robust one and designs the shape stage's robust inputs as soon as their designs
+are known (:class:`_Early`); the stages take those results, the same calls' (the
+documents are identical with ``jobs = 1``, where every call is made here).
 
 Each stage writes its output into the run directory and records itself in
 ``study.json`` -- last, after its files are written and read back, with the
@@ -51,7 +55,7 @@ import numpy as np
 from pmbc import model
 from pmbc import robustness as rb
 from pmbc import tuning
-from pmbc.robustness.pool import warm_workers
+from pmbc.robustness.pool import Ahead, warm_workers
 from pmbc.robustness.store import LOCK_NAME, file_sha256, inside, package_versions, run_lock
 from pmbc.robustness.sweep import usable_cores
 from pmbc.model import json_safe
@@ -204,7 +208,68 @@ def scenarios_for(config: StudyConfig, tube: model.Tube) -> tuning.ScenarioSet:
                                piston_pole=rng(u.piston_pole), points_per_axis=3)
 
 
-def _stage_tune(config: StudyConfig, run_dir: Path, tube: model.Tube, progress) -> dict:
+class _Early:
+    """Calls of later stages started on the idle sweep worker while this process tunes, by key.
+
+    The tune stage runs on one core. The worker (:func:`warm_workers`) tunes
+    the nominal optimum beside the robust one and designs the shape stage's
+    robust inputs as soon as their designs are known; the stages then
+    :meth:`take` them (:class:`robustness.pool.Ahead`: the worker's result,
+    or the same call made here). A key holds every argument that can differ
+    (the design), so a stage takes only what it would have computed itself.
+    With fewer than two streams nothing is started and every call is made
+    where it is taken.
+    """
+
+    def __init__(self, n_jobs: int):
+        self.n_jobs = n_jobs
+        self._calls: dict = {}
+
+    def start(self, key: tuple, call: Callable[[], Any]) -> None:
+        """Start ``call`` on the worker under ``key`` (nothing with one stream)."""
+        if self.n_jobs >= 2 and key not in self._calls:
+            self._calls[key] = Ahead(self.n_jobs, call)
+
+    def take(self, key: tuple, call: Callable[[], Any]) -> Any:
+        """The result of the call started under ``key``, else ``call()`` here."""
+        started = self._calls.pop(key, None)
+        return call() if started is None else started.take()
+
+    def close(self) -> None:
+        """Cancel what no stage took (a reused shape stage), so that the sweeps find the worker free."""
+        for started in self._calls.values():
+            started.cancel()
+        self._calls.clear()
+
+
+def _shaping_box(config: StudyConfig, tube: model.Tube) -> tuning.ScenarioSet | None:
+    return scenarios_for(config, tube) if config.shaping.source != "draws" else None
+
+
+def _shaping_call(config: StudyConfig, tube: model.Tube, box, design: model.Design | None) -> Callable[[], Any]:
+    """The shape stage's robust input for one loop (``design``; None: the open loop), as a picklable call."""
+    sc = config.shaping
+    return functools.partial(shaping_document, tube, config.scan, sc.spec, design=design,
+                             sign=config.designs.feedback_sign, uncertainty=config.uncertainty, box=box,
+                             source=sc.source, n_train=sc.train, n_fresh=sc.fresh, seed=sc.seed)
+
+
+def _start_shaping(config: StudyConfig, tube: model.Tube, early: _Early, named: list) -> None:
+    """Start the shape stage's calls for ``named`` ``(name, design)`` loops on the worker."""
+    if config.shaping.enabled and early.n_jobs >= 2:
+        box = _shaping_box(config, tube)
+        for name, design in named:
+            early.start(("shape", name, design), _shaping_call(config, tube, box, design))
+
+
+def _stage_tune(config: StudyConfig, run_dir: Path, tube: model.Tube, progress, early: _Early | None = None,
+                shape_early: bool = False) -> dict:
+    """Tune the designs (and the tracking loop); ``early`` starts the next stages' calls on the worker.
+
+    ``shape_early``: the shape stage will run, so its robust inputs are
+    started as soon as each design is known.
+    """
+    early = early or _Early(1)
     d = config.designs
     designs: dict[str, model.Design] = {}
     results: dict[str, Any] = {}
@@ -212,20 +277,31 @@ def _stage_tune(config: StudyConfig, run_dir: Path, tube: model.Tube, progress) 
     if d.paper:
         designs["paper"] = model.Design(model.PAPER_DESIGN.g, model.PAPER_DESIGN.r_c_over_r,
                                         model.PAPER_DESIGN.alpha, spec.c_t)
+    if shape_early:
+        _start_shaping(config, tube, early, [("open", None), *designs.items(), *d.custom])
     tr = config.tracking
     scen = scenarios_for(config, tube) if (d.robust or d.nominal or tr.enabled or tr.pareto_points) else None
-    for name, fn in (("nominal", lambda: tuning.tune(tube, spec)),
-                     ("robust", lambda: tuning.tune_robust(scen, spec, nominal=tube))):
-        if not getattr(d, name):
-            continue
+    calls = {"nominal": functools.partial(tuning.tune, tube, spec),
+             "robust": functools.partial(tuning.tune_robust, scen, spec, nominal=tube)}
+    wanted = [name for name in calls if getattr(d, name)]
+    order = wanted
+    if wanted == ["nominal", "robust"] and early.n_jobs >= 2:
+        early.start(("tune", "nominal"), calls["nominal"])  # tuned by the worker beside the robust optimum
+        order = ["robust", "nominal"]
+    for name in order:
         _say(progress, f"  tuning the {name} optimum ...")
         try:
-            results[name] = fn()
-            designs[name] = results[name].design
+            results[name] = early.take(("tune", name), calls[name])
         except tuning.TuningError as exc:
             results[name] = exc
+    results = {name: results[name] for name in wanted}
+    for name in wanted:
+        if isinstance(results[name], tuning.TuningResult):
+            designs[name] = results[name].design
     for name, design in d.custom:
         designs[name] = design
+    if shape_early:  # designed by the worker while this process co-tunes
+        _start_shaping(config, tube, early, [(name, designs[name]) for name in wanted if name in designs])
     doc = tuning_document(tube, spec, designs, results, scen)
     robust = results.get("robust") if isinstance(results.get("robust"), tuning.TuningResult) else None
     co_spec = tr.cotune_spec(d.feedback_sign)
@@ -263,24 +339,24 @@ def tracking_design_from(tuning_doc: dict) -> model.TrackingDesign | None:
 
 
 def _stage_shape(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: dict[str, model.Design],
-                 progress) -> tuple[dict, tuple]:
+                 progress, early: _Early | None = None) -> tuple[dict, tuple]:
     """One robust shaped input for the open loop (``shaping/open.json``) and one per feedback design.
 
     Each feedback design's input is designed for that design's own loop on
     the nominal tube with the study's feedback sign: the loop its sweep's
-    ``feedback_robust_shaping`` method drives.
+    ``feedback_robust_shaping`` method drives. ``early`` holds the inputs the
+    worker designed during the tune stage (the same calls, :class:`_Early`).
     """
     sc = config.shaping
     if not sc.enabled:
         return {}, ()
-    box = scenarios_for(config, tube) if sc.source != "draws" else None
+    early = early or _Early(1)
+    box = _shaping_box(config, tube)
     docs, files = {}, []
     for name, design in (("open", None), *designs.items()):
         _say(progress, f"  robust shaping for {'the open loop' if design is None else f'the {name} loop'} ...")
         try:
-            _, doc = shaping_document(tube, config.scan, sc.spec, design=design, sign=config.designs.feedback_sign,
-                                      uncertainty=config.uncertainty, box=box, source=sc.source,
-                                      n_train=sc.train, n_fresh=sc.fresh, seed=sc.seed)
+            _, doc = early.take(("shape", name, design), _shaping_call(config, tube, box, design))
         except ShapingError as exc:
             raise StudyError(f"robust shaping for {name} failed: {exc} (status {exc.status}); relax the [shaping] "
                              "bounds or set [shaping] enabled = false") from None
@@ -454,13 +530,19 @@ def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, pr
         write_json(run_dir / "reproduction.json", reproduce(scan=config.scan), root=run_dir)
         return None, ("reproduction.json",)
 
-    tuning_doc = stage("tune", lambda: _stage_tune(config, run_dir, tube, progress),
-                       lambda: read_json(run_dir / "tuning.json"))
-    stage("reproduce", _reproduce, lambda: None)
-    designs = designs_from(tuning_doc)
-    tracking = tracking_design_from(tuning_doc) if config.tracking.enabled else None
-    shaping = stage("shape", lambda: _stage_shape(config, run_dir, tube, designs, progress),
-                    lambda: _shaping_docs(run_dir, man.data["stages"].get("shape")))
+    # calls of the tune and shape stages that the idle worker makes while this process tunes
+    early = _Early(config.n_jobs if config.backend == "loky" and not config.scheduler else 1)
+    try:
+        tuning_doc = stage("tune", lambda: _stage_tune(config, run_dir, tube, progress, early,
+                                                       shape_early=not (resume and man.done("shape"))),
+                           lambda: read_json(run_dir / "tuning.json"))
+        stage("reproduce", _reproduce, lambda: None)
+        designs = designs_from(tuning_doc)
+        tracking = tracking_design_from(tuning_doc) if config.tracking.enabled else None
+        shaping = stage("shape", lambda: _stage_shape(config, run_dir, tube, designs, progress, early),
+                        lambda: _shaping_docs(run_dir, man.data["stages"].get("shape")))
+    finally:
+        early.close()
     prior = dict(man.data["stages"].get("sweep") or {})
 
     def _sweep():

@@ -27,7 +27,7 @@ import queue
 import threading
 from typing import Callable, Iterator
 
-__all__ = ["ChunkQueue", "shared_results", "warm_workers"]
+__all__ = ["Ahead", "ChunkQueue", "shared_results", "warm_workers"]
 
 
 class ChunkQueue:
@@ -166,3 +166,58 @@ def warm_workers(n_jobs: int, first: Callable[[], object] | None = None) -> None
         if first is not None:
             pool.submit(first)
         pool.submit(_warm_up)
+
+
+def _guarded(call: Callable[[], object]) -> tuple[bool, object]:
+    """In a worker: ``(True, call())``, or ``(False, None)`` when it raised (:class:`Ahead` makes it again)."""
+    try:
+        return True, call()
+    except Exception:  # noqa: BLE001 - made again in the caller, where its error is raised as usual
+        return False, None
+
+
+class Ahead:
+    """One call started now on a loky worker of :func:`shared_results`, its result taken later.
+
+    For work that a caller will need later and that can start now on the
+    core its own single-threaded work leaves idle: the study tunes on one
+    core while the worker designs the robust shaped inputs of its next stage.
+    The call must be deterministic (its result is the same whichever process
+    makes it) and picklable (a ``functools.partial`` of a module-level
+    function).
+
+    :meth:`take` returns the worker's result, or makes the call here instead
+    when the worker has not started it yet (it is then cancelled), when it
+    raised there, or when the worker was lost: an error is always raised by
+    the caller's own call, as it would be without :class:`Ahead`.
+
+    Parameters
+    ----------
+    n_jobs : int
+        The streams of the caller's later sweeps (``>= 2``): the worker pool is
+        the one they use (:func:`warm_workers`), not a new one.
+    call : callable
+        The call, with no arguments.
+    """
+
+    def __init__(self, n_jobs: int, call: Callable[[], object]):
+        from joblib.externals.loky import get_reusable_executor
+
+        if n_jobs < 2:
+            raise ValueError(f"n_jobs = {n_jobs} leaves no worker to start the call on; it must be >= 2")
+        self._call = call
+        self._future = get_reusable_executor(max_workers=n_jobs - 1).submit(_guarded, call)
+
+    def take(self) -> object:
+        """The call's result: the worker's (waiting for it if it is under way), else made here."""
+        if self._future.cancel():  # not started: nothing to wait for
+            return self._call()
+        try:
+            ok, value = self._future.result()
+        except Exception:  # noqa: BLE001 - the worker died or its result could not come back
+            ok, value = False, None
+        return value if ok else self._call()
+
+    def cancel(self) -> None:
+        """Drop the call if the worker has not started it (one that has runs to its end, unread)."""
+        self._future.cancel()

@@ -107,3 +107,36 @@ def test_warm_workers_runs_the_callers_warm_up_in_a_worker_first(tmp_path):
     # the worker runs its tasks in order: once this probe returns, the caller's one has run there
     get_reusable_executor(max_workers=1).submit(_kernels_loaded).result(timeout=120)
     assert mark.read_text() == "warmed"
+
+
+def _pid_after(seconds: float) -> int:
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def test_ahead_takes_the_workers_result_or_makes_the_call_here():
+    import functools
+
+    from joblib.externals.loky import get_reusable_executor
+
+    from pmbc.robustness.pool import Ahead
+
+    pool = get_reusable_executor(max_workers=1)
+    pool.submit(_pid_after, 0.0).result(timeout=120)  # the worker is up
+    started = Ahead(2, functools.partial(_pid_after, 0.0))
+    deadline = time.monotonic() + 120
+    while not started._future.done() and time.monotonic() < deadline:  # taken once the worker made it
+        time.sleep(0.05)
+    assert started.take() != os.getpid(), "the idle worker should have made the call"
+    # a call the worker has not started yet is cancelled and made here: the worker is busy for 3 s,
+    # one more call waits in loky's call queue, so this one is still pending when it is taken
+    pool.submit(_pid_after, 3.0)
+    pool.submit(_pid_after, 0.0)
+    queued = Ahead(2, functools.partial(_pid_after, 0.0))
+    assert queued.take() == os.getpid()
+    # a call that raises in the worker raises here, from this process's own call
+    failing = Ahead(2, functools.partial(int, "not a number"))
+    with pytest.raises(ValueError, match="not a number"):
+        failing.take()
+    with pytest.raises(ValueError, match="n_jobs = 1 leaves no worker"):
+        Ahead(1, functools.partial(_pid_after, 0.0))

@@ -57,6 +57,17 @@ def test_every_stage_wrote_its_output(study):
         assert s["samples"] == SAMPLES and "feedback_vs_shaping" in s
 
 
+def test_the_nominal_optimum_tuned_on_the_worker_is_the_one_tuned_here(study):
+    # with jobs = 2 the study tunes the nominal optimum on its idle worker, beside the robust one
+    from pmbc import tuning
+    from pmbc.reports.documents import designs_from, nominal_tube
+
+    cfg, run_dir, _ = study
+    tube = nominal_tube(json.loads((run_dir / "plant.json").read_text()))
+    assert designs_from(json.loads((run_dir / "tuning.json").read_text()))["nominal"] == \
+        tuning.tune(tube, cfg.tuning).design
+
+
 def test_report_has_every_section_with_non_empty_figures(study):
     _, _, html = study
     for sec in SECTIONS:
