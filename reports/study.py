@@ -214,8 +214,8 @@ class _Early:
     The tune stage runs on one core. The worker (:func:`warm_workers`) tunes
     the nominal optimum beside the robust one and designs the shape stage's
     robust inputs as soon as their designs are known; the stages then
-    :meth:`take` them (:class:`robustness.pool.Ahead`: the worker's result,
-    or the same call made here). A key holds every argument that can differ
+    :meth:`take` them (:class:`robustness.pool.Ahead`: the worker's result
+    if it is there, else the same call made here, never a wait). A key holds every argument that can differ
     (the design), so a stage takes only what it would have computed itself.
     With fewer than two streams nothing is started and every call is made
     where it is taken.

@@ -186,10 +186,11 @@ class Ahead:
     makes it) and picklable (a ``functools.partial`` of a module-level
     function).
 
-    :meth:`take` returns the worker's result, or makes the call here instead
-    when the worker has not started it yet (it is then cancelled), when it
-    raised there, or when the worker was lost: an error is always raised by
-    the caller's own call, as it would be without :class:`Ahead`.
+    :meth:`take` returns the worker's result if it is there, and never waits
+    for it: a call the worker has not finished (on a first run it may still
+    be compiling kernels), one that raised there, or one whose worker was
+    lost is made here instead, so an error is always raised by the caller's
+    own call, as it would be without :class:`Ahead`.
 
     Parameters
     ----------
@@ -209,8 +210,9 @@ class Ahead:
         self._future = get_reusable_executor(max_workers=n_jobs - 1).submit(_guarded, call)
 
     def take(self) -> object:
-        """The call's result: the worker's (waiting for it if it is under way), else made here."""
-        if self._future.cancel():  # not started: nothing to wait for
+        """The call's result: the worker's if it has finished it, else made here (the worker's is dropped)."""
+        if not self._future.done():
+            self._future.cancel()  # if it has not started; one that has runs to its end, unread
             return self._call()
         try:
             ok, value = self._future.result()

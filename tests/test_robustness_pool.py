@@ -114,6 +114,14 @@ def _pid_after(seconds: float) -> int:
     return os.getpid()
 
 
+def finished(ahead, timeout: float = 120.0):
+    """``ahead`` once its worker has made the call (polled: Ahead itself never waits)."""
+    deadline = time.monotonic() + timeout
+    while not ahead._future.done() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return ahead
+
+
 def test_ahead_takes_the_workers_result_or_makes_the_call_here():
     import functools
 
@@ -123,19 +131,16 @@ def test_ahead_takes_the_workers_result_or_makes_the_call_here():
 
     pool = get_reusable_executor(max_workers=1)
     pool.submit(_pid_after, 0.0).result(timeout=120)  # the worker is up
-    started = Ahead(2, functools.partial(_pid_after, 0.0))
-    deadline = time.monotonic() + 120
-    while not started._future.done() and time.monotonic() < deadline:  # taken once the worker made it
-        time.sleep(0.05)
+    started = finished(Ahead(2, functools.partial(_pid_after, 0.0)))
     assert started.take() != os.getpid(), "the idle worker should have made the call"
-    # a call the worker has not started yet is cancelled and made here: the worker is busy for 3 s,
-    # one more call waits in loky's call queue, so this one is still pending when it is taken
+    # a call the worker has not finished is never waited for: made here (the worker is busy for 3 s)
     pool.submit(_pid_after, 3.0)
-    pool.submit(_pid_after, 0.0)
     queued = Ahead(2, functools.partial(_pid_after, 0.0))
+    t0 = time.monotonic()
     assert queued.take() == os.getpid()
+    assert time.monotonic() - t0 < 2.5, "take() waited for the busy worker"
     # a call that raises in the worker raises here, from this process's own call
-    failing = Ahead(2, functools.partial(int, "not a number"))
+    failing = finished(Ahead(2, functools.partial(int, "not a number")))
     with pytest.raises(ValueError, match="not a number"):
         failing.take()
     with pytest.raises(ValueError, match="n_jobs = 1 leaves no worker"):

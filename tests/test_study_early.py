@@ -15,6 +15,8 @@ from pmbc.reports.config import StudyConfig
 from pmbc.reports.config_tables import ShapingConfig
 from pmbc.reports.study import _Early, _stage_shape, _start_shaping
 
+from .test_robustness_pool import finished
+
 PAPER = model.Design(model.PAPER_DESIGN.g, model.PAPER_DESIGN.r_c_over_r, model.PAPER_DESIGN.alpha,
                      model.PAPER_DESIGN.c_t)
 OTHER = replace(PAPER, g=0.8 * PAPER.g)
@@ -43,6 +45,8 @@ def test_inputs_designed_early_are_the_inputs_designed_here(tmp_path):
     early = _Early(2)
     # "paper" is started for another design than the stage asks for: it must be designed again here
     _start_shaping(cfg, model.PAPER_TUBE, early, [("open", None), ("paper", OTHER)])
+    for started in early._calls.values():  # made by the worker before the stage takes them
+        finished(started)
     got, files_early = _docs(cfg, tmp_path / "early", {"paper": PAPER}, early)
     assert files_early == files == ("shaping/open.json", "shaping/paper.json")
     assert got == here
