@@ -33,7 +33,8 @@ from pmbc.robustness.certify import certify
 from .config import load_config
 from .cli import out_dir
 from .store import check_writable_dir, write_json
-from .study import build_plant, scenarios_for
+from .study import build_plant
+from .study_design import scenarios_for
 from .tomlfile import located, read_toml
 
 HELP = "certify a design over the uncertainty box: guaranteed stability margin k* and worst-case margins"

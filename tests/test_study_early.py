@@ -13,7 +13,7 @@ from dataclasses import replace
 from pmbc import model
 from pmbc.reports.config import StudyConfig
 from pmbc.reports.config_tables import ShapingConfig
-from pmbc.reports.study import _Early, _stage_shape, _start_shaping
+from pmbc.reports.study_design import _Early, _stage_shape, _start_shaping
 
 from .test_robustness_pool import finished
 

@@ -278,7 +278,7 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant("sensitivity_wants_a_loop_figure", "robustness/sensitivity.py",
            "_FIGURES = _KEEP[:-1]\n", "_FIGURES = (\"damping_db\",)\n",
            ("tests/test_robustness_sensitivity.py",), "the Sobol and one-at-a-time evaluations skip the tracking figures"),
-    Mutant("early_takes_the_first_started", "reports/study.py",
+    Mutant("early_takes_the_first_started", "reports/study_design.py",
            "        started = self._calls.pop(key, None)\n",
            "        started = self._calls.pop(next(iter(self._calls), key), None)\n",
            ("tests/test_study_early.py",), "the shape stage takes an input designed early for another design"),
