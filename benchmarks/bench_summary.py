@@ -29,6 +29,12 @@ Run::
     python benchmarks/bench_summary.py --sobol 0              # memory only
     python benchmarks/bench_summary.py --sobol 0 --sizes 100000 1000000 3000000 --repeat 1
     python benchmarks/bench_summary.py --sobol 0 --baseline-tree /tmp/pmbc-old
+    python benchmarks/bench_summary.py --sizes --sobol 0          # the worst-case search alone
+
+Worst case. :func:`robustness.worst_case_search` of the default methods on
+one stream, each objective evaluating its own figure only, against the same
+search evaluating every figure (named baseline, interleaved; the points found
+must be the same).
 """
 
 from __future__ import annotations
@@ -142,15 +148,39 @@ def sobol_seconds(n: int) -> tuple[float, float]:
     return t_sobol, time.perf_counter() - t0
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000],
-                    help="sample counts; the first is the named baseline")
-    ap.add_argument("--baseline-tree", type=Path, help="another pmbc checkout to summarise the same files with")
-    ap.add_argument("--repeat", type=int, default=3, help="summaries per size and tree (medians)")
-    ap.add_argument("--sobol", type=int, default=4096, help="Sobol base samples (0 skips)")
-    args = ap.parse_args(argv)
-    print(f"pmbc summary benchmark: {os.cpu_count()} cores, medians of {args.repeat} runs")
+def worst_case_seconds(repeats: int) -> tuple[float, float]:
+    """The worst-case search of the default methods (one stream), and the same search evaluating every figure.
+
+    Named baseline: each objective's evaluation computing every figure of
+    the sample table (:func:`robustness.evaluate` without ``figures``, as
+    before the objectives asked for their own figure only), interleaved. The
+    two searches must find the same points: the results are compared.
+    """
+    from unittest import mock
+
+    from pmbc.robustness import worst_case
+
+    def every_figure(ev, pert, figures=None):
+        return rb.evaluate(ev, pert)
+
+    cfg = rb.SweepConfig()
+    rb.evaluate(rb.Evaluator(cfg), rb.DEFAULT_UNCERTAINTY.sample(4, seed=0))  # kernels loaded before timing
+    fast, slow = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        a = [w.to_dict() for w in rb.worst_case_search(cfg, rb.DEFAULT_UNCERTAINTY)]
+        fast.append(time.perf_counter() - t0)
+        with mock.patch.object(worst_case, "evaluate", every_figure):
+            t0 = time.perf_counter()
+            b = [w.to_dict() for w in rb.worst_case_search(cfg, rb.DEFAULT_UNCERTAINTY)]
+            slow.append(time.perf_counter() - t0)
+        if repr(a) != repr(b):
+            raise AssertionError("the worst-case search found other points when it evaluated every figure")
+    return float(np.median(fast)), float(np.median(slow))
+
+
+def summary_memory_lines(args) -> None:
+    """Print the summary's memory and time at each of ``args.sizes`` (for each tree)."""
     with tempfile.TemporaryDirectory(prefix="pmbc-bench-shim-") as shim:
         trees = {"this tree": None}
         if args.baseline_tree is not None:
@@ -170,6 +200,25 @@ def main(argv=None) -> int:
                     line += (f"; peak ratio vs {args.sizes[0]:.0e}: {ratio:.3f} "
                              f"({'within' if abs(ratio - 1) <= 0.2 else 'outside'} +-20 %)")
                 print(line, flush=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="*", default=[100_000, 1_000_000],
+                    help="sample counts; the first is the named baseline (none: skip the memory part)")
+    ap.add_argument("--baseline-tree", type=Path, help="another pmbc checkout to summarise the same files with")
+    ap.add_argument("--repeat", type=int, default=3, help="summaries per size and tree (medians)")
+    ap.add_argument("--sobol", type=int, default=4096, help="Sobol base samples (0 skips)")
+    ap.add_argument("--worst-case", type=int, default=3, help="interleaved worst-case searches each way (0 skips)")
+    args = ap.parse_args(argv)
+    print(f"pmbc summary benchmark: {os.cpu_count()} cores, medians of {args.repeat} runs")
+    if args.worst_case:
+        t_f, t_a = worst_case_seconds(args.worst_case)
+        print(f"worst-case search, default methods, one stream (median of {args.worst_case}): {t_f:.2f} s with "
+              f"each objective's own figure, {t_a:.2f} s evaluating every figure (baseline); ratio {t_a / t_f:.2f}x, "
+              "same points found", flush=True)
+    if args.sizes:
+        summary_memory_lines(args)
     if args.sobol:
         t_s, t_e = sobol_seconds(args.sobol)
         d = len(rb.DEFAULT_UNCERTAINTY.random_parameters)
