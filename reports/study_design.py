@@ -75,7 +75,10 @@ class _Early:
     def start(self, key: tuple, call: Callable[[], Any]) -> None:
         """Start ``call`` on the worker under ``key`` (nothing with one stream)."""
         if self.n_jobs >= 2 and key not in self._calls:
-            self._calls[key] = Ahead(self.n_jobs, call)
+            try:
+                self._calls[key] = Ahead(self.n_jobs, call)
+            except Exception:  # noqa: BLE001 - no worker to start it on (a pool shutting down): made when taken
+                pass
 
     def take(self, key: tuple, call: Callable[[], Any]) -> Any:
         """The result of the call started under ``key``, else ``call()`` here."""

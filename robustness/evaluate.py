@@ -340,7 +340,8 @@ def _evaluate_group(ev: Evaluator, p: Perturbations, piston_present: bool, out: 
     out["status"][rows] = status
 
 
-def evaluate(ev: Evaluator, pert: Perturbations, *, figures: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+def evaluate(ev: Evaluator, pert: Perturbations, *,
+             figures: str | tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
     """All per-sample figures of every configured method for one block of samples.
 
     Parameters
@@ -349,7 +350,7 @@ def evaluate(ev: Evaluator, pert: Perturbations, *, figures: tuple[str, ...] | N
         The nominal design (controller and references).
     pert : Perturbations
         The block; may mix samples with and without the piston term.
-    figures : tuple of str, optional
+    figures : str or tuple of str, optional
         Only these figures (of :data:`METRIC_COLUMNS`) are wanted, as by the
         objectives of the worst-case search: a single-loop feedback method's
         loop metrics (margins, peaks, damping) are skipped when none of them
@@ -372,7 +373,7 @@ def evaluate(ev: Evaluator, pert: Perturbations, *, figures: tuple[str, ...] | N
     """
     methods = ev.config.methods
     if figures is not None:
-        figures = tuple(figures)
+        figures = (figures,) if isinstance(figures, str) else tuple(figures)
         unknown = [f for f in figures if f not in METRIC_COLUMNS]
         if unknown:
             raise ValueError(f"figures {unknown} are not figures of the sample table; choose from "

@@ -473,10 +473,13 @@ def test_wanted_figures_alone_are_the_full_evaluations_floats(case, figure):
         assert np.all(np.isnan(part[c])), c
 
 
-def test_an_unknown_wanted_figure_is_named():
+def test_an_unknown_wanted_figure_is_named_and_one_name_is_one_figure():
     cfg = rb.SweepConfig(methods=("shaping",))
+    p = rb.Uncertainty().sample(2, seed=0)
     with pytest.raises(ValueError, match=r"\['rms_eror'\] are not figures"):
-        rb.evaluate(rb.Evaluator(cfg), rb.Uncertainty().sample(2, seed=0), figures=("rms_eror",))
+        rb.evaluate(rb.Evaluator(cfg), p, figures=("rms_eror",))
+    one, full = rb.evaluate(rb.Evaluator(cfg), p, figures="rms_error"), rb.evaluate(rb.Evaluator(cfg), p)
+    np.testing.assert_array_equal(one["rms_error"], full["rms_error"])
 
 
 @pytest.mark.parametrize("figure", ["rms_error", "outer_modulus_margin", "modulus_margin"])
