@@ -58,14 +58,15 @@ def scenarios_for(config: StudyConfig, tube: model.Tube) -> tuning.ScenarioSet:
 class _Early:
     """Calls of later stages started on the idle sweep worker while this process tunes, by key.
 
-    The tune stage runs on one core. The worker (:func:`warm_workers`) tunes
-    the nominal optimum beside the robust one and designs the shape stage's
-    robust inputs as soon as their designs are known; the stages then
-    :meth:`take` them (:class:`robustness.pool.Ahead`: the worker's result
-    if it is there, else the same call made here, never a wait). A key holds every argument that can differ
-    (the design), so a stage takes only what it would have computed itself.
-    With fewer than two streams nothing is started and every call is made
-    where it is taken.
+    The tune stage runs on one core. The worker
+    (:func:`robustness.pool.warm_workers`) tunes the nominal optimum beside
+    the robust one and designs the shape stage's robust inputs as soon as
+    their designs are known; the stages then :meth:`take` them
+    (:class:`robustness.pool.Ahead`: the worker's result if it is there, else
+    the same call made here, never a wait). A key holds every argument that
+    can differ (the design), so a stage takes only what it would have
+    computed itself. With fewer than two streams nothing is started and
+    every call is made where it is taken.
     """
 
     def __init__(self, n_jobs: int):
