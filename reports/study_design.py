@@ -73,9 +73,14 @@ class _Early:
         self.n_jobs = n_jobs
         self._calls: dict = {}
 
+    @property
+    def on(self) -> bool:
+        """Whether calls are started at all (a worker exists: two streams or more)."""
+        return self.n_jobs >= 2
+
     def start(self, key: tuple, call: Callable[[], Any]) -> None:
         """Start ``call`` on the worker under ``key`` (nothing with one stream)."""
-        if self.n_jobs >= 2 and key not in self._calls:
+        if self.on and key not in self._calls:
             try:
                 self._calls[key] = Ahead(self.n_jobs, call)
             except Exception:  # noqa: BLE001 - no worker to start it on (a pool shutting down): made when taken
@@ -107,7 +112,7 @@ def _shaping_call(config: StudyConfig, tube: model.Tube, box, design: model.Desi
 
 def _start_shaping(config: StudyConfig, tube: model.Tube, early: _Early, named: list) -> None:
     """Start the shape stage's calls for ``named`` ``(name, design)`` loops on the worker."""
-    if config.shaping.enabled and early.n_jobs >= 2:
+    if config.shaping.enabled and early.on:
         box = _shaping_box(config, tube)
         for name, design in named:
             early.start(("shape", name, design), _shaping_call(config, tube, box, design))
@@ -136,7 +141,7 @@ def _stage_tune(config: StudyConfig, run_dir: Path, tube: model.Tube, progress, 
              "robust": functools.partial(tuning.tune_robust, scen, spec, nominal=tube)}
     wanted = [name for name in calls if getattr(d, name)]
     order = wanted
-    if wanted == ["nominal", "robust"] and early.n_jobs >= 2:
+    if wanted == ["nominal", "robust"] and early.on:
         early.start(("tune", "nominal"), calls["nominal"])  # tuned by the worker beside the robust optimum
         order = ["robust", "nominal"]
     for name in order:
