@@ -1,12 +1,21 @@
 """Speed of the Monte-Carlo sweep against a plain python-control loop (same run, same metric set).
 
 Baseline (named): for each sample, one at a time, python-control builds the
-perturbed tube and the loop (``control.tf``, ``control.feedback``), takes
-the closed-loop poles (``control.poles``), the gain/phase margins
-(``control.stability_margins``), the damping, modulus and disk margins from
-``control.frequency_response`` on a 4000-point grid, and the tracking
-figures of the four methods from the responses at the scan harmonics (one
-inverse FFT per waveform). That is the "obvious" way to get the same table.
+perturbed tube and the loop (``control.tf``, ``control.feedback``) and
+computes the sample table's figures of the default methods the obvious way
+(:func:`_baseline_sample`): the verdicts of the tube, the loop and the
+calibration loop from ``control.poles``; gain, phase and delay margins from
+``control.stability_margins``; modulus and disk margins and the peak-gain
+change from ``control.frequency_response`` on a 4000-point grid, both
+damping figures on 2000 points of the resonance band; per method the eight
+tracking figures from the responses at the scan harmonics (one inverse FFT
+per waveform: error, charge, shape error), the calibrated method with its
+per-sample reference. That is the "obvious" way to get the same table; the
+run first checks that it is the same table (:func:`baseline_agreement`:
+equal verdicts, figures equal to rounding or to the grid's resolution).
+Until this release the baseline computed a subset (four methods, no
+shape-error or calibration figures, no ``damping_v2_db`` or delay margin),
+so its ratios then were lower for the same pmbc time.
 
 pmbc: :func:`robustness.evaluate` on whole chunks (one numpy pass per
 method), and :func:`robustness.run_sweep` with ``--jobs`` streams (this
@@ -55,47 +64,98 @@ from pmbc.model import kernels
 
 
 # ----------------------------------------------------------------------------- baseline
-def _baseline_sample(lam, gam, zeta, pole, Kc, refs, scan, grid):
+def _waveforms(c, scan):
+    """One period of ``sum_k Im(c_k e^{j k w0 t})`` (``c`` at the scan's orders), by one inverse real FFT."""
+    N = scan.samples_per_period
+    X = np.zeros(N // 2 + 1, complex)
+    X[scan.orders] = -0.5j * N * c
+    return np.fft.irfft(X, n=N)
+
+
+def _tracking_figures(r, H, Hq, scan, a):
+    """Every tracking figure of the sample table for reference harmonics ``r`` through ``H`` (charge through ``Hq``)."""
+    y = r * H
+    err = _waveforms(y - a, scan) / scan.amplitude
+    q = _waveforms(r * Hq, scan)
+    g = float(np.sum(y.real * a) / np.sum(a * a))  # the recalibrated gain g* = <y, f_d> / <f_d, f_d>
+    shape = _waveforms(y / g - a, scan) / scan.amplitude
+    mask = scan.central_mask
+    return {"rms_error": np.sqrt(np.mean(err**2)), "peak_error": np.abs(err).max(),
+            "rms_error_central": np.sqrt(np.mean(err[mask] ** 2)), "peak_error_central": np.abs(err[mask]).max(),
+            "peak_charge": np.abs(q).max(), "gain_error": g - 1.0,
+            "rms_shape_error": np.sqrt(np.mean(shape**2)), "peak_shape_error": np.abs(shape).max()}
+
+
+def _band(a2, poles):
+    """The resonance band of the sample table's damping figures (``model.damping.resonance_band``'s definition):
+    the bending mode and the closed-loop complex modes within an octave of it, widened by sqrt(2) each way."""
+    wb = np.sqrt(a2)
+    wn = [abs(p) for p in poles if p.imag > 0 and wb / 2 <= abs(p) <= 2 * wb]
+    return min([wb] + wn) / np.sqrt(2), max([wb] + wn) * np.sqrt(2)
+
+
+def _baseline_sample(lam, gam, zeta, pole, Kc, refs, scan, grid, band_points=2000):
+    """The sample table's figures of one tube, the obvious python-control way (grid maxima, FFTs per waveform).
+
+    Every figure ``robustness.evaluate`` reports for the default methods: the verdicts of the open loop,
+    the closed loop and the calibration loop from their poles; both damping figures over the resonance
+    band and the peak-gain change; gain, phase, modulus, disk and delay margins; the eight tracking
+    figures of each method, the calibrated one with its per-sample reference (eq. 5 on the closed
+    loop of the calibration tube: nominal drift factors, the sample's piston pole).
+    """
     import control
 
     e = model.PAPER_EMPIRICAL
-    s = control.tf("s")
-    Kp, a1, a2, d = gam * lam**2 * e.K, zeta * lam * e.a1, lam**2 * e.a2, gam * e.d
-    den = s**2 + a1 * s + a2
-    Gv = Kp / den - d
-    if not np.isnan(pole):
-        Gv = Gv - (Kp / a2 - d) * pole / (s + pole)
-    Gd = gam * a2 / den
-    cl = control.feedback(Gv, Kc, sign=+1)
-    stable = bool(np.all(control.poles(cl).real < 0))
-    out = {"stable": stable}
+
+    def tube(lam, gam, zeta):  # eqs. (3)-(4) from their coefficients, over one common denominator
+        Kp, a1, a2, d = gam * lam**2 * e.K, zeta * lam * e.a1, lam**2 * e.a2, gam * e.d
+        den = np.array([1.0, a1, a2])
+        num_v = np.polyadd([Kp], -d * den)
+        if not np.isnan(pole):  # - (Kp / a2 - d) p / (s + p)
+            num_v = np.polysub(np.polymul(num_v, [1.0, pole]), (Kp / a2 - d) * pole * den)
+            den_v = np.polymul(den, [1.0, pole])
+        else:
+            den_v = den
+        return control.tf(num_v, den_v), control.tf([gam * a2], den), a2
+
+    Gv, Gd, a2 = tube(lam, gam, zeta)
+    w = scan.harmonic_rad_s
+    a = model.triangle_harmonics(scan)
+    out = {"open_stable": bool(np.all(control.poles(Gv).real < 0))}  # the tube's poles (G_dq's among them)
+    cl = control.feedback(Gv, Kc, sign=+1)  # r -> v2 closed; its poles are the loop's
+    P = control.poles(cl)
+    stable = bool(np.all(P.real < 0))
+    out["stable"] = stable
     L = -Kc * Gv
     Sens = control.feedback(1, -L, sign=+1)  # 1 / (1 + L)
     Td = Gd * Sens
+    mag = lambda H, g: np.abs(control.frequency_response(H, g).complex).ravel()  # noqa: E731
     if stable:
-        gm, pm, _, _, _, _ = control.stability_margins(L, returnall=True)
-        out["gm"], out["pm"] = gm, pm
-        mag = lambda H: np.abs(control.frequency_response(H, grid).complex).ravel()  # noqa: E731
-        out["damping_db"] = 20 * np.log10(mag(Gd).max() / mag(Td).max())
-        s_abs = mag(Sens)
-        out["modulus_margin"] = 1 / s_abs.max()
-        out["disk_margin"] = 1 / np.abs(control.frequency_response(Sens, grid).complex.ravel() - 0.5).max()
-    w = scan.harmonic_rad_s
-    a = model.triangle_harmonics(scan)
-    N = scan.samples_per_period
+        gm, pm, _, _, wgc, _ = control.stability_margins(L, returnall=True)
+        out["gain_margin"] = float(np.min(gm)) if np.size(gm) else np.inf
+        pm, wgc = np.atleast_1d(pm), np.atleast_1d(wgc)
+        out["phase_margin_deg"] = float(pm[np.argmin(np.abs(pm))]) if pm.size else np.inf  # smallest |PM|
+        out["delay_margin_s"] = float(np.min(np.deg2rad(pm[pm > 0]) / wgc[pm > 0])) if np.any(pm > 0) else np.inf
+        band = np.geomspace(*_band(a2, P), band_points)
+        out["damping_db"] = 20 * np.log10(mag(Gd, band).max() / mag(Td, band).max())
+        out["damping_v2_db"] = 20 * np.log10(mag(Gv, band).max() / mag(cl, band).max())
+        out["peak_gain_change_db"] = 20 * np.log10(mag(Gd, grid).max() / mag(Td, grid).max())
+        S = control.frequency_response(Sens, grid).complex.ravel()
+        out["modulus_margin"] = 1 / np.abs(S).max()
+        out["disk_margin"] = 1 / np.abs(S - 0.5).max()
+    Gd_w, Td_w, S_w = Gd(1j * w), Td(1j * w), Sens(1j * w)
     for m, r in refs.items():
-        if m.startswith("feedback") and not stable:
+        fb = m.startswith("feedback")
+        if fb and not stable:
             continue
-        H = (Td if m.startswith("feedback") else Gd)(1j * w)
-        X = np.zeros(N // 2 + 1, complex)
-        X[scan.orders] = -0.5j * N * (r * H - a)
-        err = np.fft.irfft(X, n=N) / scan.amplitude
-        Xq = np.zeros(N // 2 + 1, complex)
-        Xq[scan.orders] = -0.5j * N * (r * (Sens(1j * w) if m.startswith("feedback") else 1.0))
-        q = np.fft.irfft(Xq, n=N)
-        mask = scan.central_mask
-        out[m] = (np.sqrt(np.mean(err**2)), np.abs(err).max(), np.sqrt(np.mean(err[mask] ** 2)),
-                  np.abs(err[mask]).max(), np.abs(q).max())
+        if r is None:  # calibrated: eq. (5) on the calibration loop, if it is stable
+            Gv_c, Gd_c, _ = tube(1.0, 1.0, 1.0)
+            cl_c = control.feedback(Gv_c, Kc, sign=+1)
+            out[m + ":calibration_stable"] = bool(np.all(control.poles(cl_c).real < 0))
+            if not out[m + ":calibration_stable"]:
+                continue
+            r = a / (Gd_c(1j * w) / (1 + (-Kc * Gv_c)(1j * w)))
+        out[m] = _tracking_figures(r, Td_w if fb else Gd_w, S_w if fb else 1.0, scan, a)
     return out
 
 
@@ -109,7 +169,7 @@ def _baseline_runs(n: int):
     Kc = control.tf(np.asarray(K.num, float), np.asarray(K.den, float))
     p = rb.DEFAULT_UNCERTAINTY.sample(n, seed=1)
     grid = np.concatenate([[0.0], np.logspace(-1, 5, 4000)])
-    refs = {m: r for m, r in ev.references.items() if r is not None}  # per-sample refs skipped
+    refs = dict(ev.references)  # None: the calibrated method, whose reference is made per sample
     while True:
         with threadpool_limits(limits=1, user_api="blas"):  # one core means one BLAS thread, for both
             t0 = time.perf_counter()
@@ -117,6 +177,46 @@ def _baseline_runs(n: int):
                 _baseline_sample(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i],
                                  Kc, refs, cfg.scan, grid)
             yield (time.perf_counter() - t0) / n
+
+
+def baseline_agreement(n: int) -> dict:
+    """How closely the python-control loop's figures match ``robustness.evaluate`` on the same ``n`` tubes.
+
+    The verdicts must be equal; a figure's largest relative difference is
+    printed (grid maxima against refined peaks, FFT samples against refined
+    crests, so pmbc's peaks are never below the baseline's by more than rounding).
+    """
+    import control
+
+    cfg = rb.SweepConfig()
+    ev = rb.Evaluator(cfg)
+    K = ev.controller
+    Kc = control.tf(np.asarray(K.num, float), np.asarray(K.den, float))
+    p = rb.DEFAULT_UNCERTAINTY.sample(n, seed=1)
+    grid = np.concatenate([[0.0], np.logspace(-1, 5, 4000)])
+    tab = rb.evaluate(ev, p)
+    methods = cfg.methods
+    row = {(int(s), methods[m]): i for i, (s, m) in enumerate(zip(tab["sample"], tab["method"]))}
+    verdicts, diffs = 0, {}
+    for i in range(n):
+        b = _baseline_sample(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i],
+                             Kc, dict(ev.references), cfg.scan, grid)
+        for m in methods:
+            j = row[(int(p.sample[i]), m)]
+            fb = m in rb.config.FEEDBACK_METHODS
+            if bool(tab["stable"][j]) != (b["stable"] if fb else b["open_stable"]):
+                raise AssertionError(f"tube {i}, {m}: the verdicts differ")
+            verdicts += 1
+            figs = dict(b.get(m, {}))
+            if fb and b["stable"]:
+                figs.update({c: b[c] for c in ("damping_db", "damping_v2_db", "peak_gain_change_db",
+                                               "modulus_margin", "disk_margin", "gain_margin", "phase_margin_deg",
+                                               "delay_margin_s")})
+            for c, v in figs.items():
+                if np.isfinite(v) and np.isfinite(tab[c][j]):
+                    d = abs(tab[c][j] - v) / max(abs(v), 1e-12)
+                    diffs[c] = max(diffs.get(c, 0.0), d)
+    return {"verdicts": verdicts, "diffs": diffs}
 
 
 def _interleaved_runs(ev, p, repeats: int, before=lambda: None):
@@ -336,6 +436,10 @@ def main(argv=None) -> int:
     print(f"first evaluate in a fresh process: {cold['first']:.1f} s with an empty numba cache (compile), "
           f"{warm['first']:.1f} s with the cache, {ref['first']:.1f} s on the numpy path; "
           f"compile cost {cold['first'] - ref['first']:.1f} s, paid once per machine")
+    agree = baseline_agreement(args.baseline_samples)
+    print(f"python-control loop against pmbc on the same {args.baseline_samples} tubes: {agree['verdicts']} "
+          "verdicts equal; largest relative difference per figure: "
+          + ", ".join(f"{c} {d:.0e}" for c, d in sorted(agree["diffs"].items())))
     r = per_sample_rounds(args.baseline_samples, args.chunk_size, args.repeats, tuple(args.methods.split(",")))
     base, ours, ours_numpy = r["base"], r["kernels"], r["numpy"]
     print(f"per-sample timing, one core, {args.repeats} interleaved rounds (python-control loop over "
