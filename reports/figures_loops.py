@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import matplotlib
+import matplotlib.ticker
 import numpy as np
 
 from . import figures as F
@@ -69,12 +70,19 @@ def nyquist(loops: Mapping[str, np.ndarray], disks: Mapping[str, float], title: 
 
 
 def _damping_lines(ax, radius: float, zetas=(0.005, 0.05, 0.2, 0.5, 0.9)) -> None:
-    for z in zetas:
+    """Lines of constant damping ratio, each labelled at its own distance from the origin.
+
+    The lightly damped lines all but meet near the imaginary axis: labels at one
+    radius would print over each other there, so the label of the ``i``-th
+    smallest ratio sits at ``0.92 - 0.14 i`` of the radius along its line.
+    """
+    for i, z in enumerate(sorted(zetas)):
         th = np.arccos(z)
         ax.plot([0, -radius * np.cos(th)], [0, radius * np.sin(th)], color="#BBBBBB", lw=0.7, zorder=0)
         ax.plot([0, -radius * np.cos(th)], [0, -radius * np.sin(th)], color="#BBBBBB", lw=0.7, zorder=0)
-        ax.annotate(f"ζ={z:g}", (-radius * np.cos(th) * 0.92, radius * np.sin(th) * 0.92), fontsize=8,
-                    color="#777777")
+        at = max(0.92 - 0.14 * i, 0.2) * radius
+        ax.annotate(f"ζ={z:g}", (-at * np.cos(th), at * np.sin(th)), fontsize=8, color="#777777",
+                    ha="right", va="center")
 
 
 def pole_map(poles: Mapping[str, np.ndarray], zeros: Mapping[str, np.ndarray] | None, title: str,
@@ -105,6 +113,7 @@ def pole_map(poles: Mapping[str, np.ndarray], zeros: Mapping[str, np.ndarray] | 
             for a_ in (ax, az):
                 a_.plot(z.real, z.imag, "o", mfc="none", color=st["color"], ms=6,
                         label=f"{label} zeros" if a_ is ax else None)
+        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(5))  # five-digit rad/s labels: fewer ticks
         az.set_xlim(-slow_rad_s, 0.1 * slow_rad_s)
         az.set_ylim(-slow_rad_s, slow_rad_s)
         for a_, t in ((ax, title), (az, f"zoom: |s| ≤ {slow_rad_s:.3g} rad/s")):
