@@ -129,7 +129,7 @@ def _baseline_sample(lam, gam, zeta, pole, Kc, refs, scan, grid, band_points=200
     L = -Kc * Gv
     Sens = control.feedback(1, -L, sign=+1)  # 1 / (1 + L)
     Td = Gd * Sens
-    mag = lambda H, g: np.abs(control.frequency_response(H, g).complex).ravel()  # noqa: E731
+    mag = lambda H, g: np.abs(np.asarray(control.frequency_response(H, g).complex)).ravel()  # noqa: E731
     if stable:
         gm, pm, _, _, wgc, _ = control.stability_margins(L, returnall=True)
         out["gain_margin"] = float(np.min(gm)) if np.size(gm) else np.inf
@@ -140,7 +140,7 @@ def _baseline_sample(lam, gam, zeta, pole, Kc, refs, scan, grid, band_points=200
         out["damping_db"] = 20 * np.log10(mag(Gd, band).max() / mag(Td, band).max())
         out["damping_v2_db"] = 20 * np.log10(mag(Gv, band).max() / mag(cl, band).max())
         out["peak_gain_change_db"] = 20 * np.log10(mag(Gd, grid).max() / mag(Td, grid).max())
-        S = control.frequency_response(Sens, grid).complex.ravel()
+        S = np.asarray(control.frequency_response(Sens, grid).complex).ravel()
         out["modulus_margin"] = 1 / np.abs(S).max()
         out["disk_margin"] = 1 / np.abs(S - 0.5).max()
     Gd_w, Td_w, S_w = Gd(1j * w), Td(1j * w), Sens(1j * w)
@@ -182,9 +182,13 @@ def _baseline_runs(n: int):
 def baseline_agreement(n: int) -> dict:
     """How closely the python-control loop's figures match ``robustness.evaluate`` on the same ``n`` tubes.
 
-    The verdicts must be equal; a figure's largest relative difference is
-    printed (grid maxima against refined peaks, FFT samples against refined
-    crests, so pmbc's peaks are never below the baseline's by more than rounding).
+    The verdicts, and which figures exist, must be equal; per figure the
+    largest difference is returned (in dB for the decibel figures, else
+    relative). Grid maxima stand against refined peaks and FFT samples
+    against refined crests, so the peak figures differ by the grid's
+    resolution: most for the all-frequency peak of a lightly damped open
+    loop (``peak_gain_change_db``), which the 4000-point grid can miss by
+    more than a decibel.
     """
     import control
 
@@ -213,9 +217,11 @@ def baseline_agreement(n: int) -> dict:
                                                "modulus_margin", "disk_margin", "gain_margin", "phase_margin_deg",
                                                "delay_margin_s")})
             for c, v in figs.items():
-                if np.isfinite(v) and np.isfinite(tab[c][j]):
-                    d = abs(tab[c][j] - v) / max(abs(v), 1e-12)
-                    diffs[c] = max(diffs.get(c, 0.0), d)
+                if np.isfinite(v) != np.isfinite(tab[c][j]):
+                    raise AssertionError(f"tube {i}, {m}: {c} is {v} here and {tab[c][j]} in pmbc")
+                if np.isfinite(v):  # decibels as a difference in dB, the others relative
+                    d = abs(tab[c][j] - v) / (1.0 if c.endswith("_db") else max(abs(v), 1e-12))
+                    diffs[c] = max(diffs.get(c, 0.0), float(d))
     return {"verdicts": verdicts, "diffs": diffs}
 
 
@@ -438,8 +444,8 @@ def main(argv=None) -> int:
           f"compile cost {cold['first'] - ref['first']:.1f} s, paid once per machine")
     agree = baseline_agreement(args.baseline_samples)
     print(f"python-control loop against pmbc on the same {args.baseline_samples} tubes: {agree['verdicts']} "
-          "verdicts equal; largest relative difference per figure: "
-          + ", ".join(f"{c} {d:.0e}" for c, d in sorted(agree["diffs"].items())))
+          "verdicts equal; largest difference per figure (dB for *_db, else relative): "
+          + ", ".join(f"{c} {d:.1g}" for c, d in sorted(agree["diffs"].items())))
     r = per_sample_rounds(args.baseline_samples, args.chunk_size, args.repeats, tuple(args.methods.split(",")))
     base, ours, ours_numpy = r["base"], r["kernels"], r["numpy"]
     print(f"per-sample timing, one core, {args.repeats} interleaved rounds (python-control loop over "
