@@ -14,8 +14,10 @@ per-sample reference. That is the "obvious" way to get the same table; the
 run first checks that it is the same table (:func:`baseline_agreement`:
 equal verdicts, figures equal to rounding or to the grid's resolution).
 Until this release the baseline computed a subset (four methods, no
-shape-error or calibration figures, no ``damping_v2_db`` or delay margin),
-so its ratios then were lower for the same pmbc time.
+shape-error or calibration figures, no ``damping_v2_db`` or delay margin)
+and built each tube by ``control.tf("s")`` algebra, which cost about what
+the missing figures cost: 10.6 and 10.5 ms per sample, measured the same
+day, so the ratios of the two releases compare.
 
 pmbc: :func:`robustness.evaluate` on whole chunks (one numpy pass per
 method), and :func:`robustness.run_sweep` with ``--jobs`` streams (this
