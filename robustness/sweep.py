@@ -43,7 +43,7 @@ from pmbc.model._checks import check_choice, check_int
 
 from .config import SweepConfig, config_hash
 from .evaluate import Evaluator, evaluate
-from .pool import shared_results
+from .pool import shared_results, warm_workers
 from .store import RunStore, arrow_to_columns, encode_chunk, now_iso, run_lock, to_arrow
 from .uncertainty import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty, chunk_bounds
 from .writer import ChunkWriter
@@ -385,9 +385,13 @@ def run_sweep(config: SweepConfig, source: Uncertainty | Perturbations = DEFAULT
     if len(set(order)) != len(order):
         raise ValueError("chunks lists a chunk twice")
     t0 = time.perf_counter()
+    if backend == "loky" and n_jobs >= 2 and len(order) >= 2:
+        # the workers start (interpreter, imports, compiled kernels: 1.5-4 s) while this
+        # process loads its own kernels below, instead of after it
+        warm_workers(n_jobs)
     src = source_dict(source)
     chash = config_hash(config, src)
-    ev = Evaluator(config)  # validates the design once, before any worker starts
+    ev = Evaluator(config)  # validates the design once, before any chunk is computed
     with contextlib.ExitStack() as held:
         if out is not None:
             held.enter_context(run_lock(out))

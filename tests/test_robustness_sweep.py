@@ -87,6 +87,22 @@ def test_dask_local_cluster_started_by_the_engine(reference_table):
     assert_identical(reference_table, rb.run_sweep(CFG, backend="dask", n_jobs=2).table())
 
 
+def test_loky_workers_start_before_this_process_loads_its_kernels(monkeypatch):
+    """With two streams the worker is started before the Evaluator, so that its start-up overlaps this one's."""
+    from pmbc.robustness import sweep
+
+    events = []
+    real = sweep.Evaluator
+    monkeypatch.setattr(sweep, "warm_workers", lambda n: events.append(("warm", n)))
+    monkeypatch.setattr(sweep, "Evaluator", lambda cfg: events.append(("evaluator",)) or real(cfg))
+    rb.run_sweep(CFG, n_jobs=2)
+    assert events[:2] == [("warm", 2), ("evaluator",)]
+    for kw in ({"n_jobs": 1}, {"n_jobs": 2, "chunks": [0]}):  # one stream, or one chunk: nothing to start
+        events.clear()
+        rb.run_sweep(CFG, **kw)
+        assert events and ("warm", 2) not in events, kw
+
+
 def test_explicit_perturbations_are_swept_as_given():
     p = rb.Uncertainty().sample(40, seed=4)
     run = rb.run_sweep(rb.SweepConfig(samples=1, chunk_size=16, worst_case=False), p)

@@ -285,6 +285,10 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant("ahead_never_falls_back", "robustness/pool.py",
            "        return value if ok else self._call()\n", "        return value\n",
            ("tests/test_robustness_pool.py",), "a call that failed on the worker returns None instead of raising"),
+    Mutant("sweep_starts_workers_for_one_chunk", "robustness/sweep.py",
+           "    if backend == \"loky\" and n_jobs >= 2 and len(order) >= 2:\n",
+           "    if backend == \"loky\" and n_jobs >= 2:\n",
+           ("tests/test_robustness_sweep.py",), "a sweep of one chunk starts a worker it never uses"),
 )
 
 
