@@ -63,6 +63,7 @@ from threadpoolctl import threadpool_limits
 from pmbc import model
 from pmbc import robustness as rb
 from pmbc.model import kernels
+from pmbc.model.damping import resonance_band
 
 
 # ----------------------------------------------------------------------------- baseline
@@ -86,14 +87,6 @@ def _tracking_figures(r, H, Hq, scan, a):
             "rms_error_central": np.sqrt(np.mean(err[mask] ** 2)), "peak_error_central": np.abs(err[mask]).max(),
             "peak_charge": np.abs(q).max(), "gain_error": g - 1.0,
             "rms_shape_error": np.sqrt(np.mean(shape**2)), "peak_shape_error": np.abs(shape).max()}
-
-
-def _band(a2, poles):
-    """The resonance band of the sample table's damping figures (``model.damping.resonance_band``'s definition):
-    the bending mode and the closed-loop complex modes within an octave of it, widened by sqrt(2) each way."""
-    wb = np.sqrt(a2)
-    wn = [abs(p) for p in poles if p.imag > 0 and wb / 2 <= abs(p) <= 2 * wb]
-    return min([wb] + wn) / np.sqrt(2), max([wb] + wn) * np.sqrt(2)
 
 
 def _baseline_sample(lam, gam, zeta, pole, Kc, refs, scan, grid, band_points=2000):
@@ -138,7 +131,8 @@ def _baseline_sample(lam, gam, zeta, pole, Kc, refs, scan, grid, band_points=200
         pm, wgc = np.atleast_1d(pm), np.atleast_1d(wgc)
         out["phase_margin_deg"] = float(pm[np.argmin(np.abs(pm))]) if pm.size else np.inf  # smallest |PM|
         out["delay_margin_s"] = float(np.min(np.deg2rad(pm[pm > 0]) / wgc[pm > 0])) if np.any(pm > 0) else np.inf
-        band = np.geomspace(*_band(a2, P), band_points)
+        # the band is pmbc's definition (the bending mode and the closed-loop modes near it)
+        band = np.geomspace(*(float(x[0]) for x in resonance_band(np.sqrt([a2]), P[None, :])), band_points)
         out["damping_db"] = 20 * np.log10(mag(Gd, band).max() / mag(Td, band).max())
         out["damping_v2_db"] = 20 * np.log10(mag(Gv, band).max() / mag(cl, band).max())
         out["peak_gain_change_db"] = 20 * np.log10(mag(Gd, grid).max() / mag(Td, grid).max())
@@ -161,23 +155,29 @@ def _baseline_sample(lam, gam, zeta, pole, Kc, refs, scan, grid, band_points=200
     return out
 
 
-def _baseline_runs(n: int):
-    """Yield seconds per sample of the python-control loop over ``n`` tubes, one pass per ``next`` (one BLAS thread)."""
+def _baseline_inputs(n: int):
+    """The default sweep's config and nominal design, ``n`` tubes (seed 1) and the rest of
+    :func:`_baseline_sample`'s arguments: ``K(s)`` as ``control.tf``, the references, the scan, the grid."""
     import control
 
     cfg = rb.SweepConfig()
     ev = rb.Evaluator(cfg)
     K = ev.controller
     Kc = control.tf(np.asarray(K.num, float), np.asarray(K.den, float))
-    p = rb.DEFAULT_UNCERTAINTY.sample(n, seed=1)
     grid = np.concatenate([[0.0], np.logspace(-1, 5, 4000)])
-    refs = dict(ev.references)  # None: the calibrated method, whose reference is made per sample
+    # None: the calibrated method, whose reference is made per sample
+    return cfg, ev, rb.DEFAULT_UNCERTAINTY.sample(n, seed=1), (Kc, dict(ev.references), cfg.scan, grid)
+
+
+def _baseline_runs(n: int):
+    """Yield seconds per sample of the python-control loop over ``n`` tubes, one pass per ``next`` (one BLAS thread)."""
+    cfg, ev, p, args = _baseline_inputs(n)
     while True:
         with threadpool_limits(limits=1, user_api="blas"):  # one core means one BLAS thread, for both
             t0 = time.perf_counter()
             for i in range(n):
                 _baseline_sample(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i],
-                                 Kc, refs, cfg.scan, grid)
+                                 *args)
             yield (time.perf_counter() - t0) / n
 
 
@@ -192,21 +192,13 @@ def baseline_agreement(n: int) -> dict:
     loop (``peak_gain_change_db``), which the 4000-point grid can miss by
     more than a decibel.
     """
-    import control
-
-    cfg = rb.SweepConfig()
-    ev = rb.Evaluator(cfg)
-    K = ev.controller
-    Kc = control.tf(np.asarray(K.num, float), np.asarray(K.den, float))
-    p = rb.DEFAULT_UNCERTAINTY.sample(n, seed=1)
-    grid = np.concatenate([[0.0], np.logspace(-1, 5, 4000)])
+    cfg, ev, p, args = _baseline_inputs(n)
     tab = rb.evaluate(ev, p)
     methods = cfg.methods
     row = {(int(s), methods[m]): i for i, (s, m) in enumerate(zip(tab["sample"], tab["method"]))}
     verdicts, diffs = 0, {}
     for i in range(n):
-        b = _baseline_sample(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i],
-                             Kc, dict(ev.references), cfg.scan, grid)
+        b = _baseline_sample(p.resonance_factor[i], p.gain_factor[i], p.damping_factor[i], p.piston_pole[i], *args)
         for m in methods:
             j = row[(int(p.sample[i]), m)]
             fb = m in rb.config.FEEDBACK_METHODS
