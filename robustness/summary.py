@@ -38,9 +38,7 @@ from .order_stats import (QUANTILES, _all_stats, _cdf_index, _order_stats, _pair
                           median_interval, wilson_interval)
 from .pool import shared_results
 from .sample_columns import FIGURES, _bin_specs, _Diff, _Gather, _MostUnstable, _Table
-from .sensitivity import sensitivity as sensitivity_analysis
 from .uncertainty import PARAMETERS, Perturbations, Uncertainty
-from .worst_case import worst_case_search
 
 __all__ = ["QUANTILES", "ERROR_FIGURES", "PAIRED_FIGURES", "wilson_interval", "median_interval", "summarise",
            "summarise_run", "nominal_figures"]
@@ -412,6 +410,11 @@ def summarise_run(data, config: SweepConfig, source: Uncertainty | Perturbations
     ``one_at_a_time`` and ``sobol`` (:func:`robustness.sensitivity.sensitivity`,
     ``config.sensitivity_samples`` Sobol base samples).
     """
+    # on first use, here: a worker running one of summarise's passes unpickles this module and needs
+    # neither (scipy.stats and scipy.optimize cost it 0.8 s of imports before its first pass)
+    from .sensitivity import sensitivity as sensitivity_analysis
+    from .worst_case import worst_case_search
+
     out = summarise(data, config, source, n_bins=n_bins, n_jobs=n_jobs)
     worst_case = config.worst_case if worst_case is None else worst_case
     if worst_case and isinstance(source, Uncertainty):

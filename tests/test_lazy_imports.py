@@ -29,6 +29,29 @@ def test_a_sweep_worker_imports_none_of_the_summary_or_tuning_stack():
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
 
 
+def test_a_summary_pass_in_a_worker_imports_none_of_the_search_stack(tmp_path):
+    # what a loky worker does for one of summarise's passes over a stored run: unpickle the table and
+    # summary._group_outcomes, then read the chunk files (scipy.stats and scipy.optimize once cost it 0.8 s)
+    import pickle
+
+    from pmbc import robustness as rb
+    from pmbc.robustness.sample_columns import _Gather, _Table
+
+    cfg = rb.SweepConfig(samples=64, chunk_size=32, worst_case=False, sensitivity=False)
+    run = rb.run_sweep(cfg, out=tmp_path / "run")
+    tab = _Table(run, cfg.methods, ())
+    job = tmp_path / "pass.pkl"
+    job.write_bytes(pickle.dumps((tab, [_Gather(tab, "rms_error", "shaping")])))
+    code = ("import json, pickle, sys\n"
+            f"tab, group = pickle.loads(open({str(job)!r}, 'rb').read())\n"
+            "from pmbc.robustness.summary import _group_outcomes\n"
+            "i, out = _group_outcomes(tab, (0, group))\n"
+            "assert out[0]['quantiles']['n'] > 0\n"
+            f"print(json.dumps([m for m in {list(HEAVY[1:3])!r} if m in sys.modules]))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+
+
 @pytest.mark.parametrize("package", ["pmbc", "pmbc.model", "pmbc.robustness"])
 def test_every_public_name_resolves_to_its_defining_object(package):
     mod = importlib.import_module(package)
