@@ -53,7 +53,6 @@ class _Table:
         self.methods = tuple(methods)
         store = getattr(data, "store", None) if not hasattr(data, "read_arrow") else data
         self._files = list(store.chunk_files()) if store is not None else None
-        self._footers: dict = {}  # chunk file -> its parsed Parquet footer (pyarrow FileMetaData)
         if self._files is not None and not self._files:
             raise FileNotFoundError(f"the sweep in {str(store.path)!r} has no finished chunks")
         self._sizes: list[int] = []  # rows per method in each part
@@ -120,11 +119,8 @@ class _Table:
         cols = list(dict.fromkeys(columns))
         if self._files is not None:
             # one file handle per read, no pre-buffering, no thread pool: the cheapest read of a few
-            # columns of a small file (measured: about half the time of pq.read_table); each footer is
-            # parsed at the table's first read and reused by its later passes (it cost a third of a
-            # one-column read of a chunk file)
-            with pq.ParquetFile(self._files[k], pre_buffer=False, metadata=self._footers.get(k)) as f:
-                self._footers.setdefault(k, f.metadata)
+            # columns of a small file (measured: about half the time of pq.read_table)
+            with pq.ParquetFile(self._files[k], pre_buffer=False) as f:
                 t = f.read(columns=cols, use_threads=False)
             return {c: t.column(c) for c in cols}
         d = self._data
@@ -141,7 +137,6 @@ class _Table:
     def __getstate__(self) -> dict:
         # a stored table travels to a worker without its source object (the files are what a pass reads)
         state = dict(self.__dict__)
-        state["_footers"] = {}  # a worker parses the footers it reads (7 kB each: not sent with every pass)
         if self._files is not None:
             state["_data"] = None
         return state
