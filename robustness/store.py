@@ -90,11 +90,8 @@ def encode_chunk(chunk: int, columns: dict[str, np.ndarray], methods: tuple, con
                                         "pmbc.rows": n_rows, "pmbc.start": start, "pmbc.stop": stop})
     buf = io.BytesIO()
     # dictionary pages only for the string columns: on the float figures Parquet's dictionary attempt
-    # only costs (measured on a default chunk: 13.5 -> 6.6 ms per encode, 1.11 -> 0.83 MB per file).
-    # LZ4, not zstd: the summary decodes each column once per pass, and LZ4 decodes twice as fast for
-    # a quarter more bytes (measured on a default chunk, 2337 kB uncompressed: zstd 815 kB, LZ4 1022 kB;
-    # encode 7.6 -> 5.6 ms; a four-column read 0.89 -> 0.47 ms)
-    pq.write_table(table, buf, compression="lz4", write_page_checksum=True, use_dictionary=list(DICTIONARY_COLUMNS))
+    # only costs (measured on a default chunk: 13.5 -> 6.6 ms per encode, 1.11 -> 0.83 MB per file)
+    pq.write_table(table, buf, compression="zstd", write_page_checksum=True, use_dictionary=list(DICTIONARY_COLUMNS))
     blob = buf.getvalue()
     return blob, {"start": start, "stop": stop, "rows": n_rows, "sha256": hashlib.sha256(blob).hexdigest()}
 
