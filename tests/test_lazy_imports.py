@@ -47,7 +47,7 @@ def test_a_summary_pass_in_a_worker_imports_none_of_the_search_stack(tmp_path):
             "from pmbc.robustness.summary import _group_outcomes\n"
             "i, out = _group_outcomes(tab, (0, group))\n"
             "assert out[0]['quantiles']['n'] > 0\n"
-            f"print(json.dumps([m for m in {list(HEAVY[1:3])!r} if m in sys.modules]))\n")
+            "print(json.dumps([m for m in ('scipy.optimize', 'scipy.stats') if m in sys.modules]))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
 
