@@ -410,14 +410,14 @@ def summarise_run(data, config: SweepConfig, source: Uncertainty | Perturbations
     ``one_at_a_time`` and ``sobol`` (:func:`robustness.sensitivity.sensitivity`,
     ``config.sensitivity_samples`` Sobol base samples).
     """
-    # on first use, here: a worker running one of summarise's passes unpickles this module and needs
-    # neither (scipy.stats and scipy.optimize cost it 0.8 s of imports before its first pass)
-    from .sensitivity import sensitivity as sensitivity_analysis
-    from .worst_case import worst_case_search
-
+    # each analysis imports its module when it runs: a worker running one of summarise's passes
+    # unpickles this module and needs neither, and a summary without the Sobol analysis does not
+    # need scipy.stats (0.5 s of imports in a fresh process; with scipy.optimize, 0.8 s in a worker)
     out = summarise(data, config, source, n_bins=n_bins, n_jobs=n_jobs)
     worst_case = config.worst_case if worst_case is None else worst_case
     if worst_case and isinstance(source, Uncertainty):
+        from .worst_case import worst_case_search
+
         results = [w.to_dict() for w in worst_case_search(config, source, monte_carlo=out["per_method"],
                                                                     n_jobs=n_jobs)]
         out["worst_case"] = results
@@ -425,6 +425,8 @@ def summarise_run(data, config: SweepConfig, source: Uncertainty | Perturbations
             out["per_method"][r["method"]].setdefault("worst_case", {})[r["figure"]] = r
     sensitivity = config.sensitivity if sensitivity is None else sensitivity
     if sensitivity and isinstance(source, Uncertainty) and source.random_parameters:
+        from .sensitivity import sensitivity as sensitivity_analysis
+
         out["sensitivity"] = sensitivity_analysis(config, source, n_sobol=config.sensitivity_samples,
                                                   n_jobs=n_jobs)
     return out

@@ -52,6 +52,24 @@ def test_a_summary_pass_in_a_worker_imports_none_of_the_search_stack(tmp_path):
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
 
 
+def test_a_summary_without_the_sobol_analysis_does_not_import_scipy_stats(tmp_path):
+    # summarise_run imports robustness.sensitivity (scipy.stats: 0.5 s in a fresh process) only to run
+    # the analysis; the Monte-Carlo statistics themselves need none of it
+    from pmbc import robustness as rb
+
+    cfg = rb.SweepConfig(samples=64, chunk_size=32, worst_case=False, sensitivity=False)
+    rb.run_sweep(cfg, out=tmp_path / "run")
+    code = ("import json, sys\n"
+            "from pmbc import robustness as rb\n"
+            "cfg = rb.SweepConfig(samples=64, chunk_size=32, worst_case=False, sensitivity=False)\n"
+            f"run = rb.run_sweep(cfg, out={str(tmp_path / 'run')!r}, resume=True)\n"
+            "s = rb.summarise_run(run, cfg, rb.DEFAULT_UNCERTAINTY)\n"
+            "assert s['samples'] == 64 and 'sensitivity' not in s\n"
+            "print(json.dumps('scipy.stats' in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) is False
+
+
 @pytest.mark.parametrize("package", ["pmbc", "pmbc.model", "pmbc.robustness"])
 def test_every_public_name_resolves_to_its_defining_object(package):
     mod = importlib.import_module(package)
