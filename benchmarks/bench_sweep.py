@@ -33,6 +33,7 @@ Run::
 
     python benchmarks/bench_sweep.py                  # 1e5 and 1e6 samples, --jobs 2
     python benchmarks/bench_sweep.py --big 0          # skip the 1e6 run
+    python benchmarks/bench_sweep.py --scaling 3 --scaling-samples 1000000   # the --jobs ratio at 1e6, 3 pairs
     python benchmarks/bench_sweep.py --profile        # where the time goes in one chunk
     python benchmarks/bench_sweep.py --tracking       # model.tracking_metrics alone, kernels on and off
 
@@ -408,8 +409,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--scaling", type=int, default=1, help="interleaved --jobs 1 / --jobs N sweep pairs "
                     "for the scaling ratio (0 skips; default 1)")
-    ap.add_argument("--scaling-samples", type=int, default=None, help="samples of each scaling sweep "
-                    "(default --samples)")
+    ap.add_argument("--scaling-samples", type=int, nargs="+", default=None, metavar="N",
+                    help="sizes of the scaling sweeps, one ratio each (default --samples and --big: the "
+                    "target is stated at 1e6, and 1e5 shows what the fixed costs take)")
     ap.add_argument("--profile", action="store_true", help="print where the time goes in one chunk")
     ap.add_argument("--methods", default=",".join(rb.METHODS), help="comma-separated methods of the "
                     "evaluate timing (default all)")
@@ -452,9 +454,9 @@ def main(argv=None) -> int:
           "(target >= 300x)")
     if args.profile:
         print(profile_chunk(args.chunk_size))
-    if args.scaling and (args.scaling_samples or args.samples):
+    sizes = args.scaling_samples or [n for n in (args.samples, args.big) if n]
+    for n_scal in sizes if args.scaling else ():
         walls = {1: [], args.jobs: []}
-        n_scal = args.scaling_samples or args.samples
         for _ in range(args.scaling):
             for j in walls:
                 r = sweep_subprocess(n_scal, j, args.chunk_size)
