@@ -18,6 +18,24 @@ HEAVY = ("pandas", "scipy.optimize", "scipy.stats", "casadi", "cvxpy", "pmbc.tun
          "pmbc.robustness.summary", "pmbc.robustness.certify")
 
 
+def _in_a_fresh_interpreter(code: str):
+    """Run ``code`` in a new Python process; the JSON value its last output line prints."""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+#: a small stored sweep without the analyses (both summary tests run on one)
+_SMALL = dict(samples=64, chunk_size=32, worst_case=False, sensitivity=False)
+
+
+@pytest.fixture
+def small_run(tmp_path):
+    from pmbc import robustness as rb
+
+    cfg = rb.SweepConfig(**_SMALL)
+    return cfg, rb.run_sweep(cfg, out=tmp_path / "run")
+
+
 def test_a_sweep_worker_imports_none_of_the_summary_or_tuning_stack():
     # what a loky worker does before its first chunk: unpickle compute_chunk and sample a default chunk
     code = ("import json, sys\n"
@@ -25,20 +43,17 @@ def test_a_sweep_worker_imports_none_of_the_summary_or_tuning_stack():
             "from pmbc.robustness.uncertainty import DEFAULT_UNCERTAINTY\n"
             "DEFAULT_UNCERTAINTY.sample_chunk(0, 8, 8, seed=0)\n"
             f"print(json.dumps([m for m in {list(HEAVY)!r} if m in sys.modules]))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+    assert _in_a_fresh_interpreter(code) == []
 
 
-def test_a_summary_pass_in_a_worker_imports_none_of_the_search_stack(tmp_path):
+def test_a_summary_pass_in_a_worker_imports_none_of_the_search_stack(tmp_path, small_run):
     # what a loky worker does for one of summarise's passes over a stored run: unpickle the table and
     # summary._group_outcomes, then read the chunk files (scipy.stats and scipy.optimize once cost it 0.8 s)
     import pickle
 
-    from pmbc import robustness as rb
     from pmbc.robustness.sample_columns import _Gather, _Table
 
-    cfg = rb.SweepConfig(samples=64, chunk_size=32, worst_case=False, sensitivity=False)
-    run = rb.run_sweep(cfg, out=tmp_path / "run")
+    cfg, run = small_run
     tab = _Table(run, cfg.methods, ())
     job = tmp_path / "pass.pkl"
     job.write_bytes(pickle.dumps((tab, [_Gather(tab, "rms_error", "shaping")])))
@@ -48,26 +63,21 @@ def test_a_summary_pass_in_a_worker_imports_none_of_the_search_stack(tmp_path):
             "i, out = _group_outcomes(tab, (0, group))\n"
             "assert out[0]['quantiles']['n'] > 0\n"
             "print(json.dumps([m for m in ('scipy.optimize', 'scipy.stats') if m in sys.modules]))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+    assert _in_a_fresh_interpreter(code) == []
 
 
-def test_a_summary_without_the_sobol_analysis_does_not_import_scipy_stats(tmp_path):
+def test_a_summary_without_the_sobol_analysis_does_not_import_scipy_stats(small_run):
     # summarise_run imports robustness.sensitivity (scipy.stats: 0.5 s in a fresh process) only to run
     # the analysis; the Monte-Carlo statistics themselves need none of it
-    from pmbc import robustness as rb
-
-    cfg = rb.SweepConfig(samples=64, chunk_size=32, worst_case=False, sensitivity=False)
-    rb.run_sweep(cfg, out=tmp_path / "run")
+    _, run = small_run
     code = ("import json, sys\n"
             "from pmbc import robustness as rb\n"
-            "cfg = rb.SweepConfig(samples=64, chunk_size=32, worst_case=False, sensitivity=False)\n"
-            f"run = rb.run_sweep(cfg, out={str(tmp_path / 'run')!r}, resume=True)\n"
+            f"cfg = rb.SweepConfig(**{_SMALL!r})\n"
+            f"run = rb.run_sweep(cfg, out={str(run.store.path)!r}, resume=True)\n"
             "s = rb.summarise_run(run, cfg, rb.DEFAULT_UNCERTAINTY)\n"
             "assert s['samples'] == 64 and 'sensitivity' not in s\n"
             "print(json.dumps('scipy.stats' in sys.modules))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert json.loads(out.stdout.strip().splitlines()[-1]) is False
+    assert _in_a_fresh_interpreter(code) is False
 
 
 @pytest.mark.parametrize("package", ["pmbc", "pmbc.model", "pmbc.robustness"])
