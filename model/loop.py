@@ -260,7 +260,11 @@ class ClosedLoop:
         p = self._p
         n, sign = p["n"], float(self.sign)
         out = {o: np.empty((n, w.size), dtype=complex) for o in outputs}
-        K = [_polyval_jw(p[k], w) for k in ("NK1", "DK1")]  # one row for a batch, or one per row
+        # the powers (j w)^k once per degree, not once per block and building block (about a third
+        # of this call's time at 2048 x 64: each table is 448 complex powers)
+        powers: dict[int, np.ndarray] = {}
+        jw = lambda C: _polyval_jw(C, w, powers)  # noqa: E731
+        K = [jw(p[k]) for k in ("NK1", "DK1")]  # one row for a batch, or one per row
         # blocks of rows: the temporaries of a block stay in the cache and in memory the allocator
         # reuses, where whole-batch ones (2 MB each for 2048 x 64) cost a page fault per 4 kB
         # each time they are made, about as much as the arithmetic; every value is the same
@@ -269,7 +273,7 @@ class ClosedLoop:
             rows = slice(lo, min(lo + step, n))
             Kb = [H if H.shape[0] == 1 else H[rows] for H in K]
             # the blocks' values at s = j w as degree-0 polynomials: the same loop formula
-            lp = loop_polys(*([_polyval_jw(p[k][rows], w)] for k in ("D", "Nv", "Nd")), *([H] for H in Kb), sign)
+            lp = loop_polys(*([jw(p[k][rows])] for k in ("D", "Nv", "Nd")), *([H] for H in Kb), sign)
             with np.errstate(divide="ignore", invalid="ignore"):
                 for o in outputs:
                     num, den = lp.ratio(o)
@@ -366,15 +370,20 @@ class ClosedLoop:
         )
 
 
-def _polyval_jw(C: np.ndarray, w: np.ndarray) -> np.ndarray:
+def _polyval_jw(C: np.ndarray, w: np.ndarray, powers: dict | None = None) -> np.ndarray:
     """Rows of ``C`` at ``s = j w``: one real matrix product with a table of powers.
 
     The table's real and imaginary parts are interleaved columns (the memory
     layout of a complex array), so the real product *is* the complex result
-    (a view, no combining pass).
+    (a view, no combining pass). ``powers``: tables already made for these
+    ``w``, by degree (filled with this one's).
     """
     d = C.shape[1] - 1
-    V = (1j * w[None, :]) ** np.arange(d, -1, -1)[:, None]
+    V = None if powers is None else powers.get(d)
+    if V is None:
+        V = (1j * w[None, :]) ** np.arange(d, -1, -1)[:, None]
+        if powers is not None:
+            powers[d] = V
     return (np.ascontiguousarray(C, dtype=float) @ V.view(float)).view(complex)
 
 
