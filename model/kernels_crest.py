@@ -407,6 +407,11 @@ def _tracking_kernel(S, scale, src, rows, b, bs, g, cq, cols, harm, z, edges, co
     bsh = np.empty(nb)
     ab = np.empty(M)
     memo = np.empty((4, 4))
+    # the constant arguments of _crest as numpy scalars, not literals: numba compiles a callee
+    # once per literal value it is given, and the four calls would compile _crest four times
+    # (1.4 s each on a first run)
+    ZERO, TWO, FOUR = np.int64(0), np.int64(2), np.int64(4)
+    YES, NO = np.bool_(True), np.bool_(False)
     for i in range(n):
         r = rows[i]
         s = src[0, i]
@@ -440,7 +445,7 @@ def _tracking_kernel(S, scale, src, rows, b, bs, g, cq, cols, harm, z, edges, co
             br = b[i]
             m0, sl = _bounds(br, wq2, wq3, ab)
             sl = _slack(sl, m0, 0.0) if prune else np.inf
-            pe, n_memo = _crest(xe, sw, bw, B, br, w, w2, f0, dt, w_lo, w_hi, 2, sl, 0.0, memo, 0, True)
+            pe, n_memo = _crest(xe, sw, bw, B, br, w, w2, f0, dt, w_lo, w_hi, TWO, sl, 0.0, memo, ZERO, YES)
             # the central peak may sit on a ramp's end, between samples: its exact value there
             ends = 0.0
             for k in range(edges.shape[1]):
@@ -448,7 +453,7 @@ def _tracking_kernel(S, scale, src, rows, b, bs, g, cq, cols, harm, z, edges, co
                 for m in range(M):
                     v += br[m].real * edges[m, k].imag + br[m].imag * edges[m, k].real
                 ends = max(ends, abs(v))
-            pc, n_memo = _crest(xe, sc, bc, B, br, w, w2, f0, dt, c_lo, c_hi, 2, sl, ends, memo, n_memo, False)
+            pc, n_memo = _crest(xe, sc, bc, B, br, w, w2, f0, dt, c_lo, c_hi, TWO, sl, ends, memo, n_memo, NO)
             out[0, r] = pe / amplitude
             out[1, r] = max(pc, ends) / amplitude
             out[2, r] = math.sqrt(((q0 + q1) + (q2 + q3)) / n_central) / amplitude
@@ -458,7 +463,7 @@ def _tracking_kernel(S, scale, src, rows, b, bs, g, cq, cols, harm, z, edges, co
                 ms, sl = _bounds(bs[i], wq2, wq3, ab)
                 # the shape waveform's samples carry the rounding of e / g: allow for it in the bound
                 sl = _slack(sl, ms, m0 / abs(gr) + abs(inv) * a_abs) if prune else np.inf
-                ps, n_memo = _crest(xs, ss, bsh, B, bs[i], w, w2, f0, dt, w_lo, w_hi, 4, sl, 0.0, memo, 0, False)
+                ps, n_memo = _crest(xs, ss, bsh, B, bs[i], w, w2, f0, dt, w_lo, w_hi, FOUR, sl, 0.0, memo, ZERO, NO)
                 out[3, r] = ps / amplitude
         else:
             for k in range(4):
@@ -473,7 +478,7 @@ def _tracking_kernel(S, scale, src, rows, b, bs, g, cq, cols, harm, z, edges, co
             cr = cq[i]
             m0, sl = _bounds(cr, wq2, wq3, ab)
             sl = _slack(sl, m0, 0.0) if prune else np.inf
-            pq, n_memo = _crest(xe, sw, bw, B, cr, w, w2, f0, dt, w_lo, w_hi, 2, sl, 0.0, memo, 0, False)
+            pq, n_memo = _crest(xe, sw, bw, B, cr, w, w2, f0, dt, w_lo, w_hi, TWO, sl, 0.0, memo, ZERO, NO)
             out[5, r] = pq
         else:
             out[5, r] = np.nan
