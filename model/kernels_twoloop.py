@@ -55,15 +55,33 @@ def _mu_sq_at(D, Nv, Nd, NK, DK, Nc, Dc, sg, w):
 
 
 @_jit
+def _ascending(x, out):
+    """``out`` = the values of ``x`` in ascending order (finite values; a few: insertion sort).
+
+    ``np.sort`` in a kernel costs the first run about 3 s of compiling numba's quicksort,
+    for the handful of pole frequencies of a row.
+    """
+    for i in range(x.shape[0]):
+        v = x[i]
+        j = i
+        while j > 0 and v < out[j - 1]:
+            out[j] = out[j - 1]
+            j -= 1
+        out[j] = v
+
+
+@_jit
 def _margin_kernel(D, Nv, Nd, NK, DK, Nc, Dc, sg, w_ref, grid, wp, iterations, golden, margin, w_peak):
     n = D.shape[0]
     g = grid.shape[0]
     k = wp.shape[1]
     m = g + k
     nu = np.empty(m)
+    p = np.empty(k)
     for r in range(n):
-        # the grid merged with the row's pole frequencies, ascending (as np.sort of the concatenation)
-        p = np.sort(wp[r])
+        # the grid merged with the row's pole frequencies (finite and > 0, as the caller makes
+        # them), ascending: as np.sort of the concatenation
+        _ascending(wp[r], p)
         i_g = 0
         i_p = 0
         for j in range(m):
@@ -124,7 +142,7 @@ def multiloop_disk_margin(p: dict, sign: int, wp: np.ndarray, grid: np.ndarray, 
     sign : {+1, -1}
         Inner feedback sign.
     wp : ndarray (n, k)
-        Pole frequencies per row divided by ``w_ref`` (the grid's extra points).
+        Pole frequencies per row divided by ``w_ref`` (the grid's extra points), finite and > 0.
     grid : ndarray (g,)
         The fixed ascending grid in units of ``w_ref``.
     iterations : int
