@@ -58,8 +58,8 @@ def _mu_sq_at(D, Nv, Nd, NK, DK, Nc, Dc, sg, w):
 def _ascending(x, out):
     """``out`` = the values of ``x`` in ascending order (finite values; a few: insertion sort).
 
-    ``np.sort`` in a kernel costs the first run about 3 s of compiling numba's quicksort,
-    for the handful of pole frequencies of a row.
+    ``np.sort`` in a kernel made the first run compile numba's quicksort for the handful of
+    pole frequencies of a row: 1.4 s of the kernel's first call (5.97 -> 4.60 s, empty cache).
     """
     for i in range(x.shape[0]):
         v = x[i]

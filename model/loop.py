@@ -260,8 +260,8 @@ class ClosedLoop:
         p = self._p
         n, sign = p["n"], float(self.sign)
         out = {o: np.empty((n, w.size), dtype=complex) for o in outputs}
-        # the powers (j w)^k once per degree, not once per block and building block (about a third
-        # of this call's time at 2048 x 64: each table is 448 complex powers)
+        # the powers (j w)^k once per degree, not once per block and building block: making the
+        # tables was 40 % of this call (outputs d, S, open_d; 2048 loops, 64 harmonics: 5.4 -> 3.0 ms)
         powers: dict[int, np.ndarray] = {}
         jw = lambda C: _polyval_jw(C, w, powers)  # noqa: E731
         K = [jw(p[k]) for k in ("NK1", "DK1")]  # one row for a batch, or one per row
