@@ -75,7 +75,7 @@ def test_a_summary_without_the_sobol_analysis_does_not_import_scipy_stats(small_
             f"cfg = rb.SweepConfig(**{_SMALL!r})\n"
             f"run = rb.run_sweep(cfg, out={str(run.store.path)!r}, resume=True)\n"
             "s = rb.summarise_run(run, cfg, rb.DEFAULT_UNCERTAINTY)\n"
-            "assert s['samples'] == 64 and 'sensitivity' not in s\n"
+            f"assert s['samples'] == {_SMALL['samples']} and 'sensitivity' not in s\n"
             "print(json.dumps('scipy.stats' in sys.modules))\n")
     assert _in_a_fresh_interpreter(code) is False
 
