@@ -23,7 +23,7 @@ so for two coefficient rows ``c`` and ``c'`` (``x`` and ``x'``)::
     D_{L-1-m}   = (j conj(c_m) - conj(c'_m)) / 2,   (bins L - M .. L - 1)
 
 and every other bin zero (``L - M > M - 1`` because ``N > 2 max_harmonic``):
-one ``L``-point complex inverse FFT (``scipy.fft.ifft``, ``norm="forward"``:
+one ``L``-point complex inverse FFT (``numpy.fft.ifft``, ``norm="forward"``:
 no ``1/L``) gives two real half-period waveforms, the real and the imaginary
 part of ``z_n S_n``. The reference path spends one ``N``-point inverse real
 FFT per waveform. :func:`half_period_waveforms` is this identity;
@@ -47,7 +47,6 @@ compiled kernels live.
 from __future__ import annotations
 
 import numpy as np
-import scipy.fft
 
 from .kernels import _writable_c
 from .kernels_crest import _front_kernel, _pack_kernel, _tracking_kernel
@@ -115,7 +114,7 @@ def half_period_waveforms(c1: np.ndarray, c2: np.ndarray | None, samples_per_per
     """
     L = samples_per_period // 2
     D, scale = pack_pairs(np.atleast_2d(c1), None if c2 is None else np.atleast_2d(c2), L)
-    S = scipy.fft.ifft(D, axis=1, norm="forward") * _twiddle(L)[None, :]
+    S = np.fft.ifft(D, axis=1, norm="forward") * _twiddle(L)[None, :]
     return S.real * scale[0][:, None], S.imag * scale[1][:, None]
 
 
@@ -167,6 +166,12 @@ def geometry(scan, a: np.ndarray) -> dict:
             v.setflags(write=False)
     return geometry
 
+
+#: numpy >= 2.0 transforms into a given array: each block's spectra are overwritten in place (a new
+#: array per block cost 1 % of an evaluate). numpy.fft, not scipy.fft: both are pocketfft (with numpy
+#: 2.4 and scipy 1.17 the evaluated figures are the same bytes), and a sweep worker no longer imports
+#: scipy.fft, about 0.1 s of its start-up
+_FFT_OUT = np.lib.NumpyVersion(np.__version__) >= "2.0.0"
 
 #: samples per block of the kernel path: its (block, N / 2) complex spectra stay in cache.
 #: Blocks of 128 to 512 samples time the same (benchmarks/bench_sweep.py --tracking); the
@@ -221,6 +226,7 @@ def tracking_rows(ref: np.ndarray, H_out: np.ndarray, H_charge: np.ndarray | Non
         scale, src = np.empty((2, k)), np.empty((4, k), dtype=np.int64)
         used = _front_kernel(ref, H_out, Hq, blk, q_mode, G["a"], G["a_norm"], G["amplitude"], b[:k], bs[:k], cq[:k],
                              g[:k], scale, src, D[:k], out)
-        S = scipy.fft.ifft(D[:used], axis=1, norm="forward", overwrite_x=True)
+        S = D[:used]
+        S = np.fft.ifft(S, axis=1, norm="forward", out=S) if _FFT_OUT else np.fft.ifft(S, axis=1, norm="forward")
         _tracking_kernel(S, scale, src, blk, b[:k], bs[:k], g[:k], cq[:k], G["cols"], G["harm"], G["z"], G["edges"],
                          G["consts"], bool(prune), out)

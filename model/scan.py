@@ -31,8 +31,6 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-import scipy.fft
-import scipy.linalg
 
 from ._checks import check_choice, check_int, check_real, json_safe
 from . import kernels, kernels_scan
@@ -217,7 +215,7 @@ def _waveform(c: np.ndarray, scan: Scan) -> np.ndarray:
     N = scan.samples_per_period
     X = np.zeros((c.shape[0], N // 2 + 1), dtype=complex)
     X[:, scan.orders] = -0.5j * N * c
-    return scipy.fft.irfft(X, n=N, axis=1)
+    return np.fft.irfft(X, n=N, axis=1)
 
 
 @dataclass(frozen=True)

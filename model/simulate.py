@@ -13,7 +13,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 
 from ._checks import check_choice, check_real
 from .poly import Rational, stack
@@ -91,6 +90,10 @@ def simulate(H: Rational, u: np.ndarray, dt: float, *, w_ref: Any = None, hold: 
         w_ref = np.abs(den[:, -1] / den[:, 0]) ** (1.0 / max(d, 1))
         w_ref = np.where(w_ref > 0, w_ref, 1.0)
     w_ref = np.atleast_1d(np.asarray(w_ref, float))
+    # here, not at import: `import pmbc` does not load scipy.linalg (0.2 s on a loaded 2-core machine) for
+    # the simulation it may never run; numba loads it anyway with the first compiled kernel
+    import scipy.linalg
+
     A, B, C, Dff = _realise(H, w_ref)
     n, d = B.shape
     w_ref = np.broadcast_to(w_ref, (n,))

@@ -14,8 +14,8 @@ import sys
 
 import pytest
 
-HEAVY = ("pandas", "scipy.optimize", "scipy.stats", "casadi", "cvxpy", "pmbc.tuning", "pmbc.model.identify",
-         "pmbc.robustness.summary", "pmbc.robustness.certify")
+HEAVY = ("pandas", "scipy.optimize", "scipy.stats", "scipy.fft", "casadi", "cvxpy", "pmbc.tuning",
+         "pmbc.model.identify", "pmbc.robustness.summary", "pmbc.robustness.certify")
 
 
 def _in_a_fresh_interpreter(code: str):
@@ -99,3 +99,4 @@ def test_an_unknown_name_is_an_attribute_error_naming_it():
 
     with pytest.raises(AttributeError, match="no attribute 'summarize'"):
         rb.summarize  # noqa: B018
+
