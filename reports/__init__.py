@@ -3,4 +3,4 @@
 The top floor: imports model, tuning and robustness; nothing imports it.
 """
 
-__version__ = "0.1.0"
+from pmbc import __version__  # the installed distribution's (pyproject.toml), not a copy of it

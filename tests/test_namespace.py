@@ -168,3 +168,13 @@ def test_summary_frame_turns_json_specials_back_into_numbers():
     assert st.loc["shaping", "p_unstable_hi"] == 0.5 and st["n_failed"].dtype.kind == "i"
     with pytest.raises(ValueError, match="per_method"):
         rb.summary_frame({"samples": 3})
+
+
+def test_the_cli_and_the_reports_give_the_installed_version():
+    # reports.__version__ was once typed in ("0.1.0"): 'pmbc --version' and every report footer would
+    # have kept it through a release
+    from importlib.metadata import version
+
+    from pmbc import reports
+
+    assert reports.__version__ == version("pmbc")
