@@ -48,9 +48,10 @@ def out_dir(text: str) -> str:
     return text
 
 
-def _available() -> dict:
+def _available(only: str | None = None) -> dict:
+    """The subcommands' modules: only ``only``'s when it names one, else every one that imports."""
     mods = {}
-    for name, path in COMMANDS.items():
+    for name, path in COMMANDS.items() if only is None else [(only, COMMANDS[only])]:
         try:
             mods[name] = importlib.import_module(path)
         except ModuleNotFoundError as exc:
@@ -66,7 +67,29 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _named_command(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names: its first word that is not an option, if that is one of :data:`COMMANDS`.
+
+    The top level has only flags (``--help``, ``--version``), so that word is the command;
+    a top-level ``-h``/``--help`` before it asks for the list of every command (None).
+    """
+    for word in argv:
+        if word in ("-h", "--help"):
+            return None
+        if not word.startswith("-"):
+            return word if word in COMMANDS else None
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of ``pmbc``; with ``only``, of that subcommand alone.
+
+    ``main`` builds the parser of the command it was given only: each command's
+    module imports its own stack (``pmbc study`` the tuner, CasADi and
+    matplotlib), and importing all nine cost ``pmbc sweep`` 3.8 s before it
+    started, against 0.9 s for its own module (measured on a loaded 2-core
+    machine). ``pmbc --help`` and anything that names no command build the whole parser.
+    """
     parser = _Parser(
         prog="pmbc",
         description="Tune and stress-test physical-model-based controllers of piezo tube scanners.",
@@ -77,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"pmbc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="<command>", parser_class=_Parser)
-    for name, mod in _available().items():
+    for name, mod in _available(only).items():
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         mod.add_arguments(p)
@@ -86,7 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_named_command(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help()

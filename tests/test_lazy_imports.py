@@ -100,3 +100,26 @@ def test_an_unknown_name_is_an_attribute_error_naming_it():
     with pytest.raises(AttributeError, match="no attribute 'summarize'"):
         rb.summarize  # noqa: B018
 
+
+def test_a_command_builds_only_its_own_parser():
+    # `pmbc sweep` used to import all nine command modules to build its parser: the tuner, CasADi and
+    # matplotlib included, 3.8 s against 0.9 s for the sweep's own module
+    code = ("import contextlib, io, json, sys\n"
+            "from pmbc.reports.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()) as help_text, contextlib.suppress(SystemExit):\n"
+            "    main(['sweep', '--help'])\n"
+            "assert '--samples' in help_text.getvalue()\n"
+            "print(json.dumps([m for m in ('casadi', 'cvxpy', 'matplotlib', 'pmbc.tuning', 'pmbc.reports.cmd_study')\n"
+            "                  if m in sys.modules]))\n")
+    assert _in_a_fresh_interpreter(code) == []
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["-h", "sweep"]])
+def test_the_top_level_help_still_lists_every_command(capsys, argv):
+    from pmbc.reports.cli import COMMANDS, main
+
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 0
+    text = capsys.readouterr().out
+    assert all(f"    {name}" in text for name in COMMANDS), text
