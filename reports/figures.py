@@ -296,10 +296,10 @@ def cdf(data: Mapping[str, np.ndarray], xlabel: str, title: str, styles: Mapping
             if log_x:
                 fin = np.maximum(fin, 1e-6)
             p = np.arange(1, fin.size + 1) / v.size
+            n_inf = v.size - fin.size  # before the thinning below, which drops finite steps only
             if fin.size > max_steps:  # every k-th step, the last kept: the same curve to the eye, a smaller page
                 keep = np.unique(np.r_[np.linspace(0, fin.size - 1, max_steps).astype(int), fin.size - 1])
                 fin, p = fin[keep], p[keep]
-            n_inf = v.size - fin.size
             lab = label + (f" ({100 * n_inf / v.size:.3g} % unstable)" if n_inf else "")
             (a,) = ax.step(fin, p, st["ls"], where="post", color=st["color"], lw=1.5, label=lab)
             _gid(a, st)

@@ -51,6 +51,17 @@ def test_every_figure_kind_renders():
                                      {"gain_factor": 1.19, "resonance_factor": 0.96}, "c")
 
 
+def test_cdf_legend_gives_the_unstable_share_of_all_samples_however_many_steps_are_drawn():
+    # the share was once counted after the curve was thinned to max_steps: 20000 stable tubes read
+    # "(92.5 % unstable)" in the report's legend
+    v = np.linspace(0.01, 0.2, 4000)
+    stable, some = v.copy(), v.copy()
+    some[::10] = np.inf  # 400 of 4000: 10 %
+    svg = figures.cdf({"stable": stable, "some": some}, "x", "t", max_steps=100)
+    assert "unstable" not in svg.split("some")[0]  # the stable scheme's label has no share
+    assert "some (10 % unstable)" in svg
+
+
 def test_palette_is_distinct_colour_blind_safe_and_fails_loudly_when_too_small():
     names = [f"s{i}" for i in range(len(figures.PALETTE))]
     pal = figures.palette(names + ["s0"])  # a repeat keeps its colour
