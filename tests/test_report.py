@@ -169,6 +169,16 @@ def test_page_shows_verdict_json(default_run):
     assert build_verdict(Run(default_run)).to_dict() == json.loads(json.dumps(v))  # recomputed identically
 
 
+def test_page_states_the_tie_rule_the_ranking_applies(default_run):
+    """The ranking note's tie tolerances are the ones ``same`` applies (a reader sees 23.1 % rank above 23 %)."""
+    page = html.unescape((default_run / "report.html").read_text(encoding="utf-8"))
+    m = re.search(r"Errors within ([\d.]+) % \(relative\) or ([\d.]+) % of the scan amplitude of the lowest", page)
+    assert m, "the ranking note does not state when two errors tie"
+    rel, ab = float(m[1]) / 100, float(m[2]) / 100
+    assert same(0.5, 0.5 * (1 - 0.99 * rel)) and not same(0.5, 0.5 * (1 - 1.01 * rel))
+    assert same(1e-4 * ab, 1e-4 * ab + 0.99 * ab) and not same(1e-4 * ab, 1e-4 * ab + 1.01 * ab)
+
+
 def test_resonance_drift_only_a_feedback_scheme_beats_shaping_and_no_other_drift_is_named(resonance_run):
     v = _verdict(resonance_run)
     order = [r["scheme"] for r in v["ranking"]]
@@ -303,9 +313,32 @@ def test_percent_never_in_scientific_notation(value, text):
 def test_interval_bounds_in_the_same_unit_and_no_exponent():
     from pmbc.reports.sections.fmt import interval
 
-    assert interval({"estimate": 1.0, "wilson95": [0.9981, 1.0]}) == "100 % [100 %, 100 %]"
+    assert interval({"estimate": 1.0, "wilson95": [0.9981, 1.0]}) == "100 % [99.81 %, 100 %]"
     assert interval({"estimate": 0.0157, "wilson95": [0.0141, 0.0176]}) == "1.57 % [1.4 %, 1.8 %]"
+    assert interval({"estimate": 0.0, "wilson95": [0.0, 0.000192]}) == "0 % [0 %, 0.019 %]"
     assert interval(None) == "—"
+
+
+@pytest.mark.parametrize("k, n", [(19380, 20000), (5040, 20000), (20000, 20000), (315, 20000), (2, 20000),
+                                  (1, 3), (999_000, 1_000_000)])
+def test_interval_bounds_stay_apart_and_around_their_estimate(k, n):
+    """A narrow interval must not print as "96.9 % [97 %, 97 %]" (the bounds rounded onto each other, past the estimate).
+
+    Reference: the Wilson score interval written here; each printed bound is the
+    true one to the digits it shows (half a unit of its last digit).
+    """
+    from pmbc.reports.sections.fmt import proportion
+
+    z, p = 1.959963984540054, k / n
+    mid, half = (p + z * z / (2 * n)) / (1 + z * z / n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    lo, hi = max(mid - half, 0.0), min(mid + half, 1.0)
+    text = proportion(p, lo, hi)
+    est_t, lo_t, hi_t = re.fullmatch(r"(\S+) % \[(\S+) %, (\S+) %\]", text).groups()
+    for shown, true in ((lo_t, lo), (hi_t, hi)):
+        unit = 10.0 ** -(len(shown.split(".")[1]) if "." in shown else 0)
+        assert abs(float(shown) - 100 * true) <= unit / 2 + 1e-9, text
+    assert float(lo_t) < float(hi_t), text
+    assert float(lo_t) <= float(est_t) <= float(hi_t), text
 
 
 def test_settling_time_is_the_last_exit_from_the_band():

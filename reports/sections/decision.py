@@ -20,7 +20,7 @@ import numpy as np
 from pmbc.robustness.summary import wilson_interval
 
 from ..verdict import SchemeFigures, Verdict, decide
-from .fmt import num, pct, table
+from .fmt import num, pct, proportion, table
 from .run import Run, Scheme
 
 __all__ = ["scheme_figures", "paired_fractions", "build_verdict", "ranking_table", "tube_note"]
@@ -143,10 +143,9 @@ def ranking_table(verdict: Verdict, hf_factor: float = 10.0) -> dict:
     rows = []
     for rank, s in enumerate(verdict.ranking, start=1):
         e = s.extras
-        ci = s.p_unstable_ci
         rows.append([str(rank), s.label, pct(s.p95_rms_error), pct(s.median_rms_error), pct(s.p95_shape_error),
                      pct(s.median_abs_gain_error),
-                     f"{pct(s.p_unstable)} [{pct(ci[0], 2)}, {pct(ci[1], 2)}]" if s.has_loop else "no loop",
+                     proportion(s.p_unstable, *s.p_unstable_ci) if s.has_loop else "no loop",
                      num(s.stability_margin), num(e.get("damping_db")), num(e.get("modulus_margin")),
                      num(e.get("gain_margin_db")), num(e.get("phase_margin_deg")), num(e.get("controller_effort")),
                      num(e.get("hf_gain"))])

@@ -3,8 +3,10 @@
 - plain numbers: 3 significant digits, scientific only below 1e-3 or from 1e5;
 - errors and probabilities: percent of the scan amplitude / of the tubes,
   3 significant digits, never in scientific notation ("100 %", not "1e+02 %");
-- intervals: ``estimate [low, high]`` with the bounds to 2 significant digits,
-  every part in the same unit;
+- intervals: ``estimate [low, high]``, every part in the same unit, each bound
+  to 2 significant digits or to the first significant digit of the interval's
+  half-width, whichever is finer: a narrow interval about 97 % reads
+  "96.9 % [96.7 %, 97.1 %]", not "[97 %, 97 %]", which seems to miss its estimate;
 - a missing figure (not computed, or a loop that is unstable) is "—".
 """
 
@@ -14,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["num", "pct", "interval", "verdict_word", "table", "sig"]
+__all__ = ["num", "pct", "interval", "proportion", "verdict_word", "table", "sig"]
 
 
 def sig(x: float, digits: int) -> str:
@@ -56,12 +58,27 @@ def pct(v: Any, digits: int = 3) -> str:
     return f"{sig(100 * v, digits)} %"
 
 
+def _bound(v: float, decimals: int) -> str:
+    """One bound of :func:`proportion` in percent: :func:`pct`'s two significant digits, or ``decimals`` if finer."""
+    x = 100 * float(v)
+    if not np.isfinite(x) or abs(x) < 1e-4:
+        return pct(v, 2)  # 0, inf, NaN and rounding noise read as pct has them
+    two = 1 - int(np.floor(np.log10(abs(x))))  # the decimals of two significant digits
+    return f"{np.format_float_positional(x, precision=max(two, decimals, 0), unique=False, trim='-')} %"
+
+
+def proportion(estimate: Any, lo: Any, hi: Any) -> str:
+    """A proportion and its interval (fractions) as ``estimate [low, high]`` in percent (the module's rule)."""
+    width = 50 * (float(hi) - float(lo))  # the half-width, in percent
+    decimals = -int(np.floor(np.log10(width))) if np.isfinite(width) and width > 0 else 0
+    return f"{pct(estimate)} [{_bound(lo, decimals)}, {_bound(hi, decimals)}]"
+
+
 def interval(p: dict | None) -> str:
-    """A proportion ``{estimate, wilson95}`` as ``estimate [low, high]`` in percent."""
+    """A proportion ``{estimate, wilson95}`` as :func:`proportion` has it; "—" when there is none."""
     if not p:
         return "—"
-    lo, hi = p["wilson95"]
-    return f"{pct(p['estimate'])} [{pct(lo, 2)}, {pct(hi, 2)}]"
+    return proportion(p["estimate"], *p["wilson95"])
 
 
 def verdict_word(stable: Any) -> str:

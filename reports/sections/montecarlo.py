@@ -14,7 +14,7 @@ from pmbc.robustness.summary import wilson_interval
 from .. import figures, figures_loops
 from ..drawing import later
 from .decision import paired_fractions
-from .fmt import interval, num, pct, table
+from .fmt import interval, num, pct, proportion, table
 from .run import Run, method_label
 
 __all__ = ["montecarlo"]
@@ -52,7 +52,7 @@ def _distributions(run: Run) -> dict:
     if ref is not None and pairs:
         x = run.errors(ref)
         ys = {run.scheme(a).label: run.errors(run.scheme(a)) for a, _ in pairs}
-        frac = "; ".join(f"{run.scheme(a).label}: {pct(v['frac'])} [{pct(v['ci'][0], 2)}, {pct(v['ci'][1], 2)}]"
+        frac = "; ".join(f"{run.scheme(a).label}: {proportion(v['frac'], *v['ci'])}"
                          for (a, _), v in pairs.items())
         figs["paired"] = {"svg": later(figures.paired_scatter,
             x, ys, f"{ref.label}: rms error (%)", "feedback scheme: rms error (%)",

@@ -8,7 +8,7 @@ from pmbc import model
 
 from .. import figures, paper
 from ..drawing import later
-from ..verdict import Verdict
+from ..verdict import TIE_ABS, TIE_REL, Verdict
 from .decision import ranking_table
 from .fmt import interval, num, pct, table, verdict_word
 from .run import Run
@@ -46,6 +46,7 @@ def glance(run: Run, verdict: Verdict | None) -> dict:
     return {
         "verdict": lines, "design_lines": design_lines,
         "criterion": verdict.criterion if verdict else None,
+        "tie": f"{pct(TIE_REL)} (relative) or {pct(TIE_ABS)} of the scan amplitude",
         "ranking": ranking_table(verdict, float(spec.get("hf_factor", 10.0))) if verdict else None,
         "table": table(["design", "nominal loop", "damping (dB)", "gain margin (dB)", "phase margin (deg)",
                         "modulus margin", "disk margin", "P(unstable) under drift [95 %]",
