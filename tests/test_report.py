@@ -349,3 +349,48 @@ def test_settling_time_is_the_last_exit_from_the_band():
     assert settling_time(t, dev, 0.02) == pytest.approx(np.log(50) / 10, abs=1.5e-3)
     assert settling_time(t, 0.5 * np.sin(50 * t), 0.02) is None  # never settles in the window
     assert settling_time(t, np.zeros_like(t), 0.02) == 0.0
+
+
+def test_provenance_lists_each_item_once_with_the_installed_versions(default_run):
+    import importlib.metadata
+
+    from pmbc.reports.sections.extras import provenance
+
+    rows = provenance(Run(default_run))["table"]["rows"]
+    items = [r[0] for r in rows]
+    assert len(items) == len(set(items)), f"provenance repeats {[i for i in items if items.count(i) > 1]}"
+    got = dict(rows)
+    for dist in ("pmbc", "numpy", "scipy", "casadi"):
+        assert got[dist] == importlib.metadata.version(dist), dist
+
+
+def test_worst_case_table_says_unstable_when_a_sampled_loop_is(default_run):
+    """The "Monte-Carlo worst" cell is the sampled extreme over every tube, so "unstable (k of n tubes)" when any is.
+
+    Reference: the status and figure columns of the sweep's Parquet chunks, counted here.
+    """
+    from pmbc.reports.sections.montecarlo import montecarlo
+    from pmbc.reports.sections.run import method_label
+
+    tabs = _tables(default_run)
+    rows = montecarlo(Run(default_run))["worst"]["rows"]
+    assert rows, "the default run searched no worst case"
+    seen = set()
+    for design, method_text, figure, cell, *_ in rows:
+        for name, t in tabs.items():
+            t = t[t["method"].astype(str).map(method_label) == method_text]
+            if design not in ("—", name) or t.empty:
+                continue
+            st = t["status"].astype(str)
+            k = int((st == "unstable").sum())
+            if k:
+                assert cell == f"unstable ({k} of {len(t)} tubes)", (design, method_text, figure, cell)
+                seen.add("unstable")
+            else:
+                v = t.loc[st == "ok", figure].to_numpy(float)
+                x = v.min() if figure in ("damping_db", "modulus_margin") else v.max()
+                shown = float(cell.rstrip(" %")) / (100 if cell.endswith("%") else 1)
+                assert shown == pytest.approx(x, rel=5e-3), (design, method_text, figure, cell)
+                seen.add("number")
+            break
+    assert seen == {"unstable", "number"}, seen

@@ -63,6 +63,21 @@ def _distributions(run: Run) -> dict:
     return figs
 
 
+def _sampled_worst(summary: dict, wc: dict, f) -> str:
+    """The Monte-Carlo extreme the search is set against: "unstable" when any sampled loop is, as the summary has it.
+
+    The stable tubes' extreme (the quantile table's) would hide that the sampled
+    worst case is an unstable loop, which the search then also finds.
+    """
+    mc = wc.get("monte_carlo")
+    if mc == "unstable":
+        pm = summary["per_method"].get(wc["method"], {})
+        return f"unstable ({pm.get('n_unstable')} of {pm.get('n')} tubes)" if pm.get("n") else "unstable"
+    if mc is None:  # a summary written before the search recorded it: the stable tubes' extreme
+        mc = _q(summary, wc["method"], wc["figure"], "min" if wc["sense"] == "min" else "max")
+    return f(mc)
+
+
 def _design_histograms(run: Run) -> dict:
     figs: dict = {}
     cols = ("damping_db", "modulus_margin", "gain_margin_db", "phase_margin_deg")
@@ -169,11 +184,11 @@ def montecarlo(run: Run) -> dict:
     worst_rows = []
     for name, s in run.summaries.items():
         for wc in s.get("worst_case") or []:
-            mc = _q(s, wc["method"], wc["figure"], "min" if wc["sense"] == "min" else "max")
             pt = wc.get("point") or {}
             f = pct if "error" in wc["figure"] else num  # errors in percent of the amplitude, as everywhere
             worst_rows.append([name if wc["method"].startswith("feedback") else "—", method_label(wc["method"]),
-                               wc["figure"], f(mc), f(wc.get("value")) if wc.get("status") == "ok" else wc.get("status"),
+                               wc["figure"], _sampled_worst(s, wc, f),
+                               f(wc.get("value")) if wc.get("status") == "ok" else wc.get("status"),
                                ", ".join(f"{k.split('_')[0]} {num(v, 4)}" for k, v in pt.items() if v is not None)])
     u = run.cfg["uncertainty"]
     desc = (f"Each design is evaluated on the same {s0['samples']} drifted tubes (seed {run.cfg['study']['seed']}): "
