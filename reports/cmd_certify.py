@@ -125,8 +125,8 @@ def format_certificate(doc: dict) -> str:
     s = doc["stability_margin"]
     lines = [f"design {doc['design']['name']}: robust stability margin k* in [{_fmt(s['lower'])}, "
              f"{_fmt(s['upper'])}] ({s['status']})"]
-    if s["lower"] > 1:
-        lines.append("  every tube of the box is stable (certified, k* > 1)")
+    if s["lower"] >= 1:  # the box itself is k* = 1
+        lines.append("  every tube of the box is stable (certified, k* >= 1)")
     if s["destabilising"]:
         pt = ", ".join(f"{k}={_fmt(v)}" for k, v in s["destabilising"].items() if v is not None)
         worst = max(s["poles_at_destabilising"], key=lambda p: p[0])

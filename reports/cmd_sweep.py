@@ -103,6 +103,16 @@ def _fmt(v, spec: str = ".3g") -> str:
     return format(v, spec)
 
 
+def _margin_verdict(sm: dict) -> str:
+    """What the bounds on k* prove about the whole drift box (k* = 1), from the numbers."""
+    lower, upper = sm.get("lower"), sm.get("upper")
+    if lower is not None and lower >= 1:
+        return "k* >= 1: proven stable for every tube of the box"
+    if upper is not None and upper < 1:
+        return "k* < 1: a tube of the box has an unstable loop, summary.json's 'destabilising'"
+    return "not proven stable over the whole box, nor shown unstable in it"
+
+
 def format_summary(summary: dict) -> str:
     """A short, readable text of a sweep summary."""
     lines = []
@@ -113,7 +123,8 @@ def format_summary(summary: dict) -> str:
                      f"{_fmt(run['seconds'], '.1f')} s, {_fmt(run['samples_per_second'], '.0f')} samples/s)")
     if not summary.get("nominal", {}).get("feedback_shaping", {}).get("stable", True):
         lines.append("warning: the design does not stabilise its own nominal tube (check feedback_sign)")
-    head = f"{'method':<17} {'P(unstable) [95% CI]':<24} {'damping dB p05/med':<19} " \
+    w = max([17] + [len(m) for m in summary["per_method"]])  # the method column fits its longest name
+    head = f"{'method':<{w}} {'P(unstable) [95% CI]':<24} {'damping dB p05/med':<19} " \
            f"{'mod. margin p05':<16} {'rms error med/p95':<18} failed"
     lines.append(head)
     for m, e in summary["per_method"].items():
@@ -124,7 +135,7 @@ def format_summary(summary: dict) -> str:
         mod = q.get("modulus_margin", {})
         rms = q.get("rms_error", {})
         lines.append(
-            f"{m:<17} {_fmt(p['estimate'], '.4f')} [{_fmt(ci[0], '.4f')}, {_fmt(ci[1], '.4f')}]  "
+            f"{m:<{w}} {_fmt(p['estimate'], '.4f')} [{_fmt(ci[0], '.4f')}, {_fmt(ci[1], '.4f')}]  "
             f"{_fmt(damp.get('p05'), '.1f'):>7}/{_fmt(damp.get('median'), '.1f'):<10} "
             f"{_fmt(mod.get('p05'), '.3f'):<16} {_fmt(rms.get('median'), '.3g'):>7}/{_fmt(rms.get('p95'), '.3g'):<10} "
             f"{e['n_failed']}")
@@ -132,7 +143,7 @@ def format_summary(summary: dict) -> str:
     if sm:
         up = "none found" if sm.get("upper") is None else _fmt(sm["upper"], ".4g")
         lines.append(f"certified robust stability margin k*: lower {_fmt(sm['lower'], '.4g')}, upper {up} "
-                     f"({sm['status']}; k* > 1: stable for every tube of the box)")
+                     f"({sm['status']}; {_margin_verdict(sm)})")
     vs = summary.get("feedback_vs_shaping")
     if vs:
         fb = vs["feedback_better"]

@@ -110,3 +110,22 @@ def test_config_errors_name_the_line(tmp_path, capsys):
     f.write_text("[sweep]\nseed = 1\nsampels = 10\n")
     assert main(["sweep", "--config", str(f), "--out", str(tmp_path / "o")]) == 2
     assert "sweep.toml:3" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("lower, upper, says", [
+    (0.8328, 0.8412, "k* < 1: a tube of the box has an unstable loop"),
+    (2.0, None, "k* >= 1: proven stable for every tube of the box"),
+    (1.0, 1.01, "k* >= 1: proven stable for every tube of the box"),
+    (0.6, None, "not proven stable over the whole box, nor shown unstable in it"),
+    (0.95, 1.2, "not proven stable over the whole box, nor shown unstable in it"),
+])
+def test_summary_states_what_the_margin_bounds_prove_about_the_box(lower, upper, says):
+    """The box is k* = 1: lower >= 1 proves it stable, upper < 1 holds an unstable tube, else neither (the
+    old line said "k* > 1: stable for every tube of the box" beside k* = 0.83)."""
+    from pmbc.reports.cmd_sweep import format_summary
+
+    text = format_summary({"samples": 1, "methods": [], "per_method": {},
+                           "stability_margin": {"lower": lower, "upper": upper, "status": "converged"}})
+    line = next(t for t in text.splitlines() if t.startswith("certified robust stability margin"))
+    assert says in line, line
+    assert ("stable for every tube" in line) == (lower >= 1), line
