@@ -36,6 +36,7 @@ from .store import check_writable_dir, write_json
 from .study import build_plant
 from .study_design import scenarios_for
 from .tomlfile import located, read_toml
+from .verdict import box_verdict
 
 HELP = "certify a design over the uncertainty box: guaranteed stability margin k* and worst-case margins"
 
@@ -125,8 +126,8 @@ def format_certificate(doc: dict) -> str:
     s = doc["stability_margin"]
     lines = [f"design {doc['design']['name']}: robust stability margin k* in [{_fmt(s['lower'])}, "
              f"{_fmt(s['upper'])}] ({s['status']})"]
-    if s["lower"] >= 1:  # the box itself is k* = 1
-        lines.append("  every tube of the box is stable (certified, k* >= 1)")
+    lines.append(f"  {box_verdict(s['lower'], s['upper'])}")
+    unstable_box = s["upper"] is not None and s["upper"] < 1
     if s["destabilising"]:
         pt = ", ".join(f"{k}={_fmt(v)}" for k, v in s["destabilising"].items() if v is not None)
         worst = max(s["poles_at_destabilising"], key=lambda p: p[0])
@@ -135,7 +136,10 @@ def format_certificate(doc: dict) -> str:
         w = doc["worst_case"][key]
         lo = w["lower"] if not isinstance(w["lower"], str) else float(w["lower"])
         at = w["attained"] if not isinstance(w["attained"], str) else float(w["attained"])
-        lines.append(f"  {label:<21} in [{_fmt(lo)}, {_fmt(at)}] over the unscaled box")
+        if unstable_box and at == (0.0 if key == "modulus_margin" else -math.inf):
+            lines.append(f"  {label:<21} none: the unscaled box holds an unstable loop")
+        else:
+            lines.append(f"  {label:<21} in [{_fmt(lo)}, {_fmt(at)}] over the unscaled box")
     lines.append(f"  {doc['seconds']:.2f} s")
     return "\n".join(lines)
 

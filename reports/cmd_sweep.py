@@ -24,6 +24,7 @@ from pmbc.robustness.sweep import resolve_jobs
 
 from .tomlfile import located, read_toml
 from .cli import out_dir
+from .verdict import box_verdict
 
 HELP = "Monte-Carlo sweep of drifting tubes: feedback vs pure input shaping (resumable, parallel)"
 
@@ -103,16 +104,6 @@ def _fmt(v, spec: str = ".3g") -> str:
     return format(v, spec)
 
 
-def _margin_verdict(sm: dict) -> str:
-    """What the bounds on k* prove about the whole drift box (k* = 1), from the numbers."""
-    lower, upper = sm.get("lower"), sm.get("upper")
-    if lower is not None and lower >= 1:
-        return "k* >= 1: proven stable for every tube of the box"
-    if upper is not None and upper < 1:
-        return "k* < 1: a tube of the box has an unstable loop, summary.json's 'destabilising'"
-    return "not proven stable over the whole box, nor shown unstable in it"
-
-
 def format_summary(summary: dict) -> str:
     """A short, readable text of a sweep summary."""
     lines = []
@@ -143,7 +134,7 @@ def format_summary(summary: dict) -> str:
     if sm:
         up = "none found" if sm.get("upper") is None else _fmt(sm["upper"], ".4g")
         lines.append(f"certified robust stability margin k*: lower {_fmt(sm['lower'], '.4g')}, upper {up} "
-                     f"({sm['status']}; {_margin_verdict(sm)})")
+                     f"({sm['status']}; {box_verdict(sm.get('lower'), sm.get('upper'))})")
     vs = summary.get("feedback_vs_shaping")
     if vs:
         fb = vs["feedback_better"]

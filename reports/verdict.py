@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-__all__ = ["SchemeFigures", "Verdict", "CRITERIA", "TIE_ABS", "TIE_REL", "decide", "same"]
+__all__ = ["SchemeFigures", "Verdict", "CRITERIA", "TIE_ABS", "TIE_REL", "box_verdict", "decide", "same"]
 
 #: Criteria a ranking can use (all "smaller is better").
 CRITERIA = ("p95_rms_error", "median_rms_error", "p95_shape_error", "median_shape_error")
@@ -42,6 +42,19 @@ def same(a: float, b: float) -> bool:
     if math.isinf(a) or math.isinf(b):
         return a == b
     return abs(a - b) <= max(TIE_ABS, TIE_REL * max(abs(a), abs(b)))
+
+
+def box_verdict(lower: float | None, upper: float | None) -> str:
+    """What bounds on the robust stability margin k* prove about the drift box itself (k* = 1).
+
+    ``lower`` is certified (every tube of the box scaled by it is stable);
+    ``upper`` is the scaling of a tube verified unstable by its poles (None: none found).
+    """
+    if lower is not None and lower >= 1:
+        return "k* >= 1: proven stable for every tube of the box"
+    if upper is not None and upper < 1:
+        return "k* < 1: a tube of the box has an unstable loop (the destabilising tube)"
+    return "not proven stable over the whole box, nor shown unstable in it"
 
 
 def _pct(v: float | None) -> str:

@@ -22,6 +22,9 @@ def test_paper_design_certificate(tmp_path, capsys):
     assert main(["certify", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "robust stability margin k*" in text and "destabilising tube" in text and "certificate.json" in text
+    # k* < 1 (asserted below from the document): the lines say so, and no worst margin of an unstable box
+    assert "k* < 1: a tube of the box has an unstable loop" in text and "stable for every tube" not in text
+    assert "worst modulus margin  none: the unscaled box holds an unstable loop" in text
     d = _strict_json(out / "certificate.json")
     assert set(d) == {"design", "box", "nominal", "stability_margin", "worst_case", "method", "seconds"}
     assert d["design"]["name"] == "paper" and d["design"]["g"] == 1.6
@@ -55,7 +58,10 @@ def test_design_file_and_study_config(tmp_path, capsys):
     assert s["lower"] > 1 and (s["upper"] is None or s["upper"] - s["lower"] <= 0.02 * s["upper"])
     for w in d["worst_case"].values():
         assert w["lower"] <= w["attained"]
-    assert "every tube of the box is stable" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "k* >= 1: proven stable for every tube of the box" in text
+    w = d["worst_case"]["modulus_margin"]
+    assert f"worst modulus margin  in [{w['lower']:.4g}, {w['attained']:.4g}]" in text
 
 
 @pytest.mark.parametrize("args, word", [

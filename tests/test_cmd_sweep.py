@@ -113,7 +113,7 @@ def test_config_errors_name_the_line(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("lower, upper, says", [
-    (0.8328, 0.8412, "k* < 1: a tube of the box has an unstable loop"),
+    (0.8328, 0.8412, "k* < 1: a tube of the box has an unstable loop (the destabilising tube)"),
     (2.0, None, "k* >= 1: proven stable for every tube of the box"),
     (1.0, 1.01, "k* >= 1: proven stable for every tube of the box"),
     (0.6, None, "not proven stable over the whole box, nor shown unstable in it"),
