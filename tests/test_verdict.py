@@ -77,6 +77,19 @@ def test_certified_whole_box_sentence():
     assert any("certified stable over the whole drift box" in x for x in v.sentences)
 
 
+@pytest.mark.parametrize("margin, says", [
+    (None, "no certificate covers it: its stability over the whole drift box rests on the samples"),
+    (0.7, "certified stable only for the box scaled by 0.7"),
+])
+def test_a_loop_stable_on_every_sample_but_not_certified_says_so(margin, says):
+    """Every loop gets a stability sentence: 0 unstable samples is not a guarantee over the box (k* < 1 or none)."""
+    v = decide([S("tracking_loop", 0.03, margin=margin, n=20000), S("shaping", 0.1, loop=False)])
+    hits = [x for x in v.sentences if x.startswith("Tracking loop is stable on all 20000 sampled tubes")]
+    assert len(hits) == 1 and says in hits[0], v.sentences
+    assert "[0 %, 1 %], Wilson 95 %" in hits[0]  # S() gives the interval (0, p_unstable + 0.01)
+    assert not any("certified stable over the whole" in x for x in v.sentences)
+
+
 @pytest.mark.parametrize("kwargs, msg", [
     ({"criterion": "mean"}, "criterion must be one of"),
 ])
