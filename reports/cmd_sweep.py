@@ -115,7 +115,7 @@ def format_summary(summary: dict) -> str:
     if not summary.get("nominal", {}).get("feedback_shaping", {}).get("stable", True):
         lines.append("warning: the design does not stabilise its own nominal tube (check feedback_sign)")
     w = max([17] + [len(m) for m in summary["per_method"]])  # the method column fits its longest name
-    head = f"{'method':<{w}} {'P(unstable) [95% CI]':<24} {'damping dB p05/med':<19} " \
+    head = f"{'method':<{w}} {'P(unstable) [95% CI]':<24} {'damping dB p05/med':<18} " \
            f"{'mod. margin p05':<16} {'rms error med/p95':<18} failed"
     lines.append(head)
     for m, e in summary["per_method"].items():
