@@ -78,7 +78,9 @@ for a in ax:
 # Tune for the identified tube, then robustly over a drift box
 # ------------------------------------------------------------
 # The same spec for both: a modulus margin of at least 0.5 (``|S| <= 2``). The robust
-# design must meet it on every tube of the box (resonance +-5 %, gain +-20 %).
+# design must meet it on every scenario tube of the box (resonance +-5 %, gain +-20 %):
+# its corners, edge midpoints and centre. Between them nothing is proven here; ``pmbc certify``
+# (``plot_06_certify.py``) bounds the stability margin over the whole box.
 spec = pmbc.TuningSpec(min_modulus_margin=0.5)
 nominal = pmbc.tune(tube, spec)
 box = pmbc.scenario_box(tube, resonance_factor=(0.95, 1.05), gain_factor=(0.8, 1.2), piston_pole=None,
