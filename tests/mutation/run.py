@@ -250,7 +250,7 @@ MUTANTS: tuple[Mutant, ...] = (
            'pct(_q(s, m, "rms_error", "p95"))', 'pct(_q(s, m, "rms_error", "p99"))',
            ("tests/test_report_tables.py",), "the Monte-Carlo table prints p99 under 'p95'"),
     Mutant("report_interval_bounds_swapped", "reports/sections/fmt.py",
-           'lo, hi = p["wilson95"]', 'hi, lo = p["wilson95"]',
+           'return proportion(p["estimate"], *p["wilson95"])', 'return proportion(p["estimate"], *p["wilson95"][::-1])',
            ("tests/test_report_tables.py",), "Wilson interval printed upside down"),
     Mutant("report_tuning_knobs_swapped", "reports/sections/loops.py",
            'rows.append([name, num(t.get("g"), 4), num(t.get("r_c_over_r"), 4)',
