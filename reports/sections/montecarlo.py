@@ -67,14 +67,13 @@ def _sampled_worst(summary: dict, wc: dict, f) -> str:
     """The Monte-Carlo extreme the search is set against: "unstable" when any sampled loop is, as the summary has it.
 
     The stable tubes' extreme (the quantile table's) would hide that the sampled
-    worst case is an unstable loop, which the search then also finds.
+    worst case is an unstable loop, which the search then also finds. The search
+    has always recorded the field; None (no such quantile) reads "—".
     """
     mc = wc.get("monte_carlo")
     if mc == "unstable":
         pm = summary["per_method"].get(wc["method"], {})
         return f"unstable ({pm.get('n_unstable')} of {pm.get('n')} tubes)" if pm.get("n") else "unstable"
-    if mc is None:  # a summary written before the search recorded it: the stable tubes' extreme
-        mc = _q(summary, wc["method"], wc["figure"], "min" if wc["sense"] == "min" else "max")
     return f(mc)
 
 
