@@ -249,10 +249,13 @@ def _stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: 
                 summary["feedback_vs_shaping"] = rb.summarise(both, pair_cfg)["feedback_vs_shaping"]
             summary["design_name"] = name
             summary["run"] = run.run_info(config.backend, config.n_jobs)
+            _say(progress, f"  {name}: certifying the robust stability margin over the drift box"
+                 + (" (both loops closed)" if td is not None else ""))
             if td is None:
-                _say(progress, f"  {name}: certifying the robust stability margin over the drift box")
                 summary["stability_margin"] = rb.margin_summary(design, config.uncertainty, tube=tube,
                                                                 sign=config.designs.feedback_sign)
+            else:  # the tracking design carries its own sign
+                summary["stability_margin"] = rb.margin_summary(td, config.uncertainty, tube=tube)
             write_json(summary_path, summary, root=run_dir)
         files.append(rel)
         records[name] = {"config_hash": run.store.config_hash}

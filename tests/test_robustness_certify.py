@@ -395,3 +395,95 @@ def test_worst_case_cell_bound_is_below_every_sampled_value(figure):
     finite = np.isfinite(bound)
     assert np.mean(finite & (bound > (0.0 if figure == "modulus_margin" else -100.0))) > 0.3  # teeth
     assert np.all(true[finite] >= bound[finite, None])
+
+
+# ------------------------------------------------- the two-loop tracking design
+
+#: the study's co-tuned tracking design (issue 13, tuning.json of the default study), written here
+TRACKING = model.TrackingDesign(model.Design(g=4.339648697, r_c_over_r=199.3616184, alpha=3748.545752),
+                                model.OuterLoop("integral", k_i=1147.450395), 1)
+
+
+def _two_loop_poles(tube_values: dict, td: model.TrackingDesign = TRACKING) -> np.ndarray:
+    """Poles with both loops closed, by python-control's ``interconnect`` of the block diagram.
+
+    ``q = u + sign K v2`` and ``u = C (f_d - d)``; the tube's two outputs come
+    from one realisation (one input q, outputs v2 and d) of eq. (3)/(4) and
+    ``G_d = c_d a2 / (s^2 + a1 s + a2)`` with ``c_d -> gamma c_d`` (Table 1,
+    written here), so it holds no pole twice.
+    """
+    from scipy import signal
+
+    e = model.PAPER_EMPIRICAL
+    lam, gam, dam = tube_values["resonance_factor"], tube_values["gain_factor"], tube_values["damping_factor"]
+    a1, a2 = dam * lam * e.a1, lam**2 * e.a2
+    Gv = _g_v(tube_values)
+    num_v, den = np.asarray(Gv.num[0][0], float), np.asarray(Gv.den[0][0], float)
+    num_d = gam * model.PAPER_TUBE.displacement_gain * a2 * np.ones(1)
+    if tube_values["piston_pole"] is not None:
+        num_d = np.polymul(num_d, [1.0, tube_values["piston_pole"]])  # den carries (s + alpha) too
+    np.testing.assert_allclose(np.polydiv(den, [1.0, a1, a2])[1], 0.0, atol=1e-6 * np.max(np.abs(den)))
+    nums = np.zeros((2, den.size))
+    nums[0, den.size - num_v.size:] = num_v
+    nums[1, den.size - num_d.size:] = num_d
+    P = control.ss(*signal.tf2ss(nums, den), inputs="q", outputs=["v2", "d"])
+    Kss = control.ss(_controller_tf(td.inner), inputs="v2", outputs="uk")
+    Css = control.ss(control.tf(np.array(td.outer.rational.num, float), np.array(td.outer.rational.den, float)),
+                     inputs="e", outputs="uc")
+    sq = control.summing_junction(inputs=["uc", "uk" if td.sign > 0 else "-uk"], output="q")
+    se = control.summing_junction(inputs=["fd", "-d"], output="e")
+    return control.interconnect([P, Kss, Css, sq, se], inplist=["fd"], outlist=["d"]).poles()
+
+
+@pytest.fixture(scope="module")
+def tracking_default():
+    return C.stability_margin(TRACKING, rb.Uncertainty(), tol=0.01)
+
+
+def test_tracking_design_margin_is_set_by_both_loops(tracking_default):
+    m = tracking_default
+    assert m.status == "converged" and 0 < m.lower <= m.upper and m.gap <= 0.01
+    assert m.lower > 1  # the study's tracking design holds over the default box
+    # the destabilising tube is unstable with both loops closed, by python-control ...
+    poles = _two_loop_poles(m.destabilising)
+    assert np.max(poles.real) > 0
+    np.testing.assert_allclose(np.sort_complex(np.asarray(m.poles_at_destabilising)), np.sort_complex(poles),
+                               rtol=1e-6, atol=1e-6 * abs(model.PAPER_TUBE.resonance_rad_s))
+    # ... but not by the damping loop alone: the margin is not the inner loop's
+    assert np.max(_closed_loop_poles(m.destabilising, TRACKING.inner).real) < 0
+    inner = C.stability_margin(TRACKING.inner, rb.Uncertainty(), tol=0.01, extent=m.upper * 1.1)
+    assert inner.lower > m.upper
+
+
+def test_no_tube_inside_the_tracking_certificate_is_unstable(tracking_default):
+    box = C.CertificationBox.from_uncertainty(rb.Uncertainty())
+    rng = np.random.default_rng(2)
+    d = len(box.parameters)
+    k = tracking_default.lower
+    U = rng.uniform(-k, k, (20_000, d))
+    face = rng.integers(0, d, 10_000)
+    U[:10_000][np.arange(10_000), face] = k * np.sign(rng.uniform(-1, 1, 10_000))
+    cols = box.point(U)
+    tubes = model.PAPER_TUBE.perturbed(resonance_factor=cols["resonance_factor"], gain_factor=cols["gain_factor"],
+                                       damping_factor=cols["damping_factor"], piston_pole=cols["piston_pole"])
+    assert np.all(TRACKING.loop(model.PAPER_TUBE, tubes).stable)
+    # a few of the face tubes by python-control as well
+    for i in range(0, 10_000, 500):
+        assert np.max(_two_loop_poles({n: (None if v is None else float(v[i])) for n, v in cols.items()}).real) < 0
+    # just beyond the upper bound, along the destabilising tube's ray, both loops closed are unstable
+    u = np.array([p.coordinate(tracking_default.destabilising[p.name]) for p in box.parameters])
+    far = box.point(u[None] * 1.001)
+    assert np.max(_two_loop_poles({n: (None if v is None else float(np.asarray(v)[0])) for n, v in far.items()})
+                  .real) > 0
+
+
+def test_tracking_design_sign_and_unsupported_figures_are_named():
+    with pytest.raises(ValueError, match="contradicts the tracking design's own sign"):
+        C.stability_margin(TRACKING, rb.Uncertainty(), sign=-1)
+    with pytest.raises(ValueError, match="sign must be"):
+        C.stability_margin(PAPER, rb.Uncertainty(), sign=2)
+    for fn in (C.certify, C.worst_case_margins):
+        with pytest.raises(ValueError, match="single damping loop"):
+            fn(TRACKING, rb.Uncertainty())
+    s = C.margin_summary(TRACKING, rb.Uncertainty())
+    assert s["status"] == "certified_to_extent" and s["lower"] == 2.0 and s["upper"] is None

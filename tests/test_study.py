@@ -178,10 +178,20 @@ def test_study_of_a_measured_frf_shows_the_fit(tmp_path):
     assert np.isfinite(ident["std_errors"]["K"])
 
 
-def test_small_study_tunes_shapes_and_sweeps_the_new_methods_and_resumes_without_work(tmp_path):
+def test_small_study_tunes_shapes_and_sweeps_the_new_methods_and_resumes_without_work(tmp_path, monkeypatch):
     """Issues 12 and 13 wired in: the tracking design in tuning.json, shaping/*.json, their sweeps."""
     from pmbc import model
+    from pmbc import robustness as rb
     from pmbc.reports.config import load_config
+    from pmbc.reports.study_design import tracking_design_from
+
+    certified = []  # what the study certifies: every design, the tracking one with both loops closed
+    real_summary = rb.margin_summary
+
+    def spy(design, *args, **kw):
+        certified.append(design)
+        return real_summary(design, *args, **kw)
+    monkeypatch.setattr(rb, "margin_summary", spy)
 
     cfg_file = tmp_path / "study.toml"
     cfg_file.write_text("[designs]\nnominal = false\n[sweep]\nsamples = 64\nchunk_size = 32\nworst_case = false\n"
@@ -206,6 +216,9 @@ def test_small_study_tunes_shapes_and_sweeps_the_new_methods_and_resumes_without
     assert [complex(*c) for c in ff["coefficients"]] == [complex(*h["robust"]) for h in doc["harmonics"]]
     td = json.loads((run_dir / "sweeps" / "tracking" / "manifest.json").read_text())["config"]["sweep"]
     assert td["tracking_design"]["outer"] == tr["outer"] and td["design"]["g"] == tr["g"]
+    assert tracking_design_from(tun) in certified and len(certified) == 3  # paper, robust, tracking
+    sm = json.loads((run_dir / "sweeps" / "tracking" / "summary.json").read_text())["stability_margin"]
+    assert sm["lower"] >= 1 and sm["status"] == "certified_to_extent"
     assert doc["loop"]["g"] == tun["designs"]["robust"]["g"]
     assert model.Scan(**doc["scan"]) == cfg.scan
     rewritten = {"report.html", "verdict.json", "study.json", "config.toml", ".pmbc-lock"}  # by every run, by design

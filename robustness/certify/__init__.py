@@ -26,8 +26,10 @@ The robust stability margin is ``k* = inf { rho(p) : loop(p) unstable }``.
 Method (lower bound)
 --------------------
 The closed-loop characteristic polynomial ``char(s; p) = D DK - sign Nv NK``
-(:class:`model.ClosedLoop`) has coefficients that are polynomials in the
-uncertain parameters. Written in ``z = (delta lambda, lambda^2, alpha_true,
+(:class:`model.ClosedLoop`; for a :class:`model.TrackingDesign`, that of both
+loops closed, ``Dc char_i + Nc Nd DK`` of :class:`model.TwoLoop`, with the
+same structure since both controllers are fixed) has coefficients that are
+polynomials in the uncertain parameters. Written in ``z = (delta lambda, lambda^2, alpha_true,
 gamma, f)`` (damping x resonance factor, squared resonance factor, true
 piston pole, gain factor, feedthrough factor) they are *multilinear*:
 ``Tube.perturbed`` makes ``a1 = delta lambda a1_0``, ``a2 = lambda^2 a2_0``,

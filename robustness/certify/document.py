@@ -12,7 +12,7 @@ from pmbc.model import json_safe
 from ..uncertainty import Uncertainty
 from .box import CertificationBox
 from .margin import StabilityMargin, _box_of, stability_margin
-from .worst import WorstCaseBound, worst_case_margins
+from .worst import TWO_LOOP_WORST_CASE, WorstCaseBound, worst_case_margins
 
 
 # --------------------------------------------------------------------------
@@ -64,7 +64,7 @@ class Certificate:
 
 
 def certify(design, uncertainty: Uncertainty | CertificationBox = None, *, name: str = "design",
-            tube: model.Tube = model.PAPER_TUBE, sign: int = 1, tol: float = 0.01,
+            tube: model.Tube = model.PAPER_TUBE, sign: int | None = None, tol: float = 0.01,
             max_seconds: float = 120.0, seed: int = 0) -> Certificate:
     """Stability margin and worst-case margins of one design: the whole certificate.
 
@@ -83,6 +83,8 @@ def certify(design, uncertainty: Uncertainty | CertificationBox = None, *, name:
     """
     if not isinstance(name, str) or not name.strip():
         raise ValueError(f"name must be a non-empty string, got {name!r}")
+    if isinstance(design, model.TrackingDesign):
+        raise ValueError(TWO_LOOP_WORST_CASE)
     t0 = time.perf_counter()
     box = _box_of(Uncertainty() if uncertainty is None else uncertainty, tube)
     stab = stability_margin(design, box, tube=tube, sign=sign, tol=tol, max_seconds=max_seconds, seed=seed)
@@ -101,20 +103,21 @@ def certify(design, uncertainty: Uncertainty | CertificationBox = None, *, name:
     return Certificate(name, params, box, stab, wc, time.perf_counter() - t0)
 
 
-def margin_summary(design, uncertainty: Uncertainty, *, tube: model.Tube = model.PAPER_TUBE, sign: int = 1,
-                   tol: float = 0.01, extent: float = 2.0) -> dict:
+def margin_summary(design, uncertainty: Uncertainty, *, tube: model.Tube = model.PAPER_TUBE,
+                   sign: int | None = None, tol: float = 0.01, extent: float = 2.0) -> dict:
     """The certified stability margin as a small JSON-safe dict, for tables beside P(unstable).
 
     Parameters
     ----------
-    design : model.Design or model.Rational
-        The PMBC design (or a bare controller).
+    design : model.Design, model.TrackingDesign or model.Rational
+        The PMBC design (or a bare controller), or a two-loop tracking
+        design (both loops closed).
     uncertainty : Uncertainty or CertificationBox
         The box the margin scales.
     tube : model.Tube
         The nominal tube.
-    sign : int
-        Feedback sign of the loop (+1 or -1).
+    sign : int, optional
+        Feedback sign of the loop (+1 or -1; default +1, a tracking design's own).
     tol : float
         Requested relative gap between the bounds.
     extent : float

@@ -91,12 +91,27 @@ def _validated(tol, max_boxes, max_seconds):
     return tol, max_boxes, max_seconds
 
 
-def _controller(design, tube):
+def _loop_of(design, tube: model.Tube, sign, box: CertificationBox) -> _Loop:
+    """The loops to certify: one damping loop (a design or a bare controller) or a two-loop tracking design.
+
+    ``sign`` None means +1 for a damping loop and the design's own sign for a
+    :class:`model.TrackingDesign` (which carries it); a sign that contradicts
+    the tracking design's is an error, not a silent choice.
+    """
+    if sign is not None and (isinstance(sign, (bool, np.bool_)) or sign not in (1, -1)):
+        raise ValueError(f"sign must be +1 or -1, got {sign!r}")
+    if isinstance(design, model.TrackingDesign):
+        if sign is not None and int(sign) != design.sign:
+            raise ValueError(f"sign={sign:+d} contradicts the tracking design's own sign {design.sign:+d}; "
+                             "leave sign out (the design's is used) or give the design's")
+        return _Loop(tube, model.controller(design.inner, tube.params), design.sign, box, design.outer)
+    sign = 1 if sign is None else int(sign)
     if isinstance(design, model.Design):
-        return model.controller(design, tube.params)
+        return _Loop(tube, model.controller(design, tube.params), sign, box)
     if isinstance(design, model.Rational):
-        return design
-    raise ValueError(f"design must be a model.Design or a controller model.Rational, got {type(design).__name__}")
+        return _Loop(tube, design, sign, box)
+    raise ValueError(f"design must be a model.Design, a model.TrackingDesign or a controller model.Rational, "
+                     f"got {type(design).__name__}")
 
 
 def _box_of(uncertainty, tube):
@@ -169,21 +184,24 @@ class _Upper:
 
 
 def stability_margin(design, uncertainty: Uncertainty | CertificationBox = None, *,
-                     tube: model.Tube = model.PAPER_TUBE, sign: int = 1, tol: float = 0.01,
+                     tube: model.Tube = model.PAPER_TUBE, sign: int | None = None, tol: float = 0.01,
                      extent: float | None = None, max_boxes: int = 3_000_000, max_seconds: float = 120.0,
                      seed: int = 0) -> StabilityMargin:
     """Certified lower and verified upper bound of the robust stability margin ``k*``.
 
     Parameters
     ----------
-    design : model.Design or model.Rational
-        The controller knobs (designed on ``tube``) or the controller itself.
+    design : model.Design, model.TrackingDesign or model.Rational
+        The controller knobs (designed on ``tube``), the controller itself,
+        or a two-loop tracking design (the damping loop and the tracking loop
+        on the tip sensor, both closed: :class:`model.TwoLoop`).
     uncertainty : Uncertainty or CertificationBox
         The box (default: :data:`~robustness.uncertainty.DEFAULT_UNCERTAINTY`).
     tube : model.Tube
         The nominal tube (the designer's model).
-    sign : {+1, -1}
-        Feedback sign, ``q = r + sign K v2``.
+    sign : {+1, -1}, optional
+        Feedback sign, ``q = r + sign K v2`` (default +1; a tracking design's
+        own sign).
     tol : float
         Requested relative gap ``(upper - lower) / upper``.
     extent : float, optional
@@ -201,7 +219,7 @@ def stability_margin(design, uncertainty: Uncertainty | CertificationBox = None,
     t0 = time.perf_counter()
     tol, max_boxes, max_seconds = _validated(tol, max_boxes, max_seconds)
     box = _box_of(Uncertainty() if uncertainty is None else uncertainty, tube)
-    loop = _Loop(tube, _controller(design, tube), sign, box)
+    loop = _loop_of(design, tube, sign, box)
     d = len(box.parameters)
     cap = min(_MAX_EXTENT, 0.999 * box.max_scaling)
     e = tube.empirical

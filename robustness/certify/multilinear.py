@@ -25,19 +25,29 @@ def _z_of_params(lam_lo, lam_hi, dam_lo, dam_hi, pis_lo, pis_hi, gam_lo, gam_hi,
 
 
 class _Loop:
-    """Closed loops of one design over the box, and the multilinear representation of ``char``."""
+    """Closed loops of one design over the box, and the multilinear representation of ``char``.
 
-    def __init__(self, tube: model.Tube, controller: model.Rational, sign: int, box: CertificationBox):
-        self.tube, self.K, self.sign, self.box = tube, controller, int(sign), box
+    With ``outer`` (a :class:`model.OuterLoop`) the loops are the two-loop
+    tracking structure (:class:`model.TwoLoop`: the damping loop ``K`` on v2
+    and ``outer`` on the tip sensor), and ``char`` is that of both loops
+    closed, ``Dc char_i + Nc Nd DK``: multilinear in ``z`` as well, since the
+    controllers are fixed (the structure check verifies it all the same).
+    """
+
+    def __init__(self, tube: model.Tube, controller: model.Rational, sign: int, box: CertificationBox,
+                 outer: model.OuterLoop | None = None):
+        self.tube, self.K, self.sign, self.box, self.outer = tube, controller, int(sign), box, outer
         self.w_ref = float(tube.resonance_rad_s)
         self.evaluations = 0
 
-    def loops(self, cols: dict[str, Any]) -> model.ClosedLoop:
+    def loops(self, cols: dict[str, Any]) -> model.ClosedLoop | model.TwoLoop:
         self.evaluations += int(np.size(cols["gain_factor"]))
         batch = self.tube.perturbed(resonance_factor=cols["resonance_factor"], gain_factor=cols["gain_factor"],
                                     damping_factor=cols["damping_factor"],
                                     feedthrough_factor=cols["feedthrough_factor"],
                                     piston_pole=cols["piston_pole"])
+        if self.outer is not None:
+            return model.TwoLoop(batch, self.K, self.outer, self.sign)
         return model.ClosedLoop(batch, self.K, self.sign)
 
     def at_u(self, u: np.ndarray) -> model.ClosedLoop:
@@ -60,17 +70,25 @@ class _Loop:
     def char_at_z(self, Z: np.ndarray, which: str = "char") -> np.ndarray:
         """Coefficients (highest power first) in ``nu = w / w_ref`` at points ``Z (n, 5)``.
 
-        ``which``: ``"char"`` the characteristic polynomial ``D DK - sign Nv NK``,
-        ``"DDK"`` the numerator ``D DK`` of ``S = 1/(1 + L)``, ``"NdDK"`` the
-        numerator of ``T_d`` (r -> tip displacement); all from :class:`model.ClosedLoop`.
+        ``which``: ``"char"`` the characteristic polynomial ``D DK - sign Nv NK``
+        (with an outer loop, that of both loops closed), ``"DDK"`` the
+        numerator ``D DK`` of ``S = 1/(1 + L)``, ``"NdDK"`` the numerator of
+        ``T_d`` (r -> tip displacement); all from :class:`model.ClosedLoop`
+        (:class:`model.TwoLoop`).
         """
+        if self.outer is not None and which != "char":
+            raise CertificationError(f"{which!r} is a figure of the single damping loop; the two-loop "
+                                     "structure is certified for stability only")
         lam = np.sqrt(Z[:, 1])
         cols = {"resonance_factor": lam, "damping_factor": Z[:, 0] / lam, "gain_factor": Z[:, 3],
                 "feedthrough_factor": Z[:, 4],
                 "piston_pole": Z[:, 2] if self.box.piston_present else None}
         loop = self.loops(cols)
-        H = loop.transfer("d" if which == "NdDK" else "S")
-        C = stack(H.den if which == "char" else H.num, Z.shape[0])
+        if self.outer is not None:
+            C = loop.polynomials("char")
+        else:
+            H = loop.transfer("d" if which == "NdDK" else "S")
+            C = stack(H.den if which == "char" else H.num, Z.shape[0])
         n = C.shape[1] - 1
         return C * self.w_ref ** (n - np.arange(n + 1))
 

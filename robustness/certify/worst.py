@@ -15,7 +15,7 @@ from pmbc.model import json_safe
 
 from ..uncertainty import Uncertainty
 from .box import _WIDEN, CertificationBox, CertificationError
-from .margin import StabilityMargin, _box_of, _controller, _validated, stability_margin
+from .margin import StabilityMargin, _box_of, _loop_of, _validated, stability_margin
 from .multilinear import _Cells, _exclusion, _hull, _Loop, _Multilinear, _split, _split_direction
 
 
@@ -215,8 +215,13 @@ def _worst_case_one(loop: _Loop, figure: str, tol: float, max_boxes: int, max_se
     return WorstCaseBound(figure, float(lower), att, at, status, boxes)
 
 
+#: why a tracking design gets no worst-case margins (its stability margin it does get)
+TWO_LOOP_WORST_CASE = ("the worst-case modulus margin and damping are figures of the single damping loop; for a "
+                       "model.TrackingDesign certify its stability margin with stability_margin (or margin_summary)")
+
+
 def worst_case_margins(design, uncertainty: Uncertainty | CertificationBox = None, *,
-                       tube: model.Tube = model.PAPER_TUBE, sign: int = 1, tol: float = 0.01,
+                       tube: model.Tube = model.PAPER_TUBE, sign: int | None = None, tol: float = 0.01,
                        stability: StabilityMargin | None = None, max_boxes: int = 2_000_000,
                        max_seconds: float = 120.0, seed: int = 0) -> dict[str, WorstCaseBound]:
     """Certified lower bounds and attained values of the worst modulus margin and damping over the box.
@@ -252,7 +257,9 @@ def worst_case_margins(design, uncertainty: Uncertainty | CertificationBox = Non
     """
     tol, max_boxes, max_seconds = _validated(tol, max_boxes, max_seconds)
     box = _box_of(Uncertainty() if uncertainty is None else uncertainty, tube)
-    loop = _Loop(tube, _controller(design, tube), sign, box)
+    loop = _loop_of(design, tube, sign, box)
+    if loop.outer is not None:
+        raise ValueError(TWO_LOOP_WORST_CASE)
     if stability is None:
         stability = stability_margin(design, box, tube=tube, sign=sign, tol=tol, seed=seed)
     if stability.upper is not None and stability.upper <= 1.0:
