@@ -251,16 +251,24 @@ def _stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: 
             summary["run"] = run.run_info(config.backend, config.n_jobs)
             _say(progress, f"  {name}: certifying the robust stability margin over the drift box"
                  + (" (both loops closed)" if td is not None else ""))
-            if td is None:
-                summary["stability_margin"] = rb.margin_summary(design, config.uncertainty, tube=tube,
-                                                                sign=config.designs.feedback_sign)
-            else:  # the tracking design carries its own sign
-                summary["stability_margin"] = rb.margin_summary(td, config.uncertainty, tube=tube)
+            summary["stability_margin"] = certified_margin(config, tube, design, td)
             write_json(summary_path, summary, root=run_dir)
         files.append(rel)
         records[name] = {"config_hash": run.store.config_hash}
         summaries[name] = {"samples": cfg.samples, "methods": list(cfg.methods), "seconds": run.seconds}
     return summaries, tuple(files), records
+
+
+def certified_margin(config: StudyConfig, tube: model.Tube, design: model.Design,
+                     tracking: model.TrackingDesign | None = None) -> dict:
+    """The certified k* of one sweep's loop (:func:`robustness.margin_summary`) over the study's drift box.
+
+    A damping loop is certified with the study's feedback sign; a tracking
+    sweep with both of its loops closed, with the sign its design carries.
+    """
+    if tracking is None:
+        return rb.margin_summary(design, config.uncertainty, tube=tube, sign=config.designs.feedback_sign)
+    return rb.margin_summary(tracking, config.uncertainty, tube=tube)
 
 
 def _concat(a, b):

@@ -2,8 +2,9 @@
 
 References: the objects themselves round-tripped through the study's JSON
 files (a design read back must equal the design written), the shaping
-result's own signal, and the TOML tables written by ``--show-defaults``
-read back to the same configuration.
+result's own signal, the TOML tables written by ``--show-defaults``
+read back to the same configuration, and python-control's poles of the
+two-loop block diagram (``tests/test_robustness_certify.py``).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pmbc import model
 from pmbc.model import ConfigError
 from pmbc.reports.config import StudyConfig, defaults_toml, load_config
 from pmbc.reports.shaping import feedforward_from_document, shaping_document
-from pmbc.reports.study import config_hash, designs_from, tracking_design_from
+from pmbc.reports.study import certified_margin, config_hash, designs_from, tracking_design_from
 from pmbc.tuning.shaping import ShapingSpec
 
 TD = model.TrackingDesign(model.Design(g=4.7, r_c_over_r=150.0, alpha=3356.0),
@@ -86,3 +87,29 @@ def test_bad_tables_give_one_clear_line(tmp_path, text, fragment):
     with pytest.raises(ConfigError) as err:
         load_config(f)
     assert fragment in str(err.value) and "\n" not in str(err.value)
+
+
+#: the default drift box widened 1.5 times about its nominal point (the piston pole's is 10 rad/s, the
+#: geometric centre of 1-100); the study's tracking design goes unstable on it below the scaling 2
+#: up to which the study certifies, its damping loop alone does not
+WIDE_BOX = """
+[uncertainty]
+resonance_factor = { distribution = "uniform", low = 0.925, high = 1.075 }
+gain_factor = { distribution = "uniform", low = 0.7, high = 1.3 }
+damping_factor = { distribution = "loguniform", low = 0.35355339, high = 2.82842712 }
+piston_pole = { distribution = "loguniform", low = 0.31622777, high = 316.22777 }
+"""
+
+
+def test_the_study_certifies_a_tracking_sweep_with_both_loops_closed(tmp_path):
+    from tests.test_robustness_certify import TRACKING, _closed_loop_poles, _two_loop_poles
+
+    f = tmp_path / "study.toml"
+    f.write_text(WIDE_BOX)
+    cfg = load_config(f)
+    sm = certified_margin(cfg, model.PAPER_TUBE, TRACKING.inner, TRACKING)
+    assert sm["status"] == "converged" and 0 < sm["lower"] <= sm["upper"] < 2
+    assert np.max(_two_loop_poles(sm["destabilising"]).real) > 0  # unstable with both loops closed
+    assert np.max(_closed_loop_poles(sm["destabilising"], TRACKING.inner).real) < 0  # not by the damping loop
+    inner = certified_margin(cfg, model.PAPER_TUBE, TRACKING.inner)
+    assert inner["status"] == "certified_to_extent" and inner["lower"] == 2.0
