@@ -118,6 +118,6 @@ for name, gain_error, stable in (
 # The fresh tubes are samples. :func:`~pmbc.robustness.stability_margin` proves more: every tube of
 # the drift box scaled by less than ``lower`` is stable with both loops closed (the characteristic
 # polynomial of :class:`~pmbc.model.TwoLoop`), and the tube at scaling ``upper`` is unstable by its
-# poles. ``lower >= 1`` covers the whole box.
+# poles. ``lower > 1`` covers the whole box.
 cert = rb.stability_margin(d, rb.DEFAULT_UNCERTAINTY, tol=0.05 if SMALL else 0.01)
 print(f"two-loop robust stability margin k* in [{cert.lower:.3f}, {cert.upper:.3f}] ({cert.status})")

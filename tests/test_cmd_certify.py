@@ -64,8 +64,40 @@ def test_design_file_and_study_config(tmp_path, capsys):
     assert f"worst modulus margin  in [{w['lower']:.4g}, {w['attained']:.4g}]" in text
 
 
+def test_tracking_design_file_is_certified_with_both_loops_closed(tmp_path, capsys):
+    from tests.test_robustness_certify import TRACKING, _closed_loop_poles, _two_loop_poles
+
+    i, o = TRACKING.inner, TRACKING.outer
+    design = tmp_path / "track.toml"
+    design.write_text(f"g = {i.g!r}\nr_c_over_r = {i.r_c_over_r!r}\nalpha = {i.alpha!r}\n"
+                      f"outer = {{ family = \"integral\", k_i = {o.k_i!r} }}\n")
+    out = tmp_path / "o"
+    assert main(["certify", "--design", str(design), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    d = _strict_json(out / "certificate.json")
+    assert d["design"]["name"] == "track" and d["design"]["structure"] == "tracking"
+    assert d["design"]["outer"]["params"] == {"k_i": o.k_i} and d["design"]["sign"] == 1
+    s = d["stability_margin"]
+    assert s["status"] == "converged" and 1 < s["lower"] <= s["upper"] <= s["lower"] / 0.99
+    # the destabilising tube: unstable with both loops closed (python-control), stable by the damping loop alone
+    assert np.max(_two_loop_poles(s["destabilising"]).real) > 0
+    assert np.max(_closed_loop_poles(s["destabilising"], i).real) < 0
+    assert d["worst_case"] == {}
+    assert "k* >= 1: proven stable for every tube of the box" in text
+    assert "worst-case margins: none for a tracking design" in text and "worst modulus margin" not in text
+
+
+@pytest.mark.slow
+def test_builtin_tracking_design_is_co_tuned_and_certified(tmp_path):
+    out = tmp_path / "o"
+    assert main(["certify", "--design", "tracking", "--out", str(out), "--quiet"]) == 0
+    d = _strict_json(out / "certificate.json")
+    assert d["design"]["name"] == "tracking" and d["design"]["structure"] == "tracking"
+    assert d["stability_margin"]["lower"] > 0 and d["worst_case"] == {}
+
+
 @pytest.mark.parametrize("args, word", [
-    (["--design", "nope"], "neither paper, nominal, robust"),
+    (["--design", "nope"], "neither paper, nominal, robust, tracking"),
     (["--tol", "0"], "--tol"),
     (["--tol", "abc"], "invalid float"),
 ])
@@ -83,6 +115,12 @@ def test_bad_arguments_are_one_line(args, word, tmp_path, capsys):
     ("g = 1.6\nr_c_over_r = 40.0\nalpha = 10.0\ncolour = 1\n", "colour"),
     ("g = 1.6\nalpha = 10.0\n", "missing r_c_over_r"),
     ("g = -1.6\nr_c_over_r = 40.0\nalpha = 10.0\n", "g"),
+    ("g = 4.3\nr_c_over_r = 199.0\nalpha = 3748.0\nsign = -1\n", "sign belongs to a tracking design"),
+    ("g = 4.3\nr_c_over_r = 199.0\nalpha = 3748.0\nouter = 3\n", "outer must be a table"),
+    ("g = 4.3\nr_c_over_r = 199.0\nalpha = 3748.0\nouter = { family = \"integral\", ki = 3.0 }\n", "k_i"),
+    ("g = 4.3\nr_c_over_r = 199.0\nalpha = 3748.0\nouter = { family = \"integral\", k_i = -3.0 }\n", "k_i"),
+    ("g = 4.3\nr_c_over_r = 199.0\nalpha = 3748.0\nouter = { family = \"integral\", k_i = 3.0 }\nsign = 2\n",
+     "sign"),
 ])
 def test_bad_design_file_is_one_line(text, word, tmp_path, capsys):
     p = tmp_path / "d.toml"

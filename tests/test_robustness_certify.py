@@ -482,8 +482,9 @@ def test_tracking_design_sign_and_unsupported_figures_are_named():
         C.stability_margin(TRACKING, rb.Uncertainty(), sign=-1)
     with pytest.raises(ValueError, match="sign must be"):
         C.stability_margin(PAPER, rb.Uncertainty(), sign=2)
-    for fn in (C.certify, C.worst_case_margins):
-        with pytest.raises(ValueError, match="single damping loop"):
-            fn(TRACKING, rb.Uncertainty())
+    with pytest.raises(ValueError, match="single damping loop"):
+        C.worst_case_margins(TRACKING, rb.Uncertainty())
+    cert = C.certify(TRACKING, rb.Uncertainty(), name="tracking")
+    assert cert.worst_case == {} and cert.to_dict()["design"]["outer"]["family"] == "integral"
     s = C.margin_summary(TRACKING, rb.Uncertainty())
     assert s["status"] == "certified_to_extent" and s["lower"] == 2.0 and s["upper"] is None

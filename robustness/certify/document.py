@@ -12,7 +12,7 @@ from pmbc.model import json_safe
 from ..uncertainty import Uncertainty
 from .box import CertificationBox
 from .margin import StabilityMargin, _box_of, stability_margin
-from .worst import TWO_LOOP_WORST_CASE, WorstCaseBound, worst_case_margins
+from .worst import WorstCaseBound, worst_case_margins
 
 
 # --------------------------------------------------------------------------
@@ -38,7 +38,8 @@ class Certificate:
     box : CertificationBox
     stability_margin : StabilityMargin
     worst_case : dict of WorstCaseBound
-        ``modulus_margin`` and ``damping_db`` over the unscaled box.
+        ``modulus_margin`` and ``damping_db`` over the unscaled box (empty
+        for a tracking design).
     seconds : float
     """
 
@@ -70,7 +71,10 @@ def certify(design, uncertainty: Uncertainty | CertificationBox = None, *, name:
 
     Parameters
     ----------
-    design : model.Design or model.Rational
+    design : model.Design, model.TrackingDesign or model.Rational
+        A tracking design is certified with both loops closed; its
+        certificate has no worst-case margins (``worst_case`` is empty: the
+        modulus margin and damping bounds are figures of the single damping loop).
     uncertainty : Uncertainty or CertificationBox
         Default: :data:`~robustness.uncertainty.DEFAULT_UNCERTAINTY`.
     name : str
@@ -83,12 +87,12 @@ def certify(design, uncertainty: Uncertainty | CertificationBox = None, *, name:
     """
     if not isinstance(name, str) or not name.strip():
         raise ValueError(f"name must be a non-empty string, got {name!r}")
-    if isinstance(design, model.TrackingDesign):
-        raise ValueError(TWO_LOOP_WORST_CASE)
     t0 = time.perf_counter()
     box = _box_of(Uncertainty() if uncertainty is None else uncertainty, tube)
     stab = stability_margin(design, box, tube=tube, sign=sign, tol=tol, max_seconds=max_seconds, seed=seed)
-    if stab.status == "nominal_unstable":
+    if isinstance(design, model.TrackingDesign):
+        wc = {}  # the worst-case figures are those of the single damping loop (worst.TWO_LOOP_WORST_CASE)
+    elif stab.status == "nominal_unstable":
         at = stab.destabilising
         wc = {"modulus_margin": WorstCaseBound("modulus_margin", 0.0, 0.0, at, "unstable_in_box", 0),
               "damping_db": WorstCaseBound("damping_db", -math.inf, -math.inf, at, "unstable_in_box", 0)}
@@ -99,7 +103,7 @@ def certify(design, uncertainty: Uncertainty | CertificationBox = None, *, name:
     else:
         wc = worst_case_margins(design, box, tube=tube, sign=sign, tol=tol, stability=stab,
                                 max_seconds=max_seconds, seed=seed)
-    params = design.to_dict() if isinstance(design, model.Design) else None
+    params = design.to_dict() if isinstance(design, (model.Design, model.TrackingDesign)) else None
     return Certificate(name, params, box, stab, wc, time.perf_counter() - t0)
 
 

@@ -217,7 +217,7 @@ def _worst_case_one(loop: _Loop, figure: str, tol: float, max_boxes: int, max_se
 
 #: why a tracking design gets no worst-case margins (its stability margin it does get)
 TWO_LOOP_WORST_CASE = ("the worst-case modulus margin and damping are figures of the single damping loop; for a "
-                       "model.TrackingDesign certify its stability margin with stability_margin (or margin_summary)")
+                       "model.TrackingDesign certify its stability margin (stability_margin, margin_summary or certify)")
 
 
 def worst_case_margins(design, uncertainty: Uncertainty | CertificationBox = None, *,
