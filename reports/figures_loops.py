@@ -266,7 +266,7 @@ def certificate(box: Mapping[str, Sequence[float]], nominal: Mapping[str, float]
             ax.add_patch(matplotlib.patches.Rectangle((-k, -k), 2 * k, 2 * k, alpha=0.25, color=colour,
                                                       label=f"certified stable: box × {lower:.3g}"))
             ax.plot([0], [0], "ko", ms=4, label="nominal")
-            if destabilising:
+            if destabilising and destabilising.get(px) is not None and destabilising.get(py) is not None:
                 ax.plot([norm(px, destabilising[px])], [norm(py, destabilising[py])], "x", color="#B2182B",
                         ms=10, mew=2, label="destabilising tube")
             lim = max(1.2, min(k, 3.0) * 1.1)

@@ -281,11 +281,26 @@ def test_a_certificate_in_the_run_directory_reaches_the_ranking_and_the_page(def
 
     d = tmp_path / "run"
     shutil.copytree(default_run, d)
-    cert = {"design": "paper", "box": {"resonance_factor": [0.95, 1.05], "gain_factor": [0.8, 1.2]},
-            "nominal": {"resonance_factor": 1.0, "gain_factor": 1.0},
+    paper = json.loads((d / "tuning.json").read_text(encoding="utf-8"))["designs"]["paper"]
+    # the contract of pmbc certify (issue 14), over the study's default drift box, written here
+    cert = {"design": {"name": "paper", **{k: paper[k] for k in ("g", "r_c_over_r", "alpha", "c_t")}},
+            "box": {"resonance_factor": [0.95, 1.05], "gain_factor": [0.8, 1.2], "damping_factor": [0.5, 2.0],
+                    "piston_pole": [1.0, 100.0]},
+            "nominal": {"resonance_factor": 1.0, "gain_factor": 1.0, "damping_factor": 1.0, "piston_pole": 10.0,
+                        "feedthrough_factor": 1.0},
             "stability_margin": {"lower": 0.86, "upper": 0.87, "status": "certified",
-                                 "destabilising": {"resonance_factor": 0.97, "gain_factor": 1.17},
+                                 "destabilising": {"resonance_factor": 0.97, "gain_factor": 1.17,
+                                                   "damping_factor": 0.6, "piston_pole": 2.0,
+                                                   "feedthrough_factor": 1.0},
                                  "poles_at_destabilising": []}}
+    summ_paper = json.loads((d / "sweeps" / "paper" / "summary.json").read_text(encoding="utf-8"))
+    # a certificate of other knobs, or over another box, says nothing of this study's loop: the sweep's k* stays
+    for change in ({"design": {**cert["design"], "g": 1.7}},
+                   {"box": {**cert["box"], "gain_factor": [0.7, 1.3]}},
+                   {"nominal": {**cert["nominal"], "piston_pole": 3.0}}):
+        (d / "certificate.json").write_text(json.dumps({**cert, **change}), encoding="utf-8")
+        rows = {r["scheme"]: r for r in build_verdict(Run(d)).to_dict()["ranking"]}
+        assert rows["feedback_shaping:paper"]["stability_margin"] == summ_paper["stability_margin"]["lower"], change
     (d / "certificate.json").write_text(json.dumps(cert), encoding="utf-8")
     v = build_verdict(Run(d)).to_dict()
     rows = {r["scheme"]: r for r in v["ranking"]}
@@ -300,6 +315,7 @@ def test_a_certificate_in_the_run_directory_reaches_the_ranking_and_the_page(def
         page = html.unescape(render_report(d, generated_at="X"))
     assert "Certificates and the Pareto front" in page and "Certificates and the Pareto front" not in \
         html.unescape((default_run / "report.html").read_text(encoding="utf-8"))
+    assert re.search(r"<td[^>]*>paper</td>.*?<td[^>]*>yes</td>", page, re.S)
 
 
 @pytest.mark.parametrize("value, text", [(1.0, "100 %"), (0.0576, "5.76 %"), (0.0, "0 %"), (1.234e-5, "0.00123 %"), (4.4e-16, "0 %"), (4.4e-9, "< 0.0001 %"),

@@ -43,10 +43,11 @@ def _sensitivity(run: Run, s: Scheme) -> dict | None:
 
 def _certified(run: Run, s: Scheme) -> float | None:
     """The certified robust stability margin k* (lower bound) of the scheme's loop: a certificate document
-    of that design in the run directory (``pmbc certify``, to its own tolerance), else the sweep summary's."""
+    of that design's knobs over the study's box in the run directory (``pmbc certify``, to its own
+    tolerance), else the sweep summary's."""
     if not s.has_loop:
         return None
-    sm = (run.certificates.get(s.design) or {}).get("stability_margin")
+    sm = (run.certificate_of(s.design) or {}).get("stability_margin")
     if not isinstance(sm, dict):
         sm = (run.summaries.get(s.design) or {}).get("stability_margin") or {}
     lower = sm.get("lower")

@@ -61,8 +61,14 @@ def certificates(run: Run) -> dict:
         sm = cert["stability_margin"]
         box = {k: list(v) for k, v in (cert.get("box") or {}).items()}
         nominal = cert.get("nominal") or {}
+        if run.certificate_of(name) is cert:
+            used = "yes"
+        elif name in (run.tuning.get("designs") or {}):
+            used = "no: other knobs or another box than the study's"
+        else:
+            used = "no: not a design of this study"
         rows.append([name, num(sm.get("lower")), num(sm.get("upper")), str(sm.get("status", "—")),
-                     ", ".join(f"{k} {num(v, 4)}" for k, v in (sm.get("destabilising") or {}).items()) or "—"])
+                     ", ".join(f"{k} {num(v, 4)}" for k, v in (sm.get("destabilising") or {}).items()) or "—", used])
         lower = sm.get("lower")
         if box and nominal and lower is not None and lower != "inf":
             colour = run.design_colour(name) if name in run.designs else "#0072B2"
@@ -74,8 +80,8 @@ def certificates(run: Run) -> dict:
                            "tube). Shaded: the box scaled by the certified margin; cross: the tube found unstable "
                            "(its poles verified)."}
     return {"figures": list(figs.values()),
-            "table": table(["design", "certified k* (lower)", "upper bound", "status", "destabilising tube"], rows,
-                           (3, 4)) if rows else None}
+            "table": table(["design", "certified k* (lower)", "upper bound", "status", "destabilising tube",
+                            "in the ranking"], rows, (3, 4, 5)) if rows else None}
 
 
 def pareto(run: Run) -> dict:

@@ -61,6 +61,44 @@ class Scheme:
     has_loop: bool
 
 
+def _close(a, b) -> bool:
+    try:
+        return bool(np.isclose(float(a), float(b), rtol=1e-9, atol=0.0))
+    except (TypeError, ValueError):
+        return False
+
+
+def _same_knobs(cert: dict, tuned: dict | None) -> bool:
+    """A certificate's design carries the knobs of the study's design (relative 1e-9)."""
+    if not isinstance(tuned, dict) or tuned.get("g") is None:
+        return False
+    if not all(_close(cert.get(k), tuned.get(k)) for k in ("g", "r_c_over_r", "alpha")):
+        return False
+    if any(k in cert and k in tuned and not _close(cert[k], tuned[k]) for k in ("c_t", "sign")):
+        return False
+    co, to = cert.get("outer"), tuned.get("outer")
+    if co is None or to is None:
+        return co is None and to is None
+    cp, tp = co.get("params") or {}, to.get("params") or {}
+    return co.get("family") == to.get("family") and set(cp) == set(tp) and all(_close(cp[k], tp[k]) for k in cp)
+
+
+def _same_box(cert: dict, study: dict | None) -> bool:
+    """The certificate's box and nominal point are the study's (relative 1e-9; an absent piston pole is None)."""
+    if study is None:
+        return False
+    box, nominal = cert.get("box"), cert.get("nominal")
+    if not isinstance(box, dict) or not isinstance(nominal, dict) or set(box) != set(study["box"]):
+        return False
+    if not all(isinstance(box[k], list) and len(box[k]) == 2 and all(map(_close, box[k], study["box"][k]))
+               for k in box):
+        return False
+    if set(nominal) != set(study["nominal"]):
+        return False
+    return all((nominal[k] is None and study["nominal"][k] is None) or _close(nominal[k], study["nominal"][k])
+               for k in nominal)
+
+
 def _optional_json(path: Path):
     try:
         return read_json(path) if path.is_file() else None
@@ -98,12 +136,44 @@ class Run:
         self._cols: dict[tuple, dict] = {}
 
     def _certificates(self) -> dict[str, dict]:
+        """Certificate documents (``pmbc certify``) in the run directory, by the name of their design."""
         docs = [_optional_json(self.dir / "certificate.json")]
         cdir = self.dir / "certificates"
         if cdir.is_dir():
             docs += [_optional_json(p) for p in sorted(cdir.glob("*.json"))]
-        return {str(d["design"]): d for d in docs if isinstance(d, dict) and "design" in d
-                and isinstance(d.get("stability_margin"), dict)}
+        out = {}
+        for d in docs:
+            if not (isinstance(d, dict) and isinstance(d.get("stability_margin"), dict)):
+                continue
+            name = d.get("design", {}).get("name") if isinstance(d.get("design"), dict) else d.get("design")
+            if isinstance(name, str) and name.strip():
+                out[name] = d
+        return out
+
+    def certificate_of(self, design: str) -> dict | None:
+        """The certificate of study design ``design``, if one certifies its very knobs over the study's box.
+
+        A certificate is matched by name, then used only if its knobs (``g``,
+        ``r_c_over_r``, ``alpha``, ``c_t``, and a tracking design's sign and
+        outer controller) are those of ``tuning.json`` and its box and nominal
+        point are the study's drift box: a certificate of other knobs or
+        another box says nothing about this study's loop.
+        """
+        cert = self.certificates.get(design)
+        tuned = (self.tuning.get("designs") or {}).get(design)
+        if cert is None or not isinstance(cert.get("design"), dict) or not _same_knobs(cert["design"], tuned):
+            return None
+        return cert if _same_box(cert, self._certification_box) else None
+
+    @cached_property
+    def _certification_box(self) -> dict | None:
+        from pmbc.robustness.certify import CertificationBox, CertificationError
+
+        try:
+            box = CertificationBox.from_uncertainty(rb.Uncertainty.from_dict(self.cfg.get("uncertainty")), self.tube)
+        except (CertificationError, ValueError):
+            return None
+        return {"box": box.scaled(1.0), "nominal": box.nominal()}
 
     # ------------------------------------------------------------------ facts
     @property
