@@ -75,11 +75,15 @@ def test_tube_note_only_when_given_and_unstable_share_reported():
 def test_certified_whole_box_sentence():
     v = decide([S("feedback_shaping:robust", 0.05, margin=1.8)])
     assert any("certified stable over the whole drift box" in x for x in v.sentences)
+    # the tracking loop's certificate is that of both loops closed, and its sentence says so
+    v = decide([S("tracking_loop", 0.03, margin=2.0), S("shaping", 0.1, loop=False)])
+    assert any(x.startswith("Tracking loop is certified stable with both loops closed over the whole drift box "
+                            "(robust stability margin k* ≥ 2,") for x in v.sentences), v.sentences
 
 
 @pytest.mark.parametrize("margin, says", [
     (None, "no certificate covers it: its stability over the whole drift box rests on the samples"),
-    (0.7, "certified stable only for the box scaled by 0.7"),
+    (0.7, "certified stable with both loops closed only for the box scaled by 0.7"),
 ])
 def test_a_loop_stable_on_every_sample_but_not_certified_says_so(margin, says):
     """Every loop gets a stability sentence: 0 unstable samples is not a guarantee over the box (k* < 1 or none)."""
@@ -87,7 +91,7 @@ def test_a_loop_stable_on_every_sample_but_not_certified_says_so(margin, says):
     hits = [x for x in v.sentences if x.startswith("Tracking loop is stable on all 20000 sampled tubes")]
     assert len(hits) == 1 and says in hits[0], v.sentences
     assert "[0 %, 1 %], Wilson 95 %" in hits[0]  # S() gives the interval (0, p_unstable + 0.01)
-    assert not any("certified stable over the whole" in x for x in v.sentences)
+    assert not any("over the whole drift box" in x for x in v.sentences)
 
 
 @pytest.mark.parametrize("kwargs, msg", [
