@@ -91,7 +91,7 @@ def test_a_loop_stable_on_every_sample_but_not_certified_says_so(margin, says):
     hits = [x for x in v.sentences if x.startswith("Tracking loop is stable on all 20000 sampled tubes")]
     assert len(hits) == 1 and says in hits[0], v.sentences
     assert "[0 %, 1 %], Wilson 95 %" in hits[0]  # S() gives the interval (0, p_unstable + 0.01)
-    assert not any("over the whole drift box" in x for x in v.sentences)
+    assert not any("k* ≥" in x for x in v.sentences)  # no whole-box certificate sentence
 
 
 @pytest.mark.parametrize("kwargs, msg", [
