@@ -258,8 +258,13 @@ def certificate(box: Mapping[str, Sequence[float]], nominal: Mapping[str, float]
         return (v - x0) / (x0 - lo) if v < x0 else ((v - x0) / (hi - x0) if hi > x0 else 0.0)
 
     with matplotlib.rc_context(F._RC):
-        fig, axes = F._figure(1, max(len(pairs), 1), height=3.0, squeeze=False)
-        for ax, (px, py) in zip(axes[0], pairs):
+        # at most three panels a row: six pairs (four parameters) side by side left each too small to read
+        nc = min(max(len(pairs), 1), 3)
+        nr = -(-max(len(pairs), 1) // nc)
+        fig, axes = F._figure(nr, nc, height=2.8 * nr, squeeze=False)
+        for ax in axes.flat[len(pairs):]:
+            ax.set_axis_off()
+        for ax, (px, py) in zip(axes.flat, pairs):
             ax.add_patch(matplotlib.patches.Rectangle((-1, -1), 2, 2, fill=False, ls="--", color="#7F7F7F",
                                                       label="drift box"))
             k = min(float(lower), 1.0e3)
