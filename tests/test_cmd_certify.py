@@ -27,7 +27,7 @@ def test_paper_design_certificate(tmp_path, capsys):
     assert "worst modulus margin  none: the unscaled box holds an unstable loop" in text
     d = _strict_json(out / "certificate.json")
     assert set(d) == {"design", "box", "nominal", "stability_margin", "worst_case", "method", "seconds"}
-    assert d["design"]["name"] == "paper" and d["design"]["g"] == 1.6
+    assert d["design"]["name"] == "paper" and d["design"]["g"] == 1.6 and d["design"]["sign"] == 1
     s = d["stability_margin"]
     assert s["status"] == "converged" and s["lower"] <= s["upper"] <= s["lower"] / 0.99
     assert s["upper"] < 1  # the paper's design does not hold over the default box

@@ -283,7 +283,7 @@ def test_a_certificate_in_the_run_directory_reaches_the_ranking_and_the_page(def
     shutil.copytree(default_run, d)
     paper = json.loads((d / "tuning.json").read_text(encoding="utf-8"))["designs"]["paper"]
     # the contract of pmbc certify (issue 14), over the study's default drift box, written here
-    cert = {"design": {"name": "paper", **{k: paper[k] for k in ("g", "r_c_over_r", "alpha", "c_t")}},
+    cert = {"design": {"name": "paper", **{k: paper[k] for k in ("g", "r_c_over_r", "alpha", "c_t")}, "sign": 1},
             "box": {"resonance_factor": [0.95, 1.05], "gain_factor": [0.8, 1.2], "damping_factor": [0.5, 2.0],
                     "piston_pole": [1.0, 100.0]},
             "nominal": {"resonance_factor": 1.0, "gain_factor": 1.0, "damping_factor": 1.0, "piston_pole": 10.0,
@@ -295,7 +295,7 @@ def test_a_certificate_in_the_run_directory_reaches_the_ranking_and_the_page(def
                                  "poles_at_destabilising": []}}
     summ_paper = json.loads((d / "sweeps" / "paper" / "summary.json").read_text(encoding="utf-8"))
     # a certificate of other knobs, or over another box, says nothing of this study's loop: the sweep's k* stays
-    for change in ({"design": {**cert["design"], "g": 1.7}},
+    for change in ({"design": {**cert["design"], "g": 1.7}}, {"design": {**cert["design"], "sign": -1}},
                    {"box": {**cert["box"], "gain_factor": [0.7, 1.3]}},
                    {"nominal": {**cert["nominal"], "piston_pole": 3.0}}):
         (d / "certificate.json").write_text(json.dumps({**cert, **change}), encoding="utf-8")

@@ -68,13 +68,19 @@ def _close(a, b) -> bool:
         return False
 
 
-def _same_knobs(cert: dict, tuned: dict | None) -> bool:
-    """A certificate's design carries the knobs of the study's design (relative 1e-9)."""
+def _same_knobs(cert: dict, tuned: dict | None, sign: int) -> bool:
+    """A certificate's design carries the knobs and the loop sign of the study's design (relative 1e-9).
+
+    ``sign`` is the study's feedback sign, the loop sign of a design whose
+    entry carries none (a tracking design's entry carries its own).
+    """
     if not isinstance(tuned, dict) or tuned.get("g") is None:
         return False
     if not all(_close(cert.get(k), tuned.get(k)) for k in ("g", "r_c_over_r", "alpha")):
         return False
-    if any(k in cert and k in tuned and not _close(cert[k], tuned[k]) for k in ("c_t", "sign")):
+    if not _close(cert.get("sign"), tuned.get("sign", sign)):
+        return False
+    if "c_t" in cert and "c_t" in tuned and not _close(cert["c_t"], tuned["c_t"]):
         return False
     co, to = cert.get("outer"), tuned.get("outer")
     if co is None or to is None:
@@ -154,14 +160,16 @@ class Run:
         """The certificate of study design ``design``, if one certifies its very knobs over the study's box.
 
         A certificate is matched by name, then used only if its knobs (``g``,
-        ``r_c_over_r``, ``alpha``, ``c_t``, and a tracking design's sign and
-        outer controller) are those of ``tuning.json`` and its box and nominal
-        point are the study's drift box: a certificate of other knobs or
-        another box says nothing about this study's loop.
+        ``r_c_over_r``, ``alpha``, ``c_t``, the loop sign, and a tracking
+        design's outer controller) are those of ``tuning.json`` and the
+        study's, and its box and nominal point are the study's drift box: a
+        certificate of other knobs, another sign or another box says nothing
+        about this study's loop.
         """
         cert = self.certificates.get(design)
         tuned = (self.tuning.get("designs") or {}).get(design)
-        if cert is None or not isinstance(cert.get("design"), dict) or not _same_knobs(cert["design"], tuned):
+        if cert is None or not isinstance(cert.get("design"), dict) or not _same_knobs(cert["design"], tuned,
+                                                                                        self.sign):
             return None
         return cert if _same_box(cert, self._certification_box) else None
 

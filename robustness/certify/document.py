@@ -41,6 +41,9 @@ class Certificate:
         ``modulus_margin`` and ``damping_db`` over the unscaled box (empty
         for a tracking design).
     seconds : float
+    sign : int
+        The (inner) loop's feedback sign, ``q = r + sign K v2``: part of
+        what was certified, so the document carries it with the knobs.
     """
 
     design: str
@@ -49,12 +52,13 @@ class Certificate:
     stability_margin: StabilityMargin
     worst_case: dict = field(default_factory=dict)
     seconds: float = 0.0
+    sign: int = 1
 
     def to_dict(self) -> dict:
         """The contract of issue 14 (``design`` carries the name and the knobs)."""
         nominal = self.box.nominal()
         return json_safe({
-            "design": {"name": self.design, **(self.design_params or {})},
+            "design": {"name": self.design, **(self.design_params or {}), "sign": self.sign},
             "box": self.box.scaled(1.0),
             "nominal": nominal,
             "stability_margin": self.stability_margin.to_dict(),
@@ -104,7 +108,8 @@ def certify(design, uncertainty: Uncertainty | CertificationBox = None, *, name:
         wc = worst_case_margins(design, box, tube=tube, sign=sign, tol=tol, stability=stab,
                                 max_seconds=max_seconds, seed=seed)
     params = design.to_dict() if isinstance(design, (model.Design, model.TrackingDesign)) else None
-    return Certificate(name, params, box, stab, wc, time.perf_counter() - t0)
+    loop_sign = design.sign if isinstance(design, model.TrackingDesign) else (1 if sign is None else int(sign))
+    return Certificate(name, params, box, stab, wc, time.perf_counter() - t0, loop_sign)
 
 
 def margin_summary(design, uncertainty: Uncertainty, *, tube: model.Tube = model.PAPER_TUBE,

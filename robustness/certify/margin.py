@@ -102,7 +102,7 @@ def _loop_of(design, tube: model.Tube, sign, box: CertificationBox) -> _Loop:
         raise ValueError(f"sign must be +1 or -1, got {sign!r}")
     if isinstance(design, model.TrackingDesign):
         if sign is not None and int(sign) != design.sign:
-            raise ValueError(f"sign={sign:+d} contradicts the tracking design's own sign {design.sign:+d}; "
+            raise ValueError(f"sign={int(sign):+d} contradicts the tracking design's own sign {design.sign:+d}; "
                              "leave sign out (the design's is used) or give the design's")
         return _Loop(tube, model.controller(design.inner, tube.params), design.sign, box, design.outer)
     sign = 1 if sign is None else int(sign)
