@@ -252,21 +252,20 @@ def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
         who = s.label if len(group) == 1 else f"The {design} loop ({', '.join(g.label for g in group)})"
         # the two-loop scheme is certified (and sampled) with its damping and tracking loops closed at once
         closed = " with both loops closed" if s.scheme.split(":")[0] == "tracking_loop" else ""
+        shrunk = (f"it is certified stable{closed} only for the box scaled by {s.stability_margin:.3g}"
+                  if s.stability_margin is not None else None)
         if s.p_unstable > 0:
             sent = (f"{who} destabilises {_pct(s.p_unstable)} of the drifted tubes "
                     f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}]")
-            if s.stability_margin is not None:
-                sent += f"; it is certified stable{closed} only for the box scaled by {s.stability_margin:.3g}"
-            out.append(sent + ".")
+            out.append(sent + (f"; {shrunk}" if shrunk else "") + ".")
         elif s.stability_margin is not None and s.stability_margin >= 1:
             out.append(f"{who} is certified stable{closed} over the whole drift box (robust stability margin "
                        f"k* ≥ {s.stability_margin:.3g}, a certified lower bound), not only on the sampled tubes.")
         else:  # stable on every sample, but the samples are all the evidence there is for the whole box
             sent = (f"{who} is stable on all {s.n} sampled tubes (P(unstable) in "
                     f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}], Wilson 95 %), ")
-            sent += ("but no certificate covers it: its stability over the whole drift box rests on the samples"
-                     if s.stability_margin is None else
-                     f"but it is certified stable{closed} only for the box scaled by {s.stability_margin:.3g}")
+            sent += (f"but {shrunk}" if shrunk else
+                     "but no certificate covers it: its stability over the whole drift box rests on the samples")
             out.append(sent + ".")
     out += _gain_sentences(ranking, varying)
     out += _cause_sentences(ranking, sensitivity, varying)

@@ -59,6 +59,21 @@ def _closed_loop_poles(tube_values: dict, design=PAPER) -> np.ndarray:
     return control.feedback(_g_v(tube_values), _controller_tf(design), sign=+1).poles()
 
 
+def _tubes_in_cube(k: float, n: int, seed: int):
+    """``n`` tubes of the default box scaled by ``k``: half uniform in the cube, half on its faces
+    (where a crossing is nearest). Returns the box, the parameter columns and the tubes."""
+    box = C.CertificationBox.from_uncertainty(rb.Uncertainty())
+    rng = np.random.default_rng(seed)
+    d, h = len(box.parameters), n // 2
+    U = rng.uniform(-k, k, (n, d))
+    face = rng.integers(0, d, h)
+    U[:h][np.arange(h), face] = k * np.sign(rng.uniform(-1, 1, h))
+    cols = box.point(U)
+    tubes = model.PAPER_TUBE.perturbed(resonance_factor=cols["resonance_factor"], gain_factor=cols["gain_factor"],
+                                       damping_factor=cols["damping_factor"], piston_pole=cols["piston_pole"])
+    return box, cols, tubes
+
+
 @pytest.fixture(scope="module")
 def paper_default():
     return C.stability_margin(PAPER, rb.Uncertainty(), tol=0.01)
@@ -148,17 +163,7 @@ def test_paper_default_box(paper_default):
 
 
 def test_no_monte_carlo_tube_inside_the_certified_box_is_unstable(paper_default):
-    box = C.CertificationBox.from_uncertainty(rb.Uncertainty())
-    rng = np.random.default_rng(1)
-    d = len(box.parameters)
-    k = paper_default.lower
-    # half the samples uniform in the cube, half on its faces (where the crossing is nearest)
-    U = rng.uniform(-k, k, (100_000, d))
-    face = rng.integers(0, d, 50_000)
-    U[:50_000][np.arange(50_000), face] = k * np.sign(rng.uniform(-1, 1, 50_000))
-    cols = box.point(U)
-    tubes = model.PAPER_TUBE.perturbed(resonance_factor=cols["resonance_factor"], gain_factor=cols["gain_factor"],
-                                       damping_factor=cols["damping_factor"], piston_pole=cols["piston_pole"])
+    box, cols, tubes = _tubes_in_cube(paper_default.lower, 100_000, seed=1)
     loop = model.ClosedLoop(tubes, model.controller(PAPER, model.PAPER_PHYSICAL), 1)
     assert np.all(loop.stable)
     # and just beyond the upper bound, along the destabilising tube's ray, the loop is unstable
@@ -456,16 +461,7 @@ def test_tracking_design_margin_is_set_by_both_loops(tracking_default):
 
 
 def test_no_tube_inside_the_tracking_certificate_is_unstable(tracking_default):
-    box = C.CertificationBox.from_uncertainty(rb.Uncertainty())
-    rng = np.random.default_rng(2)
-    d = len(box.parameters)
-    k = tracking_default.lower
-    U = rng.uniform(-k, k, (20_000, d))
-    face = rng.integers(0, d, 10_000)
-    U[:10_000][np.arange(10_000), face] = k * np.sign(rng.uniform(-1, 1, 10_000))
-    cols = box.point(U)
-    tubes = model.PAPER_TUBE.perturbed(resonance_factor=cols["resonance_factor"], gain_factor=cols["gain_factor"],
-                                       damping_factor=cols["damping_factor"], piston_pole=cols["piston_pole"])
+    box, cols, tubes = _tubes_in_cube(tracking_default.lower, 20_000, seed=2)
     assert np.all(TRACKING.loop(model.PAPER_TUBE, tubes).stable)
     # a few of the face tubes by python-control as well
     for i in range(0, 10_000, 500):
