@@ -6,7 +6,8 @@ spec of the nominal and robust optima, ``[uncertainty]`` the box (the
 supports of its distributions). Computes
 :func:`robustness.certify.certify` and writes ``DIR/certificate.json``::
 
-    {design: {name, knobs, sign}, box: {param: [low, high]}, nominal: {param: value},
+    {design: {name, knobs, sign}, plant: {physical, empirical, piston_pole, displacement_gain},
+     box: {param: [low, high]}, nominal: {param: value},
      stability_margin: {lower, upper, status, destabilising | null, poles_at_destabilising},
      worst_case: {modulus_margin: {lower, attained, at}, damping_db: {lower, attained, at}},
      method, seconds}

@@ -26,8 +26,11 @@ def test_paper_design_certificate(tmp_path, capsys):
     assert "k* < 1: a tube of the box has an unstable loop" in text and "stable for every tube" not in text
     assert "worst modulus margin  none: the unscaled box holds an unstable loop" in text
     d = _strict_json(out / "certificate.json")
-    assert set(d) == {"design", "box", "nominal", "stability_margin", "worst_case", "method", "seconds"}
+    assert set(d) == {"design", "plant", "box", "nominal", "stability_margin", "worst_case", "method", "seconds"}
     assert d["design"]["name"] == "paper" and d["design"]["g"] == 1.6 and d["design"]["sign"] == 1
+    # the tube certified: Table 1 of the paper, no piston term
+    assert d["plant"]["empirical"] == {"K": 2.3768e6, "a1": 46.211, "a2": 2.9157e7, "d": 0.029854}
+    assert d["plant"]["piston_pole"] is None and d["plant"]["displacement_gain"] == 1.0
     s = d["stability_margin"]
     assert s["status"] == "converged" and s["lower"] <= s["upper"] <= s["lower"] / 0.99
     assert s["upper"] < 1  # the paper's design does not hold over the default box

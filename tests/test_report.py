@@ -283,7 +283,10 @@ def test_a_certificate_in_the_run_directory_reaches_the_ranking_and_the_page(def
     shutil.copytree(default_run, d)
     paper = json.loads((d / "tuning.json").read_text(encoding="utf-8"))["designs"]["paper"]
     # the contract of pmbc certify (issue 14), over the study's default drift box, written here
+    # the study's nominal tube: Table 1 of the paper, no piston term, unit displacement gain
+    table1 = {"K": 2.3768e6, "a1": 46.211, "a2": 2.9157e7, "d": 0.029854}
     cert = {"design": {"name": "paper", **{k: paper[k] for k in ("g", "r_c_over_r", "alpha", "c_t")}, "sign": 1},
+            "plant": {"empirical": table1, "piston_pole": None, "displacement_gain": 1.0},
             "box": {"resonance_factor": [0.95, 1.05], "gain_factor": [0.8, 1.2], "damping_factor": [0.5, 2.0],
                     "piston_pole": [1.0, 100.0]},
             "nominal": {"resonance_factor": 1.0, "gain_factor": 1.0, "damping_factor": 1.0, "piston_pole": 10.0,
@@ -294,13 +297,22 @@ def test_a_certificate_in_the_run_directory_reaches_the_ranking_and_the_page(def
                                                    "feedthrough_factor": 1.0},
                                  "poles_at_destabilising": []}}
     summ_paper = json.loads((d / "sweeps" / "paper" / "summary.json").read_text(encoding="utf-8"))
-    # a certificate of other knobs, or over another box, says nothing of this study's loop: the sweep's k* stays
-    for change in ({"design": {**cert["design"], "g": 1.7}}, {"design": {**cert["design"], "sign": -1}},
-                   {"box": {**cert["box"], "gain_factor": [0.7, 1.3]}},
-                   {"nominal": {**cert["nominal"], "piston_pole": 3.0}}):
+    # a certificate of other knobs, on another tube or over another box says nothing of this study's loop:
+    # the sweep's k* stays, and the certificates table says why
+    other_tube = {**cert["plant"], "empirical": {**table1, "K": 1.1 * table1["K"]}}
+    for change, why in (({"design": {**cert["design"], "g": 1.7}}, "other knobs"),
+                        ({"design": {**cert["design"], "sign": -1}}, "other knobs"),
+                        ({"plant": other_tube}, "another tube"),
+                        ({"plant": {**cert["plant"], "piston_pole": 30.0}}, "another tube"),
+                        ({"plant": {**cert["plant"], "displacement_gain": 2.0}}, "another tube"),
+                        ({"plant": None}, "does not record its tube"),
+                        ({"box": {**cert["box"], "gain_factor": [0.7, 1.3]}}, "another box"),
+                        ({"nominal": {**cert["nominal"], "piston_pole": 3.0}}, "another box")):
         (d / "certificate.json").write_text(json.dumps({**cert, **change}), encoding="utf-8")
-        rows = {r["scheme"]: r for r in build_verdict(Run(d)).to_dict()["ranking"]}
+        run = Run(d)
+        rows = {r["scheme"]: r for r in build_verdict(run).to_dict()["ranking"]}
         assert rows["feedback_shaping:paper"]["stability_margin"] == summ_paper["stability_margin"]["lower"], change
+        assert why in run.certificate_mismatch("paper"), (change, run.certificate_mismatch("paper"))
     (d / "certificate.json").write_text(json.dumps(cert), encoding="utf-8")
     v = build_verdict(Run(d)).to_dict()
     rows = {r["scheme"]: r for r in v["ranking"]}
@@ -316,6 +328,32 @@ def test_a_certificate_in_the_run_directory_reaches_the_ranking_and_the_page(def
     assert "Certificates and the Pareto front" in page and "Certificates and the Pareto front" not in \
         html.unescape((default_run / "report.html").read_text(encoding="utf-8"))
     assert re.search(r"<td[^>]*>paper</td>.*?<td[^>]*>yes</td>", page, re.S)
+
+
+def test_a_certificate_of_pmbc_certify_is_ranked_on_its_own_tube_only(default_run, other_tube_run, tmp_path):
+    import shutil
+
+    from pmbc.robustness.certify import certify
+
+    paper = json.loads((default_run / "tuning.json").read_text(encoding="utf-8"))["designs"]["paper"]
+    design = model.Design(paper["g"], paper["r_c_over_r"], paper["alpha"], paper["c_t"])
+    # what `pmbc certify` writes for the paper design on the paper's tube, over the default drift box
+    doc = certify(design, name="paper", tube=model.PAPER_TUBE, sign=1, tol=0.05).to_dict()
+    lower = doc["stability_margin"]["lower"]
+    for run_dir, used in ((default_run, True), (other_tube_run, False)):
+        d = tmp_path / run_dir.parent.name
+        shutil.copytree(run_dir, d)
+        (d / "certificate.json").write_text(json.dumps(doc), encoding="utf-8")
+        run = Run(d)
+        knobs = json.loads((d / "tuning.json").read_text(encoding="utf-8"))["designs"]["paper"]
+        assert all(knobs[k] == paper[k] for k in ("g", "r_c_over_r", "alpha", "c_t"))  # the same design
+        row = {r["scheme"]: r for r in build_verdict(run).to_dict()["ranking"]}["feedback_shaping:paper"]
+        if used:  # the same knobs, tube and box: its k* is the ranking's
+            assert run.certificate_mismatch("paper") is None and row["stability_margin"] == lower
+        else:  # the other tube's study (K, a1, a2 changed) keeps its sweep's own k*
+            summ = json.loads((d / "sweeps" / "paper" / "summary.json").read_text(encoding="utf-8"))
+            assert run.certificate_mismatch("paper") == "another tube than the study's"
+            assert row["stability_margin"] == summ["stability_margin"]["lower"] != lower
 
 
 @pytest.mark.parametrize("value, text", [(1.0, "100 %"), (0.0576, "5.76 %"), (0.0, "0 %"), (1.234e-5, "0.00123 %"), (4.4e-16, "0 %"), (4.4e-9, "< 0.0001 %"),

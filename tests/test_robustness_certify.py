@@ -292,8 +292,9 @@ def test_worst_case_of_a_box_with_unstable_tubes(paper_default):
 def test_certificate_contract(paper_default):
     cert = C.certify(WIDE, rb.Uncertainty(), name="wide")
     d = cert.to_dict()
-    assert set(d) == {"design", "box", "nominal", "stability_margin", "worst_case", "method", "seconds"}
+    assert set(d) == {"design", "plant", "box", "nominal", "stability_margin", "worst_case", "method", "seconds"}
     assert d["design"]["name"] == "wide" and d["design"]["r_c_over_r"] == 10.0
+    assert d["plant"]["empirical"] == {"K": 2.3768e6, "a1": 46.211, "a2": 2.9157e7, "d": 0.029854}  # Table 1
     assert d["box"] == {"resonance_factor": [0.95, 1.05], "gain_factor": [0.8, 1.2],
                         "damping_factor": [0.5, 2.0], "piston_pole": pytest.approx([1.0, 100.0])}
     s = d["stability_margin"]

@@ -61,12 +61,8 @@ def certificates(run: Run) -> dict:
         sm = cert["stability_margin"]
         box = {k: list(v) for k, v in (cert.get("box") or {}).items()}
         nominal = cert.get("nominal") or {}
-        if run.certificate_of(name) is cert:
-            used = "yes"
-        elif name in (run.tuning.get("designs") or {}):
-            used = "no: other knobs or another box than the study's"
-        else:
-            used = "no: not a design of this study"
+        why = run.certificate_mismatch(name)
+        used = "yes" if why is None else f"no: {why}"
         rows.append([name, num(sm.get("lower")), num(sm.get("upper")), str(sm.get("status", "—")),
                      ", ".join(f"{k} {num(v, 4)}" for k, v in (sm.get("destabilising") or {}).items()) or "—", used])
         lower = sm.get("lower")

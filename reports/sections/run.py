@@ -105,6 +105,19 @@ def _same_box(cert: dict, study: dict | None) -> bool:
                for k in nominal)
 
 
+def _same_plant(cert: dict | None, study: dict) -> bool:
+    """The certificate's tube is the study's nominal tube: eq. (4) fit, piston pole, displacement gain."""
+    if not isinstance(cert, dict) or not isinstance(cert.get("empirical"), dict):
+        return False
+    e, f = cert["empirical"], study["empirical"]
+    if not all(_close(e.get(k), f.get(k)) for k in ("K", "a1", "a2", "d")):
+        return False
+    p, q = cert.get("piston_pole"), study.get("piston_pole")
+    if (p is None) != (q is None) or (p is not None and not _close(p, q)):
+        return False
+    return _close(cert.get("displacement_gain"), study.get("displacement_gain"))
+
+
 def _optional_json(path: Path):
     try:
         return read_json(path) if path.is_file() else None
@@ -157,21 +170,37 @@ class Run:
         return out
 
     def certificate_of(self, design: str) -> dict | None:
-        """The certificate of study design ``design``, if one certifies its very knobs over the study's box.
+        """The certificate of study design ``design``, if one certifies its very loop over the study's box.
 
-        A certificate is matched by name, then used only if its knobs (``g``,
-        ``r_c_over_r``, ``alpha``, ``c_t``, the loop sign, and a tracking
-        design's outer controller) are those of ``tuning.json`` and the
-        study's, and its box and nominal point are the study's drift box: a
-        certificate of other knobs, another sign or another box says nothing
-        about this study's loop.
+        A certificate is matched by name, then used only if it certifies the
+        study's loop (:meth:`certificate_mismatch` is None): a certificate of
+        other knobs, another sign, another tube or another box says nothing
+        about it.
+        """
+        return self.certificates.get(design) if self.certificate_mismatch(design) is None else None
+
+    def certificate_mismatch(self, design: str) -> str | None:
+        """Why the certificate named ``design`` is not this study's loop, or None when it is.
+
+        Its knobs (``g``, ``r_c_over_r``, ``alpha``, ``c_t``, the loop sign and
+        a tracking design's outer controller) must be those of ``tuning.json``
+        and the study's; its ``plant`` the study's nominal tube (``plant.json``:
+        the fit, the piston pole, the displacement gain; a certificate that
+        records no tube is not used); its box and nominal point the study's
+        drift box. All to relative 1e-9.
         """
         cert = self.certificates.get(design)
         tuned = (self.tuning.get("designs") or {}).get(design)
-        if cert is None or not isinstance(cert.get("design"), dict) or not _same_knobs(cert["design"], tuned,
-                                                                                        self.sign):
-            return None
-        return cert if _same_box(cert, self._certification_box) else None
+        if cert is None or tuned is None:
+            return "not a design of this study"
+        if not isinstance(cert.get("design"), dict) or not _same_knobs(cert["design"], tuned, self.sign):
+            return "other knobs than the study's"
+        if not _same_plant(cert.get("plant"), self.plant):
+            return "another tube than the study's" if isinstance(cert.get("plant"), dict) else \
+                "it does not record its tube"
+        if not _same_box(cert, self._certification_box):
+            return "another box than the study's"
+        return None
 
     @cached_property
     def _certification_box(self) -> dict | None:

@@ -44,6 +44,10 @@ class Certificate:
     sign : int
         The (inner) loop's feedback sign, ``q = r + sign K v2``: part of
         what was certified, so the document carries it with the knobs.
+    plant : dict or None
+        The nominal tube the box is about (:meth:`model.Tube.to_dict`): the
+        same knobs and box on another tube are another loop, so a reader
+        (the study's report) can tell which tube was certified.
     """
 
     design: str
@@ -53,12 +57,14 @@ class Certificate:
     worst_case: dict = field(default_factory=dict)
     seconds: float = 0.0
     sign: int = 1
+    plant: dict | None = None
 
     def to_dict(self) -> dict:
         """The contract of issue 14 (``design`` carries the name and the knobs)."""
         nominal = self.box.nominal()
         return json_safe({
             "design": {"name": self.design, **(self.design_params or {}), "sign": self.sign},
+            "plant": self.plant,
             "box": self.box.scaled(1.0),
             "nominal": nominal,
             "stability_margin": self.stability_margin.to_dict(),
@@ -109,7 +115,7 @@ def certify(design, uncertainty: Uncertainty | CertificationBox = None, *, name:
                                 max_seconds=max_seconds, seed=seed)
     params = design.to_dict() if isinstance(design, (model.Design, model.TrackingDesign)) else None
     loop_sign = design.sign if isinstance(design, model.TrackingDesign) else (1 if sign is None else int(sign))
-    return Certificate(name, params, box, stab, wc, time.perf_counter() - t0, loop_sign)
+    return Certificate(name, params, box, stab, wc, time.perf_counter() - t0, loop_sign, tube.to_dict())
 
 
 def margin_summary(design, uncertainty: Uncertainty, *, tube: model.Tube = model.PAPER_TUBE,
