@@ -312,7 +312,8 @@ def test_a_certificate_in_the_run_directory_reaches_the_ranking_and_the_page(def
         run = Run(d)
         rows = {r["scheme"]: r for r in build_verdict(run).to_dict()["ranking"]}
         assert rows["feedback_shaping:paper"]["stability_margin"] == summ_paper["stability_margin"]["lower"], change
-        assert why in run.certificate_mismatch("paper"), (change, run.certificate_mismatch("paper"))
+        [c] = run.certificates
+        assert c.source == "certificate.json" and why in run.certificate_use(c), (change, run.certificate_use(c))
     (d / "certificate.json").write_text(json.dumps(cert), encoding="utf-8")
     v = build_verdict(Run(d)).to_dict()
     rows = {r["scheme"]: r for r in v["ranking"]}
@@ -349,11 +350,59 @@ def test_a_certificate_of_pmbc_certify_is_ranked_on_its_own_tube_only(default_ru
         assert all(knobs[k] == paper[k] for k in ("g", "r_c_over_r", "alpha", "c_t"))  # the same design
         row = {r["scheme"]: r for r in build_verdict(run).to_dict()["ranking"]}["feedback_shaping:paper"]
         if used:  # the same knobs, tube and box: its k* is the ranking's
-            assert run.certificate_mismatch("paper") is None and row["stability_margin"] == lower
+            assert run.certificate_use(run.certificates[0]) is None and row["stability_margin"] == lower
         else:  # the other tube's study (K, a1, a2 changed) keeps its sweep's own k*
             summ = json.loads((d / "sweeps" / "paper" / "summary.json").read_text(encoding="utf-8"))
-            assert run.certificate_mismatch("paper") == "another tube than the study's"
+            assert run.certificate_use(run.certificates[0]) == "another tube than the study's"
             assert row["stability_margin"] == summ["stability_margin"]["lower"] != lower
+
+
+@pytest.mark.parametrize("other_first", [True, False])
+def test_two_certificates_of_one_design_the_one_of_the_study_s_loop_is_ranked(default_run, tmp_path, other_first):
+    """Two files name the paper design: one made on the study's tube, one on another. Neither hides the other.
+
+    Whatever the file order, the ranking takes the k* of the one that
+    certifies the study's loop, and the certificates table lists both, each
+    with its file and why it is or is not used. Of two that both certify the
+    loop, the higher certified lower bound is used (each is a proof).
+    """
+    import shutil
+
+    from pmbc.robustness.certify import certify
+
+    d = tmp_path / "run"
+    shutil.copytree(default_run, d)
+    paper = json.loads((d / "tuning.json").read_text(encoding="utf-8"))["designs"]["paper"]
+    design = model.Design(paper["g"], paper["r_c_over_r"], paper["alpha"], paper["c_t"])
+    own = certify(design, name="paper", tube=model.PAPER_TUBE, sign=1, tol=0.05).to_dict()
+    e = model.PAPER_EMPIRICAL
+    moved = model.Tube.from_empirical(model.EmpiricalFit(K=e.K, a1=e.a1, a2=1.03 * e.a2, d=e.d))
+    other = certify(design, name="paper", tube=moved, sign=1, tol=0.05).to_dict()
+    assert other["stability_margin"]["lower"] != own["stability_margin"]["lower"]
+    (d / "certificates").mkdir()
+    names = ("a.json", "b.json") if other_first else ("b.json", "a.json")
+    (d / "certificates" / names[0]).write_text(json.dumps(other), encoding="utf-8")
+    (d / "certificates" / names[1]).write_text(json.dumps(own), encoding="utf-8")
+    run = Run(d)
+    assert sorted(c.source for c in run.certificates) == ["certificates/a.json", "certificates/b.json"]
+    rows = {r["scheme"]: r for r in build_verdict(run).to_dict()["ranking"]}
+    assert rows["feedback_shaping:paper"]["stability_margin"] == own["stability_margin"]["lower"]
+    use = {c.source: run.certificate_use(c) for c in run.certificates}
+    assert use == {f"certificates/{names[1]}": None, f"certificates/{names[0]}": "another tube than the study's"}
+    # a second certificate of the study's own loop with a lower bound below the first's: the higher one ranks
+    weaker = {**own, "stability_margin": {**own["stability_margin"], "lower": 0.5 * own["stability_margin"]["lower"]}}
+    (d / "certificates" / names[0]).write_text(json.dumps(weaker), encoding="utf-8")
+    run = Run(d)
+    rows = {r["scheme"]: r for r in build_verdict(run).to_dict()["ranking"]}
+    assert rows["feedback_shaping:paper"]["stability_margin"] == own["stability_margin"]["lower"]
+    use = {c.source: run.certificate_use(c) for c in run.certificates}
+    assert use[f"certificates/{names[1]}"] is None
+    assert use[f"certificates/{names[0]}"].startswith(f"certificates/{names[1]} certifies this loop")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(figures, "_svg", lambda fig: (figures.plt.close(fig), "<svg></svg>")[1])
+        page = html.unescape(render_report(d, generated_at="X"))
+    for name in names:
+        assert f"certificates/{name}" in page
 
 
 @pytest.mark.parametrize("value, text", [(1.0, "100 %"), (0.0576, "5.76 %"), (0.0, "0 %"), (1.234e-5, "0.00123 %"), (4.4e-16, "0 %"), (4.4e-9, "< 0.0001 %"),

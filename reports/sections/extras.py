@@ -55,29 +55,30 @@ def _log_params(run: Run) -> frozenset:
 
 
 def certificates(run: Run) -> dict:
-    """One figure and one row per certificate document in the run directory."""
+    """One figure and one row per certificate document in the run directory, with the file it came from."""
     figs, rows = {}, []
-    for name, cert in run.certificates.items():
-        sm = cert["stability_margin"]
-        box = {k: list(v) for k, v in (cert.get("box") or {}).items()}
-        nominal = cert.get("nominal") or {}
-        why = run.certificate_mismatch(name)
+    names = [c.name for c in run.certificates]
+    for cert in run.certificates:
+        name, sm = cert.name, cert.doc["stability_margin"]
+        box = {k: list(v) for k, v in (cert.doc.get("box") or {}).items()}
+        nominal = cert.doc.get("nominal") or {}
+        why = run.certificate_use(cert)
         used = "yes" if why is None else f"no: {why}"
-        rows.append([name, num(sm.get("lower")), num(sm.get("upper")), str(sm.get("status", "—")),
+        rows.append([name, cert.source, num(sm.get("lower")), num(sm.get("upper")), str(sm.get("status", "—")),
                      ", ".join(f"{k} {num(v, 4)}" for k, v in (sm.get("destabilising") or {}).items()) or "—", used])
         lower = sm.get("lower")
         if box and nominal and lower is not None and lower != "inf":
             colour = run.design_colour(name) if name in run.designs else "#0072B2"
+            title = f"Certificate of the {name} design" + (f" ({cert.source})" if names.count(name) > 1 else "")
             figs[f"certificate_{len(figs)}"] = {
                 "svg": later(figures_loops.certificate, box, nominal, float(lower), sm.get("destabilising"),
-                             f"Certificate of the {name} design", colour=colour,
-                             log_params=_log_params(run)),
+                             title, colour=colour, log_params=_log_params(run)),
                 "caption": "Each parameter pair of the drift box, normalised (−1 low end, +1 high end, 0 the nominal "
                            "tube). Shaded: the box scaled by the certified margin; cross: the tube found unstable "
                            "(its poles verified)."}
     return {"figures": list(figs.values()),
-            "table": table(["design", "certified k* (lower)", "upper bound", "status", "destabilising tube",
-                            "in the ranking"], rows, (3, 4, 5)) if rows else None}
+            "table": table(["design", "file", "certified k* (lower)", "upper bound", "status", "destabilising tube",
+                            "in the ranking"], rows, (1, 4, 5, 6)) if rows else None}
 
 
 def pareto(run: Run) -> dict:

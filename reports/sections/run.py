@@ -26,7 +26,7 @@ from .. import figures
 from ..documents import designs_from, nominal_tube, verify_study
 from ..store import read_json
 
-__all__ = ["Run", "Scheme", "method_label"]
+__all__ = ["CertificateFile", "Run", "Scheme", "method_label"]
 
 #: Canonical order of the methods; others follow in the order the sweeps list them.
 _ORDER = ("shaping", "robust_shaping", "tracking_loop", "feedback_shaping", "feedback_shaping_calibrated",
@@ -48,6 +48,24 @@ def method_label(method: str) -> str:
     spec = getattr(rb, "METHOD_BY_NAME", {}).get(method) or getattr(
         getattr(rb, "config", None), "METHOD_BY_NAME", {}).get(method)
     return _LABELS.get(method) or (getattr(spec, "label", "") or method.replace("_", " "))
+
+
+@dataclass(frozen=True)
+class CertificateFile:
+    """One certificate document of the run directory: where it lies, the design it names, its contents."""
+
+    source: str
+    name: str
+    doc: dict
+
+
+def _lower(cert: CertificateFile) -> float:
+    """The certified lower bound k* as a float (-inf when it is missing or not a number)."""
+    try:
+        v = float(cert.doc["stability_margin"].get("lower"))
+    except (TypeError, ValueError):
+        return float("-inf")
+    return v if v == v else float("-inf")
 
 
 @dataclass(frozen=True)
@@ -154,51 +172,71 @@ class Run:
         self.certificates = self._certificates()
         self._cols: dict[tuple, dict] = {}
 
-    def _certificates(self) -> dict[str, dict]:
-        """Certificate documents (``pmbc certify``) in the run directory, by the name of their design."""
-        docs = [_optional_json(self.dir / "certificate.json")]
+    def _certificates(self) -> list[CertificateFile]:
+        """Every certificate document (``pmbc certify``) in the run directory, each with its file.
+
+        ``certificate.json``, then ``certificates/*.json`` in name order. Two
+        files may name the same design (one made on another tube, say): both
+        are kept, and :meth:`certificate_of` picks the one that certifies the
+        study's loop.
+        """
         cdir = self.dir / "certificates"
-        if cdir.is_dir():
-            docs += [_optional_json(p) for p in sorted(cdir.glob("*.json"))]
-        out = {}
-        for d in docs:
+        paths = [self.dir / "certificate.json", *(sorted(cdir.glob("*.json")) if cdir.is_dir() else [])]
+        out = []
+        for path in paths:
+            d = _optional_json(path)
             if not (isinstance(d, dict) and isinstance(d.get("stability_margin"), dict)):
                 continue
             name = d.get("design", {}).get("name") if isinstance(d.get("design"), dict) else d.get("design")
             if isinstance(name, str) and name.strip():
-                out[name] = d
+                out.append(CertificateFile(path.relative_to(self.dir).as_posix(), name, d))
         return out
 
     def certificate_of(self, design: str) -> dict | None:
-        """The certificate of study design ``design``, if one certifies its very loop over the study's box.
+        """The certificate of study design ``design`` that certifies its very loop over the study's box.
 
-        A certificate is matched by name, then used only if it certifies the
+        Certificates are matched by name, then used only if they certify the
         study's loop (:meth:`certificate_mismatch` is None): a certificate of
         other knobs, another sign, another tube or another box says nothing
-        about it.
+        about it. Of several that do, the one with the highest certified lower
+        bound: each is a proof for the same loop, so the highest holds.
         """
-        return self.certificates.get(design) if self.certificate_mismatch(design) is None else None
+        used = self._used_certificate(design)
+        return None if used is None else used.doc
 
-    def certificate_mismatch(self, design: str) -> str | None:
-        """Why the certificate named ``design`` is not this study's loop, or None when it is.
+    def _used_certificate(self, design: str) -> CertificateFile | None:
+        fits = [c for c in self.certificates if c.name == design and self.certificate_mismatch(c) is None]
+        return max(fits, key=_lower) if fits else None  # max keeps the first of equal bounds (file order)
 
-        Its knobs (``g``, ``r_c_over_r``, ``alpha``, ``c_t``, the loop sign and
-        a tracking design's outer controller) must be those of ``tuning.json``
-        and the study's; its ``plant`` the study's nominal tube (``plant.json``:
-        the fit, the piston pole, the displacement gain; a certificate that
-        records no tube is not used); its box and nominal point the study's
-        drift box. All to relative 1e-9.
+    def certificate_use(self, cert: CertificateFile) -> str | None:
+        """Why ``cert`` does not give its design's k* in the ranking, or None when it does."""
+        why = self.certificate_mismatch(cert)
+        if why is not None:
+            return why
+        used = self._used_certificate(cert.name)
+        return None if used is cert else f"{used.source} certifies this loop with a k* at least as high"
+
+    def certificate_mismatch(self, cert: CertificateFile) -> str | None:
+        """Why certificate ``cert`` is not of this study's loop, or None when it is.
+
+        Its design must be a design of the study; its knobs (``g``,
+        ``r_c_over_r``, ``alpha``, ``c_t``, the loop sign and a tracking
+        design's outer controller) those of ``tuning.json`` and the study's;
+        its ``plant`` the study's nominal tube (``plant.json``: the fit, the
+        piston pole, the displacement gain; a certificate that records no tube
+        is not used); its box and nominal point the study's drift box. All to
+        relative 1e-9.
         """
-        cert = self.certificates.get(design)
-        tuned = (self.tuning.get("designs") or {}).get(design)
-        if cert is None or tuned is None:
+        doc = cert.doc
+        tuned = (self.tuning.get("designs") or {}).get(cert.name)
+        if tuned is None:
             return "not a design of this study"
-        if not isinstance(cert.get("design"), dict) or not _same_knobs(cert["design"], tuned, self.sign):
+        if not isinstance(doc.get("design"), dict) or not _same_knobs(doc["design"], tuned, self.sign):
             return "other knobs than the study's"
-        if not _same_plant(cert.get("plant"), self.plant):
-            return "another tube than the study's" if isinstance(cert.get("plant"), dict) else \
+        if not _same_plant(doc.get("plant"), self.plant):
+            return "another tube than the study's" if isinstance(doc.get("plant"), dict) else \
                 "it does not record its tube"
-        if not _same_box(cert, self._certification_box):
+        if not _same_box(doc, self._certification_box):
             return "another box than the study's"
         return None
 
