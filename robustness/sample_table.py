@@ -12,6 +12,36 @@ __all__ = ["DICTIONARY_COLUMNS", "to_arrow", "arrow_to_columns"]
 DICTIONARY_COLUMNS = ("method", "status", "inverse")
 
 
+def _plain(v) -> pa.Array:
+    """A numeric or boolean numpy column as an Arrow array (no nulls: NaN stays a value), zero-copy.
+
+    ``pyarrow.array`` gives the same array (``tests/test_robustness_store.py``
+    holds the Parquet bytes equal) but imports pandas on its first call,
+    0.36 s and tens of MB in every sweep worker, which otherwise never loads
+    it. Other dtypes go through ``pyarrow.array``.
+    """
+    v = np.ascontiguousarray(v)
+    if v.ndim != 1 or v.dtype.kind not in "biuf":
+        return pa.array(v)
+    if v.dtype == np.bool_:  # Arrow booleans are bits, least significant first
+        return pa.Array.from_buffers(pa.bool_(), v.size, [None, pa.py_buffer(np.packbits(v, bitorder="little"))])
+    return pa.Array.from_buffers(pa.from_numpy_dtype(v.dtype), v.size, [None, pa.py_buffer(v)])
+
+
+def _strings(values) -> pa.Array:
+    """Python strings as an Arrow string array (UTF-8 bytes and int32 offsets), without importing pandas.
+
+    A column holding anything but ``str`` (None: a null) goes through ``pyarrow.array``.
+    """
+    values = list(values)
+    if not all(isinstance(x, str) for x in values):
+        return pa.array(values, pa.string())
+    data = [x.encode("utf-8") for x in values]
+    offsets = np.zeros(len(data) + 1, dtype=np.int32)
+    np.cumsum([len(b) for b in data], out=offsets[1:])
+    return pa.StringArray.from_buffers(len(data), pa.py_buffer(offsets), pa.py_buffer(b"".join(data)))
+
+
 def to_arrow(columns: dict[str, np.ndarray], methods: tuple, metadata_: dict[str, str] | None = None) -> pa.Table:
     """Sample-table columns (``method`` as indices into ``methods``) as an Arrow table.
 
@@ -36,11 +66,11 @@ def to_arrow(columns: dict[str, np.ndarray], methods: tuple, metadata_: dict[str
     arrays, names = [], []
     for name, v in columns.items():
         if name == "method":
-            arr = pa.DictionaryArray.from_arrays(pa.array(v, pa.int8()), pa.array(list(methods), pa.string()))
+            arr = pa.DictionaryArray.from_arrays(_plain(np.asarray(v, dtype=np.int8)), _strings(methods))
         elif name in DICTIONARY_COLUMNS:
-            arr = pa.array(list(v), pa.string()).dictionary_encode()
+            arr = _strings(v).dictionary_encode()
         else:
-            arr = pa.array(v)
+            arr = _plain(v)
         arrays.append(arr)
         names.append(name)
     table = pa.Table.from_arrays(arrays, names=names)

@@ -151,3 +151,58 @@ def test_force_clears_only_sweep_files(tmp_path):
     _open(tmp_path / "run", force=True)
     assert not store.chunk_path(0).exists()
     assert (tmp_path / "run" / "notes.txt").read_text() == "mine"
+
+
+def _parquet_bytes(table) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    pq.write_table(table, buf)
+    return buf.getvalue()
+
+
+def test_sample_table_arrow_is_pyarrow_array_s_without_pandas(tmp_path):
+    """``to_arrow`` builds its columns from buffers: the same Parquet bytes as ``pyarrow.array``, and no pandas.
+
+    Reference: the table built with ``pyarrow.array`` column by column (written
+    here), for a real chunk and for edge cases (bools whose count is no
+    multiple of 8, a strided slice, NaN, non-ASCII text, None as a null).
+    """
+    import subprocess
+    import sys
+
+    import pyarrow as pa
+
+    from pmbc.robustness.sample_table import DICTIONARY_COLUMNS, to_arrow
+
+    def reference(columns, methods):
+        arrays = []
+        for name, v in columns.items():
+            if name == "method":
+                arrays.append(pa.DictionaryArray.from_arrays(pa.array(v, pa.int8()), pa.array(list(methods), pa.string())))
+            elif name in DICTIONARY_COLUMNS:
+                arrays.append(pa.array(list(v), pa.string()).dictionary_encode())
+            else:
+                arrays.append(pa.array(v))
+        return pa.Table.from_arrays(arrays, names=list(columns))
+
+    cols = _columns()
+    assert _parquet_bytes(to_arrow(cols, CFG.methods)) == _parquet_bytes(reference(cols, CFG.methods))
+    x = np.linspace(0.0, 1.0, 27)
+    x[[2, 5]] = np.nan
+    edge = {"method": np.arange(13, dtype=np.int8) % 2, "flag": x[::2] > 0.4, "value": x[::2],
+            "count": np.arange(13, dtype=np.int64) - 6,
+            "status": np.array(["ok", "unstable", "é ±"] * 4 + ["ok"], dtype=object),
+            "inverse": np.array(["calibrated", None] * 6 + ["none"], dtype=object)}
+    for name, v in edge.items():
+        got, want = to_arrow({name: v}, ("a", "b")), reference({name: v}, ("a", "b"))
+        assert got.schema.equals(want.schema) and got.column(0).null_count == want.column(0).null_count, name
+        assert _parquet_bytes(got) == _parquet_bytes(want), name
+    script = ("import sys, numpy as np, pyarrow.parquet as pq, io\n"
+              "from pmbc.robustness.sample_table import to_arrow\n"
+              "t = to_arrow({'method': np.zeros(3, np.int8), 'rms_error': np.ones(3), 'stable': np.ones(3, bool),\n"
+              "              'sample': np.arange(3), 'status': np.array(['ok'] * 3, dtype=object)}, ('shaping',))\n"
+              "pq.write_table(t, io.BytesIO())\n"
+              "print('pandas' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False", out
