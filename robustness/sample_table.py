@@ -28,18 +28,35 @@ def _plain(v) -> pa.Array:
     return pa.Array.from_buffers(pa.from_numpy_dtype(v.dtype), v.size, [None, pa.py_buffer(v)])
 
 
-def _strings(values) -> pa.Array:
-    """Python strings as an Arrow string array (UTF-8 bytes and int32 offsets), without importing pandas.
-
-    A column holding anything but ``str`` (None: a null) goes through ``pyarrow.array``.
-    """
-    values = list(values)
-    if not all(isinstance(x, str) for x in values):
-        return pa.array(values, pa.string())
-    data = [x.encode("utf-8") for x in values]
+def _strings(words) -> pa.Array:
+    """A short list of Python strings (a dictionary) as an Arrow string array, without importing pandas."""
+    data = [w.encode("utf-8") for w in words]
     offsets = np.zeros(len(data) + 1, dtype=np.int32)
     np.cumsum([len(b) for b in data], out=offsets[1:])
     return pa.StringArray.from_buffers(len(data), pa.py_buffer(offsets), pa.py_buffer(b"".join(data)))
+
+
+#: more distinct strings than this in a column: ``pyarrow.array(...).dictionary_encode()`` instead
+_MAX_WORDS = 64
+
+
+def _dictionary(values) -> pa.Array:
+    """A column of Python strings, dictionary-encoded as ``pyarrow.array(values).dictionary_encode()`` is.
+
+    The same array (words in order of first appearance, int32 codes) from a
+    loop over the column's few distinct words, each a vectorised comparison;
+    no loop over the rows and no pandas import. A column with anything but
+    ``str`` (None: a null) or with many distinct words goes through
+    ``pyarrow.array``.
+    """
+    values = np.asarray(values, dtype=object).ravel()
+    words = list(dict.fromkeys(values.tolist()))
+    if len(words) > _MAX_WORDS or not all(isinstance(w, str) for w in words):
+        return pa.array(values.tolist(), pa.string()).dictionary_encode()
+    codes = np.zeros(values.size, dtype=np.int32)
+    for k, w in enumerate(words[1:], 1):
+        codes[values == w] = k
+    return pa.DictionaryArray.from_arrays(_plain(codes), _strings(words))
 
 
 def to_arrow(columns: dict[str, np.ndarray], methods: tuple, metadata_: dict[str, str] | None = None) -> pa.Table:
@@ -68,7 +85,7 @@ def to_arrow(columns: dict[str, np.ndarray], methods: tuple, metadata_: dict[str
         if name == "method":
             arr = pa.DictionaryArray.from_arrays(_plain(np.asarray(v, dtype=np.int8)), _strings(methods))
         elif name in DICTIONARY_COLUMNS:
-            arr = _strings(v).dictionary_encode()
+            arr = _dictionary(v)
         else:
             arr = _plain(v)
         arrays.append(arr)

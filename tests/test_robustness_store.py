@@ -194,7 +194,8 @@ def test_sample_table_arrow_is_pyarrow_array_s_without_pandas(tmp_path):
             "count": np.arange(13, dtype=np.int64) - 6,
             "status": np.array(["ok", "unstable", "é ±"] * 4 + ["ok"], dtype=object),
             "inverse": np.array(["calibrated", None] * 6 + ["none"], dtype=object)}
-    for name, v in edge.items():
+    many = np.array([f"w{i % 70}" for i in range(140)], dtype=object)  # more words than a short dictionary
+    for name, v in [*edge.items(), ("status", many)]:
         got, want = to_arrow({name: v}, ("a", "b")), reference({name: v}, ("a", "b"))
         assert got.schema.equals(want.schema) and got.column(0).null_count == want.column(0).null_count, name
         assert _parquet_bytes(got) == _parquet_bytes(want), name
