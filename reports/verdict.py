@@ -243,40 +243,11 @@ def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
         if nxt is not None:
             out.append(f"Next: {nxt.label} at {_pct(getattr(nxt, criterion))} ({crit_text}).")
     out += _shape_sentence(ranking, criterion)
-    groups: dict[str, list[SchemeFigures]] = {}
-    for s in ranking:  # schemes closing the same loop (one design) share its stability: one sentence per loop
-        if s.has_loop:
-            groups.setdefault(str(s.extras.get("design") or s.scheme), []).append(s)
-    for design, group in groups.items():
-        s = group[0]
-        who = s.label if len(group) == 1 else f"The {design} loop ({', '.join(g.label for g in group)})"
-        # the two-loop scheme is certified (and sampled) with its damping and tracking loops closed at once
-        closed = " with both loops closed" if s.scheme.split(":")[0] == "tracking_loop" else ""
-        shrunk = (f"it is certified stable{closed} only for the box scaled by {s.stability_margin:.3g}"
-                  if s.stability_margin is not None else None)
-        if s.p_unstable > 0:
-            sent = (f"{who} destabilises {_pct(s.p_unstable)} of the drifted tubes "
-                    f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}]")
-            out.append(sent + (f"; {shrunk}" if shrunk else "") + ".")
-        elif s.stability_margin is not None and s.stability_margin >= 1:
-            out.append(f"{who} is certified stable{closed} over the whole drift box (robust stability margin "
-                       f"k* ≥ {s.stability_margin:.3g}, a certified lower bound), not only on the sampled tubes.")
-        else:  # stable on every sample, but the samples are all the evidence there is for the whole box
-            sent = (f"{who} is stable on all {s.n} sampled tubes (P(unstable) in "
-                    f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}], Wilson 95 %), ")
-            sent += (f"but {shrunk}" if shrunk else
-                     "but no certificate covers it: its stability over the whole drift box rests on the samples")
-            out.append(sent + ".")
+    out += _loop_sentences(ranking)
     out += _gain_sentences(ranking, varying)
     out += _cause_sentences(ranking, sensitivity, varying)
     if paired:
-        labels = {s.scheme: s.label for s in schemes}
-        by_ref: dict[str, list] = {}
-        for (a, b), frac in sorted(paired.items(), key=lambda kv: (kv[0][1], -kv[1], kv[0][0])):
-            by_ref.setdefault(b, []).append(f"{labels.get(a, a)} in {_pct(frac)}")
-        for b, parts in by_ref.items():
-            out.append(f"Paired over the same tubes, tracking better than {labels.get(b, b)}: " + "; ".join(parts)
-                       + " of them (an unstable loop counts as worse; paired scatter figure).")
+        out += _paired_sentences(paired, {s.scheme: s.label for s in schemes})
     return Verdict(criterion, tuple(ranking), tuple(x[:1].upper() + x[1:] for x in out))
 
 
@@ -301,6 +272,139 @@ def _span(values: list[float], fmt) -> str:
     return fmt(lo) if fmt(lo) == fmt(hi) else f"{fmt(lo)}–{fmt(hi)}"
 
 
+def _split(s: SchemeFigures) -> tuple[str, str | None]:
+    """(method label, loop design) of a scheme: ``"feedback + shaping · paper"`` -> ``("feedback + shaping", "paper")``.
+
+    A scheme without a design in its extras, or whose label does not end in
+    ``" · <design>"``, is its label alone.
+    """
+    design = s.extras.get("design")
+    tail = f" · {design}"
+    if design and s.label.endswith(tail) and len(s.label) > len(tail):
+        return s.label[:-len(tail)], str(design)
+    return s.label, None
+
+
+def _and(words: list[str]) -> str:
+    """``a``, ``a and b``, ``a, b and c``."""
+    return words[0] if len(words) == 1 else ", ".join(words[:-1]) + " and " + words[-1]
+
+
+def _listed(schemes: list[SchemeFigures], pool: list[SchemeFigures] | None = None) -> str:
+    """The schemes as one list, each method once with the loop designs it runs on, in order of first appearance.
+
+    ``"feedback + shaping · paper, robust and nominal; pure input shaping"``:
+    items are separated by ``"; "`` because labels hold commas
+    ("feedback, raw triangle"). With ``pool`` (the schemes the list is a part
+    of), the schemes of designs that every scheme of ``pool`` closing them is
+    among (two at least) are one item: "every scheme of the robust and nominal loops".
+    """
+    split = [(s, *_split(s)) for s in schemes]
+    whole: list[str] = []
+    if pool is not None:
+        have = {s.scheme for s in schemes}
+        for d in dict.fromkeys(d for _, _, d in split if d is not None):
+            of_d = [p.scheme for p in pool if _split(p)[1] == d]
+            if len(of_d) >= 2 and have.issuperset(of_d):
+                whole.append(d)
+    items: dict[tuple[str, bool], list[str]] = {}
+    for s, method, design in split:
+        if design in whole:
+            items.setdefault(("", False), [])  # where the first of them stands
+            continue
+        items.setdefault((method, design is not None), [])
+        if design is not None and design not in items[(method, True)]:
+            items[(method, True)].append(design)
+    every = f"every scheme of the {_and(whole)} loop{'s' if len(whole) > 1 else ''}" if whole else ""
+    return "; ".join(every if not m else m + (f" · {_and(d)}" if d else "") for (m, _), d in items.items())
+
+
+def _who(members: list[SchemeFigures], pool: list[SchemeFigures], everyone: str = "every scheme") -> str:
+    """``members`` (a part of ``pool``) named for a sentence, as briefly as the run allows.
+
+    ``everyone`` when they are the whole pool; else the shorter of their list
+    (:func:`_listed`) and ``"<everyone> but <the others' list>"``.
+    """
+    keys = {s.scheme for s in members}
+    others = [s for s in pool if s.scheme not in keys]
+    if not others:
+        return everyone
+    listed = _listed(members, pool)
+    but = f"{everyone} but {_listed(others, pool)}"
+    return but if len(but) < len(listed) else listed
+
+
+def _loop_sentences(ranking: list[SchemeFigures]) -> list[str]:
+    """One stability sentence per loop design (every scheme closing it shares it), in ranking order.
+
+    Loops whose sentences would read the same (the same schemes close them and
+    the same figures follow) share one sentence: "The robust and nominal loops
+    (each shared by ...) are certified stable ...".
+    """
+    groups: dict[str, list[SchemeFigures]] = {}
+    for s in ranking:  # schemes closing the same loop (one design) share its stability: one sentence per loop
+        if s.has_loop:
+            groups.setdefault(str(s.extras.get("design") or s.scheme), []).append(s)
+    said: dict[tuple, list[tuple]] = {}  # (several, methods, verb, figures) -> (design, first scheme, methods)
+    for design, group in groups.items():
+        s = group[0]
+        # the two-loop scheme is certified (and sampled) with its damping and tracking loops closed at once
+        closed = " with both loops closed" if s.scheme.split(":")[0] == "tracking_loop" else ""
+        shrunk = (f"certified stable{closed} only for the box scaled by {s.stability_margin:.3g}"
+                  if s.stability_margin is not None else None)
+        if s.p_unstable > 0:
+            verb = ("destabilises", "destabilise")
+            rest = (f"{_pct(s.p_unstable)} of the drifted tubes "
+                    f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}]") + (f"; {{it}} is {shrunk}" if shrunk else "")
+        elif s.stability_margin is not None and s.stability_margin >= 1:
+            verb = ("is", "are")
+            rest = (f"certified stable{closed} over the whole drift box (robust stability margin "
+                    f"k* ≥ {s.stability_margin:.3g}, a certified lower bound), not only on the sampled tubes")
+        else:  # stable on every sample, but the samples are all the evidence there is for the whole box
+            verb = ("is", "are")
+            rest = (f"stable on all {s.n} sampled tubes (P(unstable) in "
+                    f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}], Wilson 95 %), ")
+            rest += (f"but {{it}} is {shrunk}" if shrunk else
+                     "but no certificate covers {it}: {its} stability over the whole drift box rests on the samples")
+        # the schemes' methods, without the design they share: two loops closed by the same methods, in
+        # whatever order they rank, may share a sentence (it lists them in the first loop's order)
+        members = tuple(_split(g)[0] for g in group)
+        said.setdefault((len(group) > 1, frozenset(members), verb, rest), []).append((design, s, members))
+    out = []
+    for (several, _, verb, rest), loops in said.items():
+        designs = [d for d, _, _ in loops]
+        one = len(designs) == 1
+        if not several:  # one scheme per loop: "feedback + shaping · robust and nominal"
+            who = _listed([s for _, s, _ in loops])
+        else:
+            names = "; ".join(loops[0][2])
+            who = (f"The {designs[0]} loop (shared by {names})" if one
+                   else f"The {_and(designs)} loops (each shared by {names})")
+        # two placeholders replaced (not str.format: no other brace of the text is read)
+        text = rest.replace("{its}", "its" if one else "each one's").replace("{it}", "it" if one else "each")
+        out.append(f"{who} {verb[0] if one else verb[1]} {text}.")
+    return out
+
+
+def _paired_sentences(paired: dict, labels: dict[str, str]) -> list[str]:
+    """Per reference scheme, the share of tubes on which each scheme tracks better: the two best by name, the rest as a range.
+
+    Every share, with its interval, is in the paired scatter figure's caption.
+    """
+    by_ref: dict[str, list[tuple[str, float]]] = {}
+    for (a, b), frac in sorted(paired.items(), key=lambda kv: (kv[0][1], -kv[1], kv[0][0])):
+        by_ref.setdefault(b, []).append((labels.get(a, a), frac))
+    out = []
+    for b, parts in by_ref.items():
+        named, rest = (parts, []) if len(parts) <= 3 else (parts[:2], parts[2:])
+        text = "; ".join(f"{label} in {_pct(frac)}" for label, frac in named)
+        if rest:
+            text += f"; the {len(rest)} other schemes in {_span([f for _, f in rest], _pct)}"
+        out.append(f"Paired over the same tubes, tracking better than {labels.get(b, b)}: {text} of them "
+                   "(an unstable loop counts as worse; every share in the paired scatter figure).")
+    return out
+
+
 def _gain_sentences(ranking: list[SchemeFigures], varying) -> list[str]:
     """Schemes whose absolute error is mostly static gain (median |g* - 1| > 2x the shape error): one
     sentence for the best such scheme, one for the others together."""
@@ -316,8 +420,10 @@ def _gain_sentences(ranking: list[SchemeFigures], varying) -> list[str]:
            f"{_pct(first.median_abs_gain_error)} against a shape error of {_pct(first.median_shape_error)}; "
            "a recalibration of the scan gain would remove it."]
     if rest:
+        pool = [s for s in ranking if s is not first and s.median_abs_gain_error is not None
+                and s.median_shape_error is not None]
         out.append(f"So is that of {len(rest)} more scheme{'s' if len(rest) > 1 else ''} ("
-                   + ", ".join(s.label for s in rest) + "): median |g* − 1| "
+                   + _who(rest, pool, "all the others") + "): median |g* − 1| "
                    + _span([s.median_abs_gain_error for s in rest], _pct) + " against shape errors of "
                    + _span([s.median_shape_error for s in rest], _pct) + ".")
     return out
@@ -333,8 +439,8 @@ def _cause_sentences(ranking: list[SchemeFigures], sensitivity: dict | None, var
             if drv:
                 groups.setdefault((figure, drv[0][0]), []).append((s, drv[0][1]))
     out = []
-    n_with = {f: sum(1 for s in ranking if ((sensitivity or {}).get(s.scheme) or {}).get(f)) for f in
-              ("rms_error", "rms_shape_error")}
+    pool = {f: [s for s in ranking if ((sensitivity or {}).get(s.scheme) or {}).get(f)] for f in
+            ("rms_error", "rms_shape_error")}
     for (figure, p), members in groups.items():
         what = {"rms_error": "absolute error", "rms_shape_error": "shape error"}[figure]
         ts = [t for _, t in members]
@@ -344,7 +450,7 @@ def _cause_sentences(ranking: list[SchemeFigures], sensitivity: dict | None, var
             out.append(f"{name} explains {100 * min(t, 1.0):.0f} % of the variance of {s.label}'s {what} "
                        f"(total Sobol index {t:.2f}, Sobol figure).")
             continue
-        who = "every scheme" if len(members) == n_with[figure] else ", ".join(s.label for s, _ in members)
+        who = _who([s for s, _ in members], pool[figure])
         out.append(f"{name} explains {_span([100 * min(t, 1.0) for t in ts], lambda v: f'{v:.0f} %')} of the "
                    f"variance of the {what} of {who} (total Sobol index {_span(ts, lambda v: f'{v:.2f}')}, "
                    "Sobol figure).")

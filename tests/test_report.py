@@ -157,8 +157,13 @@ def test_paired_share_is_counted_over_the_same_tubes(default_run):
         frac = float(np.mean(r["rms"] < x["rms"]))
         label = next(row["label"] for row in v["ranking"] if row["scheme"] == key)
         line = next(s for s in v["sentences"] if s.startswith("Paired over the same tubes, tracking better than"))
-        got = float(re.search(rf"(?:: |; ){re.escape(label)} in ([\d.]+) %", line)[1]) / 100
-        assert got == pytest.approx(frac, rel=5e-3, abs=1e-12), (key, line)
+        named = re.search(rf"(?:: |; ){re.escape(label)} in ([\d.]+) %", line)
+        if named:
+            assert float(named[1]) / 100 == pytest.approx(frac, rel=5e-3, abs=1e-12), (key, line)
+        else:  # beyond the two best, the sentence gives the others' range (the figure's caption each share)
+            m = re.search(r"other schemes in ([\d.]+) %(?:–([\d.]+) %)?", line)
+            lo, hi = float(m[1]) / 100, float(m[2] or m[1]) / 100
+            assert lo * (1 - 5e-3) <= frac <= hi * (1 + 5e-3), (key, line)
 
 
 def test_page_shows_verdict_json(default_run):

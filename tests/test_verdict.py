@@ -5,6 +5,7 @@ numbers of each table by the documented criterion (p95 absolute rms error with
 unstable = inf, ties broken by P(unstable) then by the certified margin).
 """
 
+import dataclasses
 import math
 
 import pytest
@@ -144,3 +145,102 @@ def test_one_sentence_per_loop_not_per_scheme_closing_it():
     v = decide([a, b, S("shaping", 0.1, loop=False)])
     hits = [x for x in v.sentences if "destabilises 1.57 %" in x]
     assert len(hits) == 1 and "The paper loop (" in hits[0]
+
+
+def D(method, label, design, p95, **kw):
+    """A loop scheme ``method:design`` labelled ``"<label> · <design>"``, as the report builds them."""
+    s = S(f"{method}:{design}", p95, **kw)
+    s = dataclasses.replace(s, label=f"{label} · {design}")
+    s.extras["design"] = design
+    return s
+
+
+def _study_like():
+    """Sixteen schemes as the README study has them: four loop methods on three designs, four without a design."""
+    loops = [("feedback_shaping_calibrated", "feedback + shaping (calibrated inverse)"),
+             ("feedback_shaping", "feedback + shaping"), ("feedback_raw", "feedback, raw triangle"),
+             ("feedback_robust_shaping", "feedback + robust shaping")]
+    out = [dataclasses.replace(S("tracking_loop", 0.03, margin=2.0), label="tracking loop · tracking"),
+           dataclasses.replace(S("shaping", 0.11, loop=False), label="pure input shaping (eq. 5)"),
+           dataclasses.replace(S("robust_shaping", 0.12, loop=False), label="robust input shaping"),
+           dataclasses.replace(S("open_loop_raw", 0.5, loop=False), label="open loop, raw triangle")]
+    out[0].extras["design"] = "tracking"
+    for i, design in enumerate(("paper", "robust", "nominal")):
+        for j, (m, label) in enumerate(loops):
+            kw = {"p_unst": 0.0157, "margin": 0.833} if design == "paper" else {"margin": 2.0}
+            out.append(D(m, label, design, 0.2 + 0.01 * (4 * i + j) if design != "paper" else math.inf, **kw))
+    return out
+
+
+def test_long_lists_of_schemes_are_named_by_what_they_leave_out_or_grouped_by_method():
+    schemes = _study_like()
+    sens = {s.scheme: {"rms_error": {"gain_factor": {"first": 0.9, "total": 0.9}}} for s in schemes
+            if s.scheme != "open_loop_raw"}
+    sens["open_loop_raw"] = {"rms_error": {"resonance_factor": {"first": 0.8, "total": 0.8}}}
+    # the shape error: the piston pole drives the robust and nominal loops' four schemes
+    for s in schemes:
+        if s.scheme.endswith((":robust", ":nominal")):
+            sens[s.scheme]["rms_shape_error"] = {"piston_pole": {"first": 0.7, "total": 0.7}}
+    v = decide(schemes, sensitivity=sens, varying={"gain_factor", "resonance_factor", "piston_pole"})
+    text = " ".join(v.sentences)
+    # 15 of 16: named by the one left out (its label holds a comma, so lists are split by "; ")
+    assert ("Gain drift explains 90 % of the variance of the absolute error of every scheme but open loop, "
+            "raw triangle (total Sobol index 0.90, Sobol figure).") in text, v.sentences
+    # of the schemes with a shape-error index, all: "every scheme"
+    assert "the variance of the shape error of every scheme (total Sobol index 0.70" in text
+    sens["tracking_loop"]["rms_shape_error"] = {"gain_factor": {"first": 0.6, "total": 0.6}}
+    text = " ".join(decide(schemes, sensitivity=sens, varying={"gain_factor", "piston_pole"}).sentences)
+    assert "the variance of the shape error of every scheme but tracking loop · tracking (total" in text
+    # 8 of 16: their list, grouped by method, is shorter than the 8 others'
+    for s in schemes:
+        sens[s.scheme].setdefault("rms_shape_error", {"resonance_factor": {"first": 0.9, "total": 0.9}})
+    text = " ".join(decide(schemes, sensitivity=sens, varying={"resonance_factor", "piston_pole"}).sentences)
+    # 8 of 16, every scheme of two designs: said so
+    assert ("The piston pole explains 70 % of the variance of the shape error of every scheme of the robust and "
+            "nominal loops (total Sobol index 0.70") in text, text
+    # 4 of 16, two methods on two designs: each method once, with its designs
+    for s in schemes:
+        if s.scheme.startswith(("feedback_raw:", "feedback_robust_shaping:")) and "piston_pole" in str(sens[s.scheme]):
+            sens[s.scheme]["rms_shape_error"] = {"resonance_factor": {"first": 0.9, "total": 0.9}}
+    text = " ".join(decide(schemes, sensitivity=sens, varying={"resonance_factor", "piston_pole"}).sentences)
+    assert ("The piston pole explains 70 % of the variance of the shape error of feedback + shaping (calibrated "
+            "inverse) · robust and nominal; feedback + shaping · robust and nominal (total Sobol index 0.70") in text
+
+
+def test_loops_with_the_same_schemes_and_figures_share_one_stability_sentence():
+    v = decide(_study_like())
+    loops = [x for x in v.sentences if " loop" in x and ("certified" in x or "destabilis" in x)]
+    methods = ("feedback + shaping (calibrated inverse); feedback + shaping; feedback, raw triangle; "
+               "feedback + robust shaping")
+    assert (f"The paper loop (shared by {methods}) destabilises 1.57 % of the drifted tubes [0 %, 2.57 %]; "
+            "it is certified stable only for the box scaled by 0.833.") in loops, loops
+    assert (f"The robust and nominal loops (each shared by {methods}) are certified stable over the whole drift "
+            "box (robust stability margin k* ≥ 2, a certified lower bound), not only on the sampled tubes.") in loops
+    assert any(x.startswith("Tracking loop · tracking is certified stable with both loops closed") for x in loops)
+    assert len(loops) == 3
+    # the nominal loop's schemes ranked in the reverse order: still the same schemes, one sentence
+    schemes = [dataclasses.replace(s, p95_rms_error=1 - s.p95_rms_error) if s.scheme.endswith(":nominal") else s
+               for s in _study_like()]
+    assert sum("The robust and nominal loops (each shared by" in x for x in decide(schemes).sentences) == 1
+    # another margin is another sentence
+    schemes = [dataclasses.replace(s, stability_margin=1.5) if s.scheme.endswith(":nominal") else s
+               for s in _study_like()]
+    text = " ".join(decide(schemes).sentences)
+    assert f"The robust loop (shared by {methods}) is certified stable over the whole drift box (robust " \
+           "stability margin k* ≥ 2," in text
+    assert f"The nominal loop (shared by {methods}) is certified stable over the whole drift box (robust " \
+           "stability margin k* ≥ 1.5," in text
+    # one scheme per loop, the same figures: grouped by method, the plural verb and "each"
+    v = decide([D("feedback_shaping", "feedback + shaping", d, 0.05, p_unst=0.01, margin=0.9)
+                for d in ("robust", "nominal")])
+    assert ("Feedback + shaping · robust and nominal destabilise 1 % of the drifted tubes [0 %, 2 %]; each is "
+            "certified stable only for the box scaled by 0.9.") in v.sentences
+
+
+def test_a_long_paired_comparison_names_the_two_best_and_gives_the_others_range():
+    labels = {f"s{i}": f"s{i}" for i in range(5)}
+    paired = {(f"s{i}", "shaping"): f for i, f in enumerate((0.1, 0.969, 0.0016, 0.252, 0.05))}
+    v = decide([S(k, 0.1) for k in labels] + [S("shaping", 0.11, loop=False)], paired=paired)
+    assert ("Paired over the same tubes, tracking better than shaping: s1 in 96.9 %; s3 in 25.2 %; the 3 other "
+            "schemes in 0.16 %–10 % of them (an unstable loop counts as worse; every share in the paired scatter "
+            "figure).") in v.sentences, v.sentences
