@@ -90,8 +90,13 @@ def encode_chunk(chunk: int, columns: dict[str, np.ndarray], methods: tuple, con
                                         "pmbc.rows": n_rows, "pmbc.start": start, "pmbc.stop": stop})
     buf = io.BytesIO()
     # dictionary pages only for the string columns: on the float figures Parquet's dictionary attempt
-    # only costs (measured on a default chunk: 13.5 -> 6.6 ms per encode, 1.11 -> 0.83 MB per file)
-    pq.write_table(table, buf, compression="zstd", write_page_checksum=True, use_dictionary=list(DICTIONARY_COLUMNS))
+    # only costs (measured on a default chunk: 13.5 -> 6.6 ms per encode, 1.11 -> 0.83 MB per file).
+    # LZ4, not zstd: the tracking figures are noise-like floats that no codec shrinks much (zstd 77 kB,
+    # LZ4 82 kB of 82 kB raw per column), and the summary reads every figure column of every file
+    # in its passes; on a default chunk zstd -> LZ4 took the encode from 6.0 to 4.3 ms and the read
+    # of one figure column from 0.36 to 0.18 ms, and a 1e6-sample summary from 11.4 to 8.2 s of CPU,
+    # for 25 % more disk (835 -> 1046 kB a file). Readers take either, so older runs read and resume.
+    pq.write_table(table, buf, compression="lz4", write_page_checksum=True, use_dictionary=list(DICTIONARY_COLUMNS))
     blob = buf.getvalue()
     return blob, {"start": start, "stop": stop, "rows": n_rows, "sha256": hashlib.sha256(blob).hexdigest()}
 

@@ -125,6 +125,36 @@ def test_resume_skips_finished_chunks(tmp_path):
     assert m["status"] == "complete" and m["finished"] is not None and len(m["runs"]) == 2
 
 
+def test_a_run_of_zstd_chunks_of_an_older_release_resumes_and_reads_the_same(reference_table, tmp_path):
+    """Chunk files are LZ4 since the summary's speed-up; runs written before hold zstd files (same columns).
+
+    Their chunks rewritten as zstd (manifest hashes updated, as that release
+    wrote them), half removed: resume keeps the zstd ones, computes the rest,
+    and the table and the summary are those of a fresh in-memory run.
+    """
+    import hashlib
+
+    import pyarrow.parquet as pq
+
+    out = tmp_path / "run"
+    run = rb.run_sweep(CFG, out=out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    for c in range(CFG.n_chunks):
+        path = run.store.chunk_path(c)
+        if c % 2:
+            path.unlink()
+            continue
+        pq.write_table(pq.read_table(path), path, compression="zstd", write_page_checksum=True)
+        assert pq.ParquetFile(path).metadata.row_group(0).column(0).compression == "ZSTD"
+        manifest["chunks"][str(c)]["sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    again = rb.run_sweep(CFG, out=out, resume=True)
+    assert sorted(again.skipped) == [0, 2, 4] and sorted(again.computed) == [1, 3, 5]
+    assert_identical(reference_table, again.table())
+    fresh = rb.summarise(rb.run_sweep(CFG), CFG, rb.DEFAULT_UNCERTAINTY)
+    assert rb.summarise(again, CFG, rb.DEFAULT_UNCERTAINTY) == fresh
+
+
 def test_truncated_chunk_is_detected_and_recomputed(reference_table, tmp_path):
     out = tmp_path / "run"
     run = rb.run_sweep(CFG, out=out)
