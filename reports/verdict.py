@@ -299,24 +299,24 @@ def _listed(schemes: list[SchemeFigures], pool: list[SchemeFigures] | None = Non
     of), the schemes of designs that every scheme of ``pool`` closing them is
     among (two at least) are one item: "every scheme of the robust and nominal loops".
     """
-    split = [(s, *_split(s)) for s in schemes]
+    split = [_split(s) for s in schemes]
     whole: list[str] = []
     if pool is not None:
         have = {s.scheme for s in schemes}
-        for d in dict.fromkeys(d for _, _, d in split if d is not None):
+        for d in dict.fromkeys(d for _, d in split if d is not None):
             of_d = [p.scheme for p in pool if _split(p)[1] == d]
             if len(of_d) >= 2 and have.issuperset(of_d):
                 whole.append(d)
-    items: dict[tuple[str, bool], list[str]] = {}
-    for s, method, design in split:
+    items: dict[tuple, list[str]] = {}
+    for method, design in split:
         if design in whole:
-            items.setdefault(("", False), [])  # where the first of them stands
+            items.setdefault((None, False), [])  # where the first of them stands
             continue
         items.setdefault((method, design is not None), [])
         if design is not None and design not in items[(method, True)]:
             items[(method, True)].append(design)
     every = f"every scheme of the {_and(whole)} loop{'s' if len(whole) > 1 else ''}" if whole else ""
-    return "; ".join(every if not m else m + (f" · {_and(d)}" if d else "") for (m, _), d in items.items())
+    return "; ".join(every if m is None else m + (f" · {_and(d)}" if d else "") for (m, _), d in items.items())
 
 
 def _who(members: list[SchemeFigures], pool: list[SchemeFigures], everyone: str = "every scheme") -> str:
