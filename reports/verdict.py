@@ -355,7 +355,8 @@ def _loop_sentences(ranking: list[SchemeFigures]) -> list[str]:
         if s.p_unstable > 0:
             verb = ("destabilises", "destabilise")
             rest = (f"{_pct(s.p_unstable)} of the drifted tubes "
-                    f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}]") + (f"; {{it}} is {shrunk}" if shrunk else "")
+                    f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}]")
+            rest += f"; {{it}} is {shrunk}" if shrunk else ""
         elif s.stability_margin is not None and s.stability_margin >= 1:
             verb = ("is", "are")
             rest = (f"certified stable{closed} over the whole drift box (robust stability margin "
@@ -387,9 +388,10 @@ def _loop_sentences(ranking: list[SchemeFigures]) -> list[str]:
 
 
 def _paired_sentences(paired: dict, labels: dict[str, str]) -> list[str]:
-    """Per reference scheme, the share of tubes on which each scheme tracks better: the two best by name, the rest as a range.
+    """Per reference scheme, the share of tubes on which each scheme tracks better.
 
-    Every share, with its interval, is in the paired scatter figure's caption.
+    The two best are named (all of them when there are three at most), the rest given as a
+    range; every share, with its interval, is in the paired scatter figure's caption.
     """
     by_ref: dict[str, list[tuple[str, float]]] = {}
     for (a, b), frac in sorted(paired.items(), key=lambda kv: (kv[0][1], -kv[1], kv[0][0])):
