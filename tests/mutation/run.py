@@ -273,7 +273,7 @@ MUTANTS: tuple[Mutant, ...] = (
            "pmbc sweep and certify call the box stable for any certified lower bound, 0.83 included"),
     Mutant("uncertified_loop_sentence_dropped", "reports/verdict.py",
            "        else:  # stable on every sample, but the samples are all the evidence there is for the whole box\n",
-           "        elif False:\n",
+           "        else:\n            continue\n",
            ("tests/test_verdict.py",), "a loop stable on every sample but never certified gets no stability sentence"),
     Mutant("loops_merged_on_the_sentence_head", "reports/verdict.py",
            "frozenset(members), verb, rest), [])", "frozenset(members), verb, rest.split(\" (\")[0]), [])",
