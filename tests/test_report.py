@@ -150,6 +150,8 @@ def test_verdict_json_is_the_ranking_of_the_sweep_tables(default_run):
 def test_paired_share_is_counted_over_the_same_tubes(default_run):
     v, ref = _verdict(default_run), _reference(default_run)
     x = ref["shaping"]
+    page = html.unescape((default_run / "report.html").read_text(encoding="utf-8"))
+    caption = page[page.index("with the Wilson 95 % interval: "):].split("</figcaption>")[0]
     for key, r in ref.items():
         if not key.startswith("feedback_shaping"):
             continue
@@ -164,6 +166,9 @@ def test_paired_share_is_counted_over_the_same_tubes(default_run):
             m = re.search(r"other schemes in ([\d.]+) %(?:–([\d.]+) %)?", line)
             lo, hi = float(m[1]) / 100, float(m[2] or m[1]) / 100
             assert lo * (1 - 5e-3) <= frac <= hi * (1 + 5e-3), (key, line)
+        # every share, named in the sentence or not, in the paired figure's caption
+        shown = re.search(rf"(?:: |; ){re.escape(label)}: ([\d.]+) % \[", caption)
+        assert shown and float(shown[1]) / 100 == pytest.approx(frac, rel=5e-3, abs=1e-12), (key, caption)
 
 
 def test_page_shows_verdict_json(default_run):
