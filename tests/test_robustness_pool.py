@@ -9,6 +9,9 @@ dispatched after it).
 from __future__ import annotations
 
 import os
+import platform
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -145,3 +148,33 @@ def test_ahead_takes_the_workers_result_or_makes_the_call_here():
         failing.take()
     with pytest.raises(ValueError, match="n_jobs = 1 leaves no worker"):
         Ahead(1, functools.partial(_pid_after, 0.0))
+
+
+_FAULTS = r"""
+import resource, sys
+from pmbc import robustness as rb
+from pmbc.robustness import pool
+from pmbc.robustness.sweep import compute_chunk
+if sys.argv[1] == "off":  # the same chunks with the pad left unset, as before keep_heap
+    pool._heap_kept = False
+cfg = rb.SweepConfig(samples=4 * 2048, chunk_size=2048, seed=1)
+compute_chunk(cfg, rb.DEFAULT_UNCERTAINTY, 0, "x")
+r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for c in (1, 2):
+    compute_chunk(cfg, rb.DEFAULT_UNCERTAINTY, c, "x")
+print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0) / 2)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc",
+                    reason="keep_heap acts on glibc's malloc only")
+def test_a_chunk_after_the_first_faults_in_no_pages_again():
+    # reference: the kernel's count of minor page faults (getrusage) in a fresh process, with
+    # the pad and without it; a chunk's temporaries are some 10 MB, 2500 pages
+    def faults(mode: str) -> float:
+        res = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True, text=True, check=True)
+        return float(res.stdout.split()[-1])
+
+    on, off = faults("on"), faults("off")
+    assert off > 1000, off  # what the pad removes is there without it
+    assert on < 100, (on, off)
