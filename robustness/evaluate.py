@@ -82,6 +82,7 @@ import numpy as np
 from pmbc import model
 
 from .config import FEEDBACK_METHODS, METHOD_BY_NAME, SweepConfig
+from .heap import keep_heap
 from .uncertainty import PARAMETERS, Perturbations
 
 __all__ = ["COLUMNS", "METRIC_COLUMNS", "MULTILOOP_COLUMNS", "STATUS_OK", "STATUS_UNSTABLE", "Evaluator", "evaluate"]
@@ -370,7 +371,14 @@ def evaluate(ev: Evaluator, pert: Perturbations, *,
         The sample-table columns (:data:`COLUMNS`), ``n * len(methods)`` rows
         ordered by sample, then method; ``method`` holds indices into
         ``config.methods``.
+
+    Notes
+    -----
+    The process keeps its freed heap from one call to the next
+    (:func:`robustness.heap.keep_heap`), so that a block does not fault in
+    again the pages of the temporaries the last one freed.
     """
+    keep_heap()
     methods = ev.config.methods
     if figures is not None:
         figures = (figures,) if isinstance(figures, str) else tuple(figures)

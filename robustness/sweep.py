@@ -43,7 +43,7 @@ from pmbc.model._checks import check_choice, check_int
 
 from .config import SweepConfig, config_hash
 from .evaluate import Evaluator, evaluate
-from .pool import keep_heap, shared_results, warm_workers
+from .pool import shared_results, warm_workers
 from .store import RunStore, arrow_to_columns, encode_chunk, now_iso, run_lock, to_arrow
 from .uncertainty import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty, chunk_bounds
 from .writer import ChunkWriter
@@ -125,9 +125,6 @@ def compute_chunk(config: SweepConfig, source: Uncertainty | Perturbations, chun
     BLAS runs single-threaded here: the matrices are tiny (companion matrices,
     a few harmonics), so BLAS threads only spin, and the parallelism is over
     chunks (measured: 2.5x less CPU per sample for the tracking figures).
-    The process keeps its freed heap between chunks
-    (:func:`robustness.pool.keep_heap`), so that a chunk does not fault in
-    again the pages the last one returned.
 
     Parameters
     ----------
@@ -152,7 +149,6 @@ def compute_chunk(config: SweepConfig, source: Uncertainty | Perturbations, chun
         seconds it took.
     """
     t0 = time.perf_counter()
-    keep_heap()
     with threadpool_limits(limits=1, user_api="blas"):
         cols = evaluate(Evaluator(config), _chunk_perturbations(config, source, chunk))
     if encode_hash is None:

@@ -3,7 +3,8 @@
 References: the chunk set itself (each chunk computed exactly once, by some
 process), the process ids that computed them (both streams take part), and
 the exception a chunk raises (it reaches the caller, and nothing more is
-dispatched after it).
+dispatched after it). robustness.heap: the kernel's count of a process's
+minor page faults over two chunks, with glibc's heap pad and without it.
 """
 
 from __future__ import annotations
@@ -153,14 +154,15 @@ def test_ahead_takes_the_workers_result_or_makes_the_call_here():
 _FAULTS = r"""
 import resource, sys
 from pmbc import robustness as rb
-from pmbc.robustness import pool
+from pmbc.robustness import heap
 from pmbc.robustness.sweep import compute_chunk
 if sys.argv[1] == "off":  # the same chunks with the pad left unset, as before keep_heap
-    pool._heap_kept = False
-cfg = rb.SweepConfig(samples=4 * 2048, chunk_size=2048, seed=1)
-compute_chunk(cfg, rb.DEFAULT_UNCERTAINTY, 0, "x")
+    heap._heap_kept = False
+cfg = rb.SweepConfig(samples=5 * 2048, chunk_size=2048, seed=1)
+for c in (0, 1):  # the kernels loaded (or compiled, with an empty numba cache) and the heap grown
+    compute_chunk(cfg, rb.DEFAULT_UNCERTAINTY, c, "x")
 r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for c in (1, 2):
+for c in (2, 3):
     compute_chunk(cfg, rb.DEFAULT_UNCERTAINTY, c, "x")
 print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0) / 2)
 """
