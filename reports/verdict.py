@@ -20,6 +20,8 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+from .sections.fmt import bounds
+
 __all__ = ["SchemeFigures", "Verdict", "CRITERIA", "TIE_ABS", "TIE_REL", "box_verdict", "decide", "same"]
 
 #: Criteria a ranking can use (all "smaller is better").
@@ -354,8 +356,7 @@ def _loop_sentences(ranking: list[SchemeFigures]) -> list[str]:
                   if s.stability_margin is not None else None)
         if s.p_unstable > 0:
             verb = ("destabilises", "destabilise")
-            rest = (f"{_pct(s.p_unstable)} of the drifted tubes "
-                    f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}]")
+            rest = f"{_pct(s.p_unstable)} of the drifted tubes {bounds(*s.p_unstable_ci)}"
             rest += f"; {{it}} is {shrunk}" if shrunk else ""
         elif s.stability_margin is not None and s.stability_margin >= 1:
             verb = ("is", "are")
@@ -363,8 +364,7 @@ def _loop_sentences(ranking: list[SchemeFigures]) -> list[str]:
                     f"k* ≥ {s.stability_margin:.3g}, a certified lower bound), not only on the sampled tubes")
         else:  # stable on every sample, but the samples are all the evidence there is for the whole box
             verb = ("is", "are")
-            rest = (f"stable on all {s.n} sampled tubes (P(unstable) in "
-                    f"[{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}], Wilson 95 %), ")
+            rest = f"stable on all {s.n} sampled tubes (P(unstable) in {bounds(*s.p_unstable_ci)}, Wilson 95 %), "
             rest += (f"but {{it}} is {shrunk}" if shrunk else
                      "but no certificate covers {it}: {its} stability over the whole drift box rests on the samples")
         # the schemes' methods, without the design they share: two loops closed by the same methods, in

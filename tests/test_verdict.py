@@ -65,6 +65,21 @@ def test_gain_error_sentence_only_when_gain_drifts_and_dominates():
     assert not any("mostly static gain" in x for x in decide([small], varying={"gain_factor"}).sentences)
 
 
+def test_a_stability_interval_reads_as_in_the_design_bullets():
+    # the report's rule for an interval (reports/sections/fmt.py): each bound to two significant
+    # digits, or to the first digit of the half-width if finer; the verdict once printed three
+    # ("[1.41 %, 1.76 %]") where the per-design bullet below it printed "[1.4 %, 1.8 %]"
+    loop = dataclasses.replace(S("feedback_shaping:paper", math.inf, p_unst=0.0157, margin=0.86),
+                               p_unstable_ci=(0.014112, 0.017561))
+    assert any("destabilises 1.57 % of the drifted tubes [1.4 %, 1.8 %]" in x for x in decide([loop]).sentences)
+    narrow = dataclasses.replace(loop, p_unstable=0.969, p_unstable_ci=(0.9672, 0.9706))
+    assert any("destabilises 96.9 % of the drifted tubes [96.7 %, 97.1 %]" in x
+               for x in decide([narrow]).sentences)
+    stable = dataclasses.replace(S("feedback_shaping:paper", 0.05, n=20000), p_unstable_ci=(0.0, 0.00019205))
+    assert any("stable on all 20000 sampled tubes (P(unstable) in [0 %, 0.019 %], Wilson 95 %)" in x
+               for x in decide([stable]).sentences)
+
+
 def test_tube_note_only_when_given_and_unstable_share_reported():
     v = decide([S("feedback_shaping:paper", math.inf, p_unst=0.0157, margin=0.86)])
     assert not any("eq. (11)" in x for x in v.sentences)
@@ -212,7 +227,7 @@ def test_loops_with_the_same_schemes_and_figures_share_one_stability_sentence():
     loops = [x for x in v.sentences if " loop" in x and ("certified" in x or "destabilis" in x)]
     methods = ("feedback + shaping (calibrated inverse); feedback + shaping; feedback, raw triangle; "
                "feedback + robust shaping")
-    assert (f"The paper loop (shared by {methods}) destabilises 1.57 % of the drifted tubes [0 %, 2.57 %]; "
+    assert (f"The paper loop (shared by {methods}) destabilises 1.57 % of the drifted tubes [0 %, 2.6 %]; "
             "it is certified stable only for the box scaled by 0.833.") in loops, loops
     assert (f"The robust and nominal loops (each shared by {methods}) are certified stable over the whole drift "
             "box (robust stability margin k* ≥ 2, a certified lower bound), not only on the sampled tubes.") in loops

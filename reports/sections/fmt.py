@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["num", "pct", "interval", "proportion", "verdict_word", "table", "sig"]
+__all__ = ["bounds", "num", "pct", "interval", "proportion", "verdict_word", "table", "sig"]
 
 
 def sig(x: float, digits: int) -> str:
@@ -67,11 +67,16 @@ def _bound(v: float, decimals: int) -> str:
     return f"{np.format_float_positional(x, precision=max(two, decimals, 0), unique=False, trim='-')} %"
 
 
-def proportion(estimate: Any, lo: Any, hi: Any) -> str:
-    """A proportion and its interval (fractions) as ``estimate [low, high]`` in percent (the module's rule)."""
+def bounds(lo: Any, hi: Any) -> str:
+    """An interval of fractions as ``[low, high]`` in percent (the module's rule for its bounds)."""
     width = 50 * (float(hi) - float(lo))  # the half-width, in percent
     decimals = -int(np.floor(np.log10(width))) if np.isfinite(width) and width > 0 else 0
-    return f"{pct(estimate)} [{_bound(lo, decimals)}, {_bound(hi, decimals)}]"
+    return f"[{_bound(lo, decimals)}, {_bound(hi, decimals)}]"
+
+
+def proportion(estimate: Any, lo: Any, hi: Any) -> str:
+    """A proportion and its interval (fractions) as ``estimate [low, high]`` in percent (the module's rule)."""
+    return f"{pct(estimate)} {bounds(lo, hi)}"
 
 
 def interval(p: dict | None) -> str:
