@@ -29,7 +29,12 @@ def keep_heap() -> bool:
     Set once per process, by :func:`robustness.evaluate` (the entry of every
     sweep, worst-case search and study sweep), for the rest of the process:
     mallopt is process-wide, so a script that sweeps keeps up to 64 MB of
-    free heap afterwards. Elsewhere than Linux with glibc it does nothing.
+    free heap afterwards. Setting it also stops glibc adapting its mmap
+    threshold (any ``mallopt`` of the thresholds or the pad does): blocks
+    above the threshold are mapped afresh each time. Measured, that adds no
+    faults: the sweep's chunks, the 1e6-sample summary (about 48 000 faults
+    with the pad and without, pyarrow's own allocator) and the study take
+    as long as before. Elsewhere than Linux with glibc it does nothing.
 
     Returns
     -------
