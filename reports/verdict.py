@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from .sections.fmt import bounds
+from .sections.fmt import bounds, pct
 
 __all__ = ["SchemeFigures", "Verdict", "CRITERIA", "TIE_ABS", "TIE_REL", "box_verdict", "decide", "same"]
 
@@ -57,16 +57,6 @@ def box_verdict(lower: float | None, upper: float | None) -> str:
     if upper is not None and upper < 1:
         return "k* < 1: a tube of the box has an unstable loop (the destabilising tube)"
     return "not proven stable over the whole box, nor shown unstable in it"
-
-
-def _pct(v: float | None) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "n/a"
-    if math.isinf(v):
-        return "∞"
-    if 0 < abs(100 * v) < 1e-4:  # rounding noise of an exact inverse, not a figure to read digits from
-        return "< 0.0001 %"
-    return f"{100 * v:.3g} %"
 
 
 @dataclass(frozen=True)
@@ -236,14 +226,14 @@ def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
     head = f"Recommended: {best.label}, with the lowest {crit_text} over the {best.n} drifted tubes"
     if tied:
         head += " (tied with " + ", ".join(s.label for s in tied) + ")"
-    out.append(head + f": {_pct(getattr(best, criterion))}, median {_pct(best.median_rms_error)}"
-               + (f", shape error p95 {_pct(best.p95_shape_error)}" if best.p95_shape_error is not None else "")
-               + (f", unstable in {_pct(best.p_unstable)} of the tubes" if best.has_loop else ", no loop to destabilise")
+    out.append(head + f": {pct(getattr(best, criterion))}, median {pct(best.median_rms_error)}"
+               + (f", shape error p95 {pct(best.p95_shape_error)}" if best.p95_shape_error is not None else "")
+               + (f", unstable in {pct(best.p_unstable)} of the tubes" if best.has_loop else ", no loop to destabilise")
                + ".")
     if len(ranking) > 1:
         nxt = next((s for s in ranking[1:] if s not in tied), None)
         if nxt is not None:
-            out.append(f"Next: {nxt.label} at {_pct(getattr(nxt, criterion))} ({crit_text}).")
+            out.append(f"Next: {nxt.label} at {pct(getattr(nxt, criterion))} ({crit_text}).")
     out += _shape_sentence(ranking, criterion)
     out += _loop_sentences(ranking)
     out += _gain_sentences(ranking, varying)
@@ -266,7 +256,7 @@ def _shape_sentence(ranking: list[SchemeFigures], criterion: str) -> list[str]:
         return []
     who = top.label + ("" if not tied else " and " + ", ".join(s.label for s in tied) + " tie")
     return [f"On shape error alone (the error left after recalibrating the scan gain), {who}"
-            + (" at" if tied else " is lowest at") + f" p95 {_pct(top.p95_shape_error)}."]
+            + (" at" if tied else " is lowest at") + f" p95 {pct(top.p95_shape_error)}."]
 
 
 def _span(values: list[float], fmt) -> str:
@@ -356,7 +346,7 @@ def _loop_sentences(ranking: list[SchemeFigures]) -> list[str]:
                   if s.stability_margin is not None else None)
         if s.p_unstable > 0:
             verb = ("destabilises", "destabilise")
-            rest = f"{_pct(s.p_unstable)} of the drifted tubes {bounds(*s.p_unstable_ci)}"
+            rest = f"{pct(s.p_unstable)} of the drifted tubes {bounds(*s.p_unstable_ci)}"
             rest += f"; {{it}} is {shrunk}" if shrunk else ""
         elif s.stability_margin is not None and s.stability_margin >= 1:
             verb = ("is", "are")
@@ -399,9 +389,9 @@ def _paired_sentences(paired: dict, labels: dict[str, str]) -> list[str]:
     out = []
     for b, parts in by_ref.items():
         named, rest = (parts, []) if len(parts) <= 3 else (parts[:2], parts[2:])
-        text = "; ".join(f"{label} in {_pct(frac)}" for label, frac in named)
+        text = "; ".join(f"{label} in {pct(frac)}" for label, frac in named)
         if rest:
-            text += f"; the {len(rest)} other schemes in {_span([f for _, f in rest], _pct)}"
+            text += f"; the {len(rest)} other schemes in {_span([f for _, f in rest], pct)}"
         out.append(f"Paired over the same tubes, tracking better than {labels.get(b, b)}: {text} of them "
                    "(an unstable loop counts as worse; every share in the paired scatter figure).")
     return out
@@ -419,15 +409,15 @@ def _gain_sentences(ranking: list[SchemeFigures], varying) -> list[str]:
         return []
     first, rest = hit[0], hit[1:]
     out = [f"{first.label}'s absolute error is mostly static gain: median |g* − 1| "
-           f"{_pct(first.median_abs_gain_error)} against a shape error of {_pct(first.median_shape_error)}; "
+           f"{pct(first.median_abs_gain_error)} against a shape error of {pct(first.median_shape_error)}; "
            "a recalibration of the scan gain would remove it."]
     if rest:
         pool = [s for s in ranking if s is not first and s.median_abs_gain_error is not None
                 and s.median_shape_error is not None]
         out.append(f"So is that of {len(rest)} more scheme{'s' if len(rest) > 1 else ''} ("
                    + _who(rest, pool, "all the others") + "): median |g* − 1| "
-                   + _span([s.median_abs_gain_error for s in rest], _pct) + " against shape errors of "
-                   + _span([s.median_shape_error for s in rest], _pct) + ".")
+                   + _span([s.median_abs_gain_error for s in rest], pct) + " against shape errors of "
+                   + _span([s.median_shape_error for s in rest], pct) + ".")
     return out
 
 

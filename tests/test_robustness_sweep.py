@@ -149,7 +149,8 @@ def test_a_run_of_zstd_chunks_of_an_older_release_resumes_and_reads_the_same(ref
         manifest["chunks"][str(c)]["sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
     (out / "manifest.json").write_text(json.dumps(manifest))
     again = rb.run_sweep(CFG, out=out, resume=True)
-    assert sorted(again.skipped) == [0, 2, 4] and sorted(again.computed) == [1, 3, 5]
+    chunks = range(CFG.n_chunks)
+    assert sorted(again.skipped) == list(chunks[::2]) and sorted(again.computed) == list(chunks[1::2])
     assert_identical(reference_table, again.table())
     fresh = rb.summarise(rb.run_sweep(CFG), CFG, rb.DEFAULT_UNCERTAINTY)
     assert rb.summarise(again, CFG, rb.DEFAULT_UNCERTAINTY) == fresh

@@ -289,7 +289,7 @@ MUTANTS: tuple[Mutant, ...] = (
            ("tests/test_robustness_pool.py",), "each chunk faults in again the pages the last one freed"),
     Mutant("verdict_interval_digits_of_its_own", "reports/verdict.py",
            'of the drifted tubes {bounds(*s.p_unstable_ci)}"',
-           'of the drifted tubes [{_pct(s.p_unstable_ci[0])}, {_pct(s.p_unstable_ci[1])}]"',
+           'of the drifted tubes [{pct(s.p_unstable_ci[0])}, {pct(s.p_unstable_ci[1])}]"',
            ("tests/test_verdict.py",), "the verdict prints an interval to other digits than the bullets below it"),
     Mutant("certify_tracking_design_drops_outer_loop", "robustness/certify/margin.py",
            "design.sign, box, design.outer)\n", "design.sign, box, None)\n",
