@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import numpy as np
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 import pyarrow as pa
 
 from pmbc.model._checks import check_choice, check_int
@@ -118,6 +118,19 @@ def _chunk_perturbations(config: SweepConfig, source, chunk: int) -> Perturbatio
     return source.sample_chunk(chunk, config.samples, config.chunk_size, config.seed, config.sampler)
 
 
+@functools.lru_cache(maxsize=1)
+def _blas() -> ThreadpoolController:
+    """This process's BLAS libraries, found once (:func:`compute_chunk` limits their threads per chunk).
+
+    ``threadpool_limits`` scans every loaded library on each call: 1.7 ms in a
+    sweep process (with pyarrow, numba and llvmlite loaded), about 1.6 % of a
+    default chunk, against 0.01 ms for ``limit`` on a controller kept here.
+    The BLAS that evaluate calls (numpy's) is loaded before the first chunk;
+    a BLAS library loaded later is not limited (its threads would only spin).
+    """
+    return ThreadpoolController()
+
+
 def compute_chunk(config: SweepConfig, source: Uncertainty | Perturbations, chunk: int,
                   encode_hash: str | None = None) -> ChunkResult:
     """Evaluate one chunk (the unit of work sent to a worker).
@@ -149,7 +162,7 @@ def compute_chunk(config: SweepConfig, source: Uncertainty | Perturbations, chun
         seconds it took.
     """
     t0 = time.perf_counter()
-    with threadpool_limits(limits=1, user_api="blas"):
+    with _blas().limit(limits=1, user_api="blas"):
         cols = evaluate(Evaluator(config), _chunk_perturbations(config, source, chunk))
     if encode_hash is None:
         return ChunkResult(chunk, cols, time.perf_counter() - t0)

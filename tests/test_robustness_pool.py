@@ -3,7 +3,8 @@
 References: the chunk set itself (each chunk computed exactly once, by some
 process), the process ids that computed them (both streams take part), and
 the exception a chunk raises (it reaches the caller, and nothing more is
-dispatched after it). robustness.heap: the kernel's count of a process's
+dispatched after it). robustness.sweep: threadpoolctl's report of the BLAS threads inside
+and after a chunk. robustness.heap: the kernel's count of a process's
 minor page faults over two chunks, with glibc's heap pad and without it.
 """
 
@@ -180,3 +181,33 @@ def test_a_chunk_after_the_first_faults_in_no_pages_again():
     on, off = faults("on"), faults("off")
     assert off > 1000, off  # what the pad removes is there without it
     assert on < 100, (on, off)
+
+
+def test_a_chunk_runs_blas_on_one_thread_and_gives_the_caller_its_threads_back(monkeypatch):
+    # reference: threadpoolctl's own report of numpy's BLAS threads, read inside the chunk's
+    # evaluate and after it, the caller having asked for two
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from pmbc import robustness as rb
+    from pmbc.robustness import sweep
+
+    def blas_threads():
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+    if not blas_threads():
+        pytest.skip("no BLAS library that threadpoolctl can see")
+    seen = []
+    real = sweep.evaluate
+
+    def recording(*args):
+        seen.append(blas_threads())
+        return real(*args)
+
+    monkeypatch.setattr(sweep, "evaluate", recording)
+    cfg = rb.SweepConfig(samples=8, chunk_size=4, seed=1)
+    with threadpool_limits(limits=2, user_api="blas"):
+        for chunk in (0, 1):  # the second through the controller the first one kept
+            sweep.compute_chunk(cfg, rb.DEFAULT_UNCERTAINTY, chunk)
+        after = blas_threads()
+    assert seen == [[1] * len(after)] * 2
+    assert after == [2] * len(after)
