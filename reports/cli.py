@@ -133,5 +133,21 @@ def main(argv: list[str] | None = None) -> int:
         warnings.formatwarning = old_format
 
 
+def entry() -> int:
+    """The ``pmbc`` console script: :func:`main`, then a quick end of the process.
+
+    The interpreter's final garbage collections walk every object the
+    imports made (numba, llvmlite, pyarrow: 0.3 s after a sweep) for nothing
+    that outlives the process; frozen, they are skipped (files are closed by
+    the commands themselves, never left to a collector). :func:`main` itself
+    is for callers that go on running, such as tests.
+    """
+    code = main()
+    import gc
+
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    sys.exit(entry())

@@ -134,7 +134,24 @@ def _warm_up() -> bool:
 
     cfg = SweepConfig(samples=4, chunk_size=4)
     evaluate(Evaluator(cfg), DEFAULT_UNCERTAINTY.sample_chunk(0, 4, 4, seed=0))
+    _freeze_heap_objects()
     return True
+
+
+def _freeze_heap_objects() -> None:
+    """Leave the objects alive now (modules, compiled kernels) out of every later garbage collection.
+
+    What this is for is the end of the process. Its final collections walk
+    every object the imports made (about 120 000 with numba, llvmlite and
+    pyarrow loaded), some 0.3 s, and whoever waits for the process pays it:
+    the caller waits for its loky workers at its own exit. Frozen objects are
+    still freed when their references go; a cycle among them is never
+    collected, so the garbage of the moment is collected first.
+    """
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 def warm_workers(n_jobs: int, first: Callable[[], object] | None = None) -> None:

@@ -105,3 +105,23 @@ def test_missing_config_file_is_one_line(capsys, tmp_path):
     assert main(["study", "--config", str(tmp_path / "nope.toml")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "does not exist" in err
+
+
+def test_the_console_script_runs_the_command_then_freezes_what_is_left_for_the_exit(monkeypatch, capsys):
+    # reference: the interpreter's own count of frozen objects (gc.get_freeze_count) and the
+    # command's output, through the entry point installed for `pmbc`
+    import gc
+    from importlib.metadata import entry_points
+
+    (script,) = entry_points(group="console_scripts", name="pmbc")
+    entry = script.load()
+    try:
+        for argv, code in ((["config", "--show-defaults"], 0), (["config", "--check", "missing.toml"], 2)):
+            gc.unfreeze()
+            monkeypatch.setattr(sys, "argv", ["pmbc"] + argv)
+            assert entry() == code
+            assert gc.get_freeze_count() > 1000  # every object of the imports, skipped at the exit
+        out = capsys.readouterr()
+        assert out.out.startswith(defaults_toml()) and "pmbc config: error:" in out.err
+    finally:
+        gc.unfreeze()  # this test process goes on, its garbage collected as before

@@ -211,3 +211,13 @@ def test_a_chunk_runs_blas_on_one_thread_and_gives_the_caller_its_threads_back(m
         after = blas_threads()
     assert seen == [[1] * len(after)] * 2
     assert after == [2] * len(after)
+
+
+def test_a_warmed_worker_leaves_its_start_up_objects_out_of_later_collections():
+    # reference: the interpreter's count of frozen objects (gc.get_freeze_count), in a fresh
+    # process as a loky worker is, after the warm-up that warm_workers sends it
+    code = ("import gc\nfrom pmbc.robustness.pool import _warm_up\nassert _warm_up()\n"
+            "print(gc.get_freeze_count(), len(gc.get_objects()))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    frozen, tracked = map(int, res.stdout.split())
+    assert frozen > 10000 and tracked < frozen / 10, (frozen, tracked)

@@ -1,7 +1,7 @@
-"""``python -m pmbc``: the ``pmbc`` command line (:func:`pmbc.reports.cli.main`)."""
+"""``python -m pmbc``: the ``pmbc`` command line (:func:`pmbc.reports.cli.entry`)."""
 
 import sys
 
-from pmbc.reports.cli import main
+from pmbc.reports.cli import entry
 
-sys.exit(main())
+sys.exit(entry())
