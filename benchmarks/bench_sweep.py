@@ -363,6 +363,8 @@ if summary:  # the Monte-Carlo statistics of summary.json, as `pmbc sweep` write
     s = rb.summarise_run(run, cfg, rb.DEFAULT_UNCERTAINTY, n_jobs=jobs)
     assert s["samples"] == samples
 print(json.dumps({"seconds": t1 - t0, "summary_seconds": time.perf_counter() - t1, "complete": run.complete}))
+import gc
+gc.freeze()  # and ends as the pmbc console script does (pmbc.reports.cli.entry)
 """
 
 
