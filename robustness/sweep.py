@@ -118,17 +118,26 @@ def _chunk_perturbations(config: SweepConfig, source, chunk: int) -> Perturbatio
     return source.sample_chunk(chunk, config.samples, config.chunk_size, config.seed, config.sampler)
 
 
-@functools.lru_cache(maxsize=1)
+#: ``(len(sys.modules), controller)`` of :func:`_blas`.
+_BLAS: tuple[int, ThreadpoolController] | None = None
+
+
 def _blas() -> ThreadpoolController:
-    """This process's BLAS libraries, found once (:func:`compute_chunk` limits their threads per chunk).
+    """This process's BLAS libraries (:func:`compute_chunk` limits their threads per chunk).
 
     ``threadpool_limits`` scans every loaded library on each call: 1.7 ms in a
     sweep process (with pyarrow, numba and llvmlite loaded), about 1.6 % of a
-    default chunk, against 0.01 ms for ``limit`` on a controller kept here.
-    The BLAS that evaluate calls (numpy's) is loaded before the first chunk;
-    a BLAS library loaded later is not limited (its threads would only spin).
+    default chunk, against 0.01 ms for ``limit`` on a kept controller. The
+    controller is found again whenever modules were imported since it was
+    (a library is loaded by an import: numba's first kernel imports
+    ``scipy.linalg`` and its OpenBLAS), so a library loaded during one chunk
+    is limited from the next one on, as a scan at each chunk's start had it.
     """
-    return ThreadpoolController()
+    global _BLAS
+    n = len(sys.modules)
+    if _BLAS is None or _BLAS[0] != n:
+        _BLAS = (n, ThreadpoolController())
+    return _BLAS[1]
 
 
 def compute_chunk(config: SweepConfig, source: Uncertainty | Perturbations, chunk: int,

@@ -184,8 +184,8 @@ def test_a_chunk_after_the_first_faults_in_no_pages_again():
 
 
 def test_a_chunk_runs_blas_on_one_thread_and_gives_the_caller_its_threads_back(monkeypatch):
-    # reference: threadpoolctl's own report of numpy's BLAS threads, read inside the chunk's
-    # evaluate and after it, the caller having asked for two
+    # reference: threadpoolctl's own scan of the BLAS libraries (threadpool_info), read inside
+    # the chunk's evaluate and after it, the caller having asked for two threads
     from threadpoolctl import threadpool_info, threadpool_limits
 
     from pmbc import robustness as rb
@@ -194,6 +194,8 @@ def test_a_chunk_runs_blas_on_one_thread_and_gives_the_caller_its_threads_back(m
     def blas_threads():
         return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
 
+    cfg = rb.SweepConfig(samples=12, chunk_size=4, seed=1)
+    sweep.compute_chunk(cfg, rb.DEFAULT_UNCERTAINTY, 0)  # every library a chunk loads, loaded
     if not blas_threads():
         pytest.skip("no BLAS library that threadpoolctl can see")
     seen = []
@@ -204,13 +206,26 @@ def test_a_chunk_runs_blas_on_one_thread_and_gives_the_caller_its_threads_back(m
         return real(*args)
 
     monkeypatch.setattr(sweep, "evaluate", recording)
-    cfg = rb.SweepConfig(samples=8, chunk_size=4, seed=1)
     with threadpool_limits(limits=2, user_api="blas"):
-        for chunk in (0, 1):  # the second through the controller the first one kept
+        before = blas_threads()  # 2 each, or 1 for a library built single-threaded (casadi's, say)
+        for chunk in (1, 2):  # the second through the controller the first one kept
             sweep.compute_chunk(cfg, rb.DEFAULT_UNCERTAINTY, chunk)
         after = blas_threads()
-    assert seen == [[1] * len(after)] * 2
-    assert after == [2] * len(after)
+    assert 2 in before
+    assert seen == [[1] * len(before)] * 2
+    assert after == before
+
+
+def test_the_chunks_blas_controller_is_found_again_after_an_import(monkeypatch):
+    # reference: object identity, and the module count that an import changes
+    import types
+
+    from pmbc.robustness import sweep
+
+    kept = sweep._blas()
+    assert sweep._blas() is kept  # no scan per chunk
+    monkeypatch.setitem(sys.modules, "pmbc_test_freshly_imported", types.ModuleType("pmbc_test_freshly_imported"))
+    assert sweep._blas() is not kept  # a library an import loaded is seen by the next chunk
 
 
 def test_a_warmed_worker_leaves_its_start_up_objects_out_of_later_collections():
