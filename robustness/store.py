@@ -29,6 +29,7 @@ refuses to hand out an incomplete or damaged table. This module and
 
 from __future__ import annotations
 
+import concurrent.futures
 import hashlib
 import io
 import json
@@ -99,6 +100,23 @@ def encode_chunk(chunk: int, columns: dict[str, np.ndarray], methods: tuple, con
     pq.write_table(table, buf, compression="lz4", write_page_checksum=True, use_dictionary=list(DICTIONARY_COLUMNS))
     blob = buf.getvalue()
     return blob, {"start": start, "stop": stop, "rows": n_rows, "sha256": hashlib.sha256(blob).hexdigest()}
+
+
+def _digests(paths: list[Path]) -> dict[Path, str | None]:
+    """SHA-256 of each regular file of ``paths`` (None for a missing file or a link), in threads.
+
+    The end of a sweep checks every file it wrote (0.5 s at 10^6 samples on
+    one core, both cores otherwise idle then); reading and hashing release
+    the GIL, so two threads take half of it.
+    """
+    def one(p: Path) -> str | None:
+        return file_sha256(p) if p.is_file() and not p.is_symlink() else None
+
+    if len(paths) < 2:
+        return {p: one(p) for p in paths}
+    workers = min(4, os.cpu_count() or 1)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="pmbc-verify") as pool:
+        return dict(zip(paths, pool.map(one, paths)))
 
 
 @dataclass
@@ -433,6 +451,7 @@ class RunStore:
                                 "run it again with --resume")
         records = self.manifest.get("chunks") or {}
         written = set(written)
+        digests = _digests([self.chunk_path(c) for c in expected if c in written and str(c) in records])
         bad = {}
         for c, spec in expected.items():
             if str(c) not in records:
@@ -440,11 +459,10 @@ class RunStore:
             elif c in written:
                 rows, start, stop = self._expected(spec)
                 rec = records[str(c)]
-                p = self.chunk_path(c)
                 if rec.get("rows") != rows or (start is not None and (rec.get("start"), rec.get("stop"))
                                                != (start, stop)):
                     why = "its manifest record does not match the config"
-                elif not (p.is_file() and not p.is_symlink() and file_sha256(p) == rec.get("sha256")):
+                elif digests[self.chunk_path(c)] != rec.get("sha256"):
                     why = "its file differs from the bytes written"
                 else:
                     why = None
