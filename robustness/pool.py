@@ -134,11 +134,11 @@ def _warm_up() -> bool:
 
     cfg = SweepConfig(samples=4, chunk_size=4)
     evaluate(Evaluator(cfg), DEFAULT_UNCERTAINTY.sample_chunk(0, 4, 4, seed=0))
-    _freeze_heap_objects()
+    _freeze_start_up_objects()
     return True
 
 
-def _freeze_heap_objects() -> None:
+def _freeze_start_up_objects() -> None:
     """Leave the objects alive now (modules, compiled kernels) out of every later garbage collection.
 
     What this is for is the end of the process. Its final collections walk

@@ -301,7 +301,7 @@ MUTANTS: tuple[Mutant, ...] = (
            "    gc.freeze()\n    return code\n", "    return code\n",
            ("tests/test_config.py",), "the console script's exit walks every object of the imports again"),
     Mutant("worker_warm_up_keeps_start_up_objects_collectable", "robustness/pool.py",
-           "    _freeze_heap_objects()\n    return True\n", "    return True\n",
+           "    _freeze_start_up_objects()\n    return True\n", "    return True\n",
            ("tests/test_robustness_pool.py",), "a worker's exit, which its caller waits for, walks every object of its imports"),
     Mutant("verdict_interval_digits_of_its_own", "reports/verdict.py",
            'of the drifted tubes {bounds(*s.p_unstable_ci)}"',
