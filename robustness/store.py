@@ -462,7 +462,7 @@ class RunStore:
                 if rec.get("rows") != rows or (start is not None and (rec.get("start"), rec.get("stop"))
                                                != (start, stop)):
                     why = "its manifest record does not match the config"
-                elif digests[self.chunk_path(c)] != rec.get("sha256"):
+                elif (digest := digests[self.chunk_path(c)]) is None or digest != rec.get("sha256"):
                     why = "its file differs from the bytes written"
                 else:
                     why = None

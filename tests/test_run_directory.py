@@ -96,6 +96,9 @@ DAMAGE = {
     "samples_edited": (lambda d, p: _edit_manifest(d, lambda m: m.update(samples=40)), []),
     "record_rows_edited": (lambda d, p: _edit_manifest(
         d, lambda m: m["chunks"][str(VICTIM)].update(rows=1)), [VICTIM]),
+    # no file and no hash to compare it with: still not a finished chunk
+    "deleted_and_hash_dropped": (lambda d, p: (p.unlink(), _edit_manifest(
+        d, lambda m: m["chunks"][str(VICTIM)].pop("sha256"))), [VICTIM]),
 }
 
 
@@ -115,7 +118,8 @@ def test_damage_is_detected_and_resume_recomputes_exactly_it(finished, tmp_path,
     assert_identical(ref_table, again.table())
 
 
-@pytest.mark.parametrize("damage", ["deleted", "truncated", "rewritten_other_values", "record_rows_edited"])
+@pytest.mark.parametrize("damage", ["deleted", "truncated", "rewritten_other_values", "record_rows_edited",
+                                    "deleted_and_hash_dropped"])
 def test_chunks_written_in_this_run_are_verified_by_their_hash(finished, tmp_path, damage):
     # the end-of-run check skips re-decoding the chunks it wrote, never their SHA-256
     ref_dir, _ = finished
