@@ -30,7 +30,7 @@ import sys
 from importlib import metadata
 from pathlib import Path
 
-__all__ = ["LOCK_NAME", "DirectoryLocked", "run_lock", "holds_lock", "inside", "remove_inside",
+__all__ = ["usable_cores", "LOCK_NAME", "DirectoryLocked", "run_lock", "holds_lock", "inside", "remove_inside",
            "atomic_write", "file_sha256", "package_versions", "now_iso"]
 
 #: The advisory lock file of a run directory (never deleted: deleting a lock file races).
@@ -130,6 +130,14 @@ def file_sha256(path: str | os.PathLike) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS tells it)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):  # pragma: no cover - no affinity API (macOS, Windows)
+        return os.cpu_count() or 1
 
 
 def now_iso() -> str:

@@ -46,7 +46,7 @@ import pyarrow.parquet as pq
 from pmbc.model import json_safe
 
 from .rundir import (_TMP_MARK, LOCK_NAME, DirectoryLocked, atomic_write, file_sha256, holds_lock, inside,
-                     now_iso, package_versions, remove_inside, run_lock)
+                     now_iso, package_versions, remove_inside, run_lock, usable_cores)
 from .sample_table import DICTIONARY_COLUMNS, arrow_to_columns, to_arrow
 
 __all__ = ["FORMAT", "LOCK_NAME", "RunStore", "DirectoryLocked", "IncompleteRun", "run_lock", "holds_lock",
@@ -107,15 +107,12 @@ def _digests(paths: list[Path]) -> dict[Path, str | None]:
 
     The end of a sweep checks every file it wrote (0.5 s at 10^6 samples on
     one core, both cores otherwise idle then); reading and hashing release
-    the GIL, so two threads take half of it.
+    the GIL, so one thread per usable core takes a share of it.
     """
     def one(p: Path) -> str | None:
         return file_sha256(p) if p.is_file() and not p.is_symlink() else None
 
-    if len(paths) < 2:
-        return {p: one(p) for p in paths}
-    workers = min(4, os.cpu_count() or 1)
-    with concurrent.futures.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="pmbc-verify") as pool:
+    with concurrent.futures.ThreadPoolExecutor(max_workers=usable_cores(), thread_name_prefix="pmbc-verify") as pool:
         return dict(zip(paths, pool.map(one, paths)))
 
 

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import os
 import sys
 import time
 import warnings
@@ -44,6 +43,7 @@ from pmbc.model._checks import check_choice, check_int
 from .config import SweepConfig, config_hash
 from .evaluate import Evaluator, evaluate
 from .pool import shared_results, warm_workers
+from .rundir import usable_cores
 from .store import RunStore, arrow_to_columns, encode_chunk, now_iso, run_lock, to_arrow
 from .uncertainty import DEFAULT_UNCERTAINTY, Perturbations, Uncertainty, chunk_bounds
 from .writer import ChunkWriter
@@ -57,14 +57,6 @@ BACKENDS = ("loky", "dask")
 MANIFEST_SECONDS = 1.0
 #: Hard upper limit of ``n_jobs`` (above it is a typo, not a machine).
 MAX_JOBS = 1024
-
-
-def usable_cores() -> int:
-    """Cores this process may run on (its CPU affinity where the OS tells it)."""
-    try:
-        return len(os.sched_getaffinity(0)) or 1
-    except (AttributeError, OSError):  # pragma: no cover - no affinity API (macOS, Windows)
-        return os.cpu_count() or 1
 
 
 def resolve_jobs(n_jobs: int, *, remote: bool = False) -> int:
