@@ -41,6 +41,13 @@ Targets (issues 5, 16): >= 300x the python-control loop per sample on one core
 (compiled kernels of model.kernels; the numpy reference path is timed beside
 them); 1e6 samples in <= 30 s wall on 2 cores with --jobs 2 >= 1.8x --jobs 1;
 memory bounded by the chunk size. The first-run compile time is printed too.
+
+Bound. Each round also profiles one more chunk and sums the own time of the
+calls into pmbc's numba kernels and numpy's FFTs (:func:`compiled_seconds`):
+the cost of the evaluate if every line of Python and numpy between the
+kernels cost nothing. The python-control loop over that time is the most any
+fusion of the remaining glue into compiled code could reach with the present
+kernels and figure definitions.
 """
 
 from __future__ import annotations
@@ -249,22 +256,66 @@ def per_sample_rounds(n_base: int, chunk: int, repeats: int, methods: tuple = rb
 
     Each round times one pass of the baseline over ``n_base`` tubes, then one
     chunk with the kernels and one on the numpy path, back to back, so that a
-    slow spell of the shared machine hits all three; the ratios are taken per
-    round and their medians reported (with the medians of the times).
+    slow spell of the shared machine hits all three, then profiles one more
+    chunk with the kernels for the time inside them (:func:`compiled_seconds`);
+    the ratios are taken per round and their medians reported (with the
+    medians of the times).
     """
     cfg = rb.SweepConfig(chunk_size=chunk, methods=methods)
     p = rb.DEFAULT_UNCERTAINTY.sample_chunk(0, chunk, chunk, seed=1)
-    base, runs = _baseline_runs(n_base), _interleaved_runs(rb.Evaluator(cfg), p, repeats)
+    ev = rb.Evaluator(cfg)
+    base, runs = _baseline_runs(n_base), _interleaved_runs(ev, p, repeats)
     rows = []
     for _ in range(repeats):
         b = next(base)
         (f1, t1), (f2, t2) = next(runs), next(runs)
         assert (f1, f2) == (True, False)
-        rows.append((b, t1 / chunk, t2 / chunk))
-    b, k, n = (np.array(c) for c in zip(*rows))
+        saved = kernels.ENABLED
+        kernels.ENABLED = True  # the paused generator left the numpy path on
+        try:
+            c = compiled_seconds(ev, p)
+        finally:
+            kernels.ENABLED = saved
+        rows.append((b, t1 / chunk, t2 / chunk, c / chunk))
+    b, k, n, c = (np.array(v) for v in zip(*rows))
     return {"base": float(np.median(b)), "kernels": float(np.median(k)), "numpy": float(np.median(n)),
-            "ratio": float(np.median(b / k)), "ratio_numpy": float(np.median(b / n)),
+            "compiled": float(np.median(c)), "ratio": float(np.median(b / k)),
+            "ratio_numpy": float(np.median(b / n)), "ratio_compiled": float(np.median(b / c)),
             "ratio_range": (float(np.min(b / k)), float(np.max(b / k)))}
+
+
+def _compiled_code_keys() -> set:
+    """``(file, line, name)`` of every numba kernel pmbc has loaded: how cProfile names a call to one."""
+    keys = set()
+    for name, mod in list(sys.modules.items()):
+        if name.startswith("pmbc.") and mod is not None:
+            for v in vars(mod).values():
+                py = getattr(v, "py_func", None)  # a numba dispatcher
+                if py is not None and hasattr(v, "signatures"):
+                    c = py.__code__
+                    keys.add((c.co_filename, c.co_firstlineno, c.co_name))
+    return keys
+
+
+def compiled_seconds(ev, p) -> float:
+    """Seconds of one evaluate spent inside the compiled kernels and numpy's FFTs alone.
+
+    The own time (cProfile) of every call into a numba kernel of pmbc and of
+    numpy's ``_raw_fft`` (pocketfft's transform), one BLAS thread. It is what
+    the evaluate would cost if every line of Python and numpy between the
+    kernels cost nothing: a bound on what fusing the rest into compiled code
+    could give.
+    """
+    keys = _compiled_code_keys()
+    if not keys:
+        raise RuntimeError("no compiled kernel to time: is numba installed?")
+    with threadpool_limits(limits=1, user_api="blas"):
+        prof = cProfile.Profile()
+        prof.enable()
+        rb.evaluate(ev, p)
+        prof.disable()
+    st = pstats.Stats(prof).stats
+    return sum(v[2] for k, v in st.items() if k in keys or (k[2] == "_raw_fft" and k[0].endswith("_pocketfft.py")))
 
 
 def tracking_seconds_per_sample(chunk: int, repeats: int) -> dict:
@@ -454,6 +505,8 @@ def main(argv=None) -> int:
     print(f"ratio per sample on one core (median of the rounds' ratios): {r['ratio']:.1f}x with kernels "
           f"(rounds {r['ratio_range'][0]:.0f}-{r['ratio_range'][1]:.0f}x), {r['ratio_numpy']:.1f}x numpy "
           "(target >= 300x)")
+    print(f"  of which inside the compiled kernels and FFTs (cProfile own time): {1e6 * r['compiled']:.1f} us/sample; "
+          f"with every line of Python and numpy between them removed, at most {r['ratio_compiled']:.0f}x")
     if args.profile:
         print(profile_chunk(args.chunk_size))
     sizes = args.scaling_samples or [n for n in (args.samples, args.big) if n]
