@@ -179,12 +179,24 @@ def _crest(x, score, bmax, B, c, w, w2, f0, dt, t_lo, t_hi, seeds, slack, floor,
     nb = bmax.shape[0]
     best = -np.inf
     for seed in range(seeds):
+        # the largest block maximum by four independent chains of max (no branch per block
+        # to mispredict: this scan was a tenth of the kernel), then the first block holding it,
+        # the block the strict ">" scan found (no NaN here)
+        t0 = t1 = t2 = t3 = -np.inf
+        k = 0
+        while k + 4 <= nb:
+            t0 = max(t0, bmax[k])
+            t1 = max(t1, bmax[k + 1])
+            t2 = max(t2, bmax[k + 2])
+            t3 = max(t3, bmax[k + 3])
+            k += 4
+        while k < nb:
+            t0 = max(t0, bmax[k])
+            k += 1
+        top = max(max(t0, t1), max(t2, t3))
         kb = 0
-        top = bmax[0]
-        for k in range(1, nb):
-            if bmax[k] > top:
-                top = bmax[k]
-                kb = k
+        while kb < nb - 1 and bmax[kb] != top:
+            kb += 1
         i = kb * B
         for j in range(kb * B, min(kb * B + B, L)):
             if score[j] == top:
