@@ -69,7 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="address of a running dask.distributed scheduler (implies --backend dask)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the sweep in --out: keep verified chunks, recompute missing/corrupt ones")
-    parser.add_argument("--force", action="store_true", help="overwrite a sweep already in --out")
+    parser.add_argument("--force", action="store_true", help="overwrite a sweep already in --out (or write into a directory that holds other files)")
     parser.add_argument("--out", type=out_dir, default="out/sweep", metavar="DIR", help="run directory (default out/sweep)")
     parser.add_argument("--no-worst-case", action="store_true", help="skip the worst-case search")
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary table")

@@ -105,6 +105,26 @@ def test_resume_with_another_config_is_refused_naming_both_hashes(tmp_path, conf
     assert "--resume" in err
 
 
+def test_a_directory_that_is_not_a_sweep_is_refused_untouched_unless_forced(tmp_path, config, capsys):
+    # the same rule as `pmbc study`: --out ~ or --out . must not scatter a sweep among the user's files
+    out = tmp_path / "mine"
+    (out / "chunks").mkdir(parents=True)
+    (out / "chunks" / "notes.txt").write_text("mine")
+    (out / "summary.json").write_text('{"mine": 1}')
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    err = _error(capsys, ["sweep", "--config", str(config), "--out", str(out), "--quiet", "--no-worst-case"])
+    assert "not a pmbc sweep directory" in err and "'chunks' and 1 more" in err and "--force" in err
+    after = sorted(p.relative_to(out) for p in out.rglob("*") if p.name != ".pmbc-lock")
+    assert after == before and (out / "summary.json").read_text() == '{"mine": 1}'
+    assert main(["sweep", "--config", str(config), "--out", str(out), "--quiet", "--no-worst-case",
+                 "--force"]) == 0
+    assert (out / "chunks" / "notes.txt").read_text() == "mine"  # --force removes a sweep's files only
+    assert _strict_json(out / "manifest.json")["status"] == "complete"
+    empty = tmp_path / "empty"
+    empty.mkdir()  # an empty directory made beforehand is a new run directory
+    assert main(["sweep", "--config", str(config), "--out", str(empty), "--quiet", "--no-worst-case"]) == 0
+
+
 def test_config_errors_name_the_line(tmp_path, capsys):
     f = tmp_path / "sweep.toml"
     f.write_text("[sweep]\nseed = 1\nsampels = 10\n")
