@@ -54,9 +54,9 @@ import numpy as np
 
 from pmbc import model
 from pmbc import robustness as rb
-from pmbc import tuning
 from pmbc.robustness.pool import warm_workers
-from pmbc.robustness.store import LOCK_NAME, file_sha256, inside, package_versions, run_lock
+from pmbc.robustness.rundir import refuse_foreign
+from pmbc.robustness.store import file_sha256, inside, package_versions, run_lock
 from pmbc.robustness.sweep import usable_cores
 
 from .config import PlantConfig, StudyConfig, defaults_toml
@@ -66,7 +66,7 @@ from . import report as _report
 from .reproduce import reproduce
 from .shaping import feedforward_from_document
 from .store import read_json, write_json, write_text
-from .study_design import (TRACKING, _Early, _say, _shaping_docs, _stage_shape, _stage_tune, scenarios_for,
+from .study_design import (TRACKING, _Early, _say, _shaping_docs, _stage_shape, _stage_tune,
                            tracking_design_from)
 
 __all__ = ["run_study", "build_plant", "STAGES", "StudyError", "config_hash", "versions", "verify_study",
@@ -102,9 +102,8 @@ class _Manifest:
             if old.get("config_hash") != h:
                 raise StudyError(f"{run_dir} holds a study of another configuration (hash {old.get('config_hash')}, "
                                  f"this one {h}); use --force to replace it or choose another --out")
-        elif old is None and any(p.name != LOCK_NAME for p in run_dir.iterdir()) and not force:
-            raise StudyError(f"{run_dir} exists and is not a pmbc study directory; choose another --out "
-                             "or use --force")
+        elif old is None and not force:
+            refuse_foreign(run_dir, "study", MANIFEST, error=StudyError)
         self.data = old if (old is not None and not force) else {
             "pmbc": versions()["pmbc"], "config": config.to_dict(), "config_hash": h, "started": _now(),
             "stages": {}, "status": "running",

@@ -31,7 +31,7 @@ from importlib import metadata
 from pathlib import Path
 
 __all__ = ["usable_cores", "LOCK_NAME", "DirectoryLocked", "run_lock", "holds_lock", "inside", "remove_inside",
-           "atomic_write", "file_sha256", "package_versions", "now_iso"]
+           "refuse_foreign", "atomic_write", "file_sha256", "package_versions", "now_iso"]
 
 #: The advisory lock file of a run directory (never deleted: deleting a lock file races).
 LOCK_NAME = ".pmbc-lock"
@@ -64,6 +64,26 @@ def remove_inside(root: str | os.PathLike, target: str | os.PathLike) -> None:
         t.unlink()
         return
     inside(root, t).unlink(missing_ok=True)
+
+
+def refuse_foreign(path: Path, kind: str, manifest: str, *, empty_dirs: tuple = (), error=ValueError) -> None:
+    """Raise ``error`` if the directory ``path`` holds files of someone else's, so that ``--out .``
+    cannot scatter a run among them.
+
+    A run's lock, its temporaries and the (empty, real) directories ``empty_dirs`` are a new
+    run's own; anything else is named in the message, which offers a new or empty ``--out`` or
+    ``--force``. The caller has found no ``manifest`` of a ``kind`` run in ``path``.
+    """
+    def ours(p: Path) -> bool:
+        if p.name == LOCK_NAME or _TMP_MARK in p.name:
+            return True
+        return p.name in empty_dirs and p.is_dir() and not p.is_symlink() and not any(p.iterdir())
+
+    foreign = sorted(p.name for p in path.iterdir() if not ours(p)) if path.is_dir() else []
+    if foreign:
+        more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+        raise error(f"{str(path)!r} exists and is not a pmbc {kind} directory (it holds {foreign[0]!r}{more} "
+                    f"and no {manifest}); choose a new or empty --out, or --force to write the {kind} into it")
 
 
 #: resolved directory -> [file descriptor, depth]: the locks this process holds (re-entrant).

@@ -46,7 +46,7 @@ import pyarrow.parquet as pq
 from pmbc.model import json_safe
 
 from .rundir import (_TMP_MARK, LOCK_NAME, DirectoryLocked, atomic_write, file_sha256, holds_lock, inside,
-                     now_iso, package_versions, remove_inside, run_lock, usable_cores)
+                     now_iso, package_versions, refuse_foreign, remove_inside, run_lock, usable_cores)
 from .sample_table import DICTIONARY_COLUMNS, arrow_to_columns, to_arrow
 
 __all__ = ["FORMAT", "LOCK_NAME", "RunStore", "DirectoryLocked", "IncompleteRun", "run_lock", "holds_lock",
@@ -157,9 +157,8 @@ class RunStore:
         ValueError
             If the directory already holds a sweep and neither ``resume`` nor
             ``force`` is given, or with ``resume`` its config hash differs,
-            or both ``resume`` and ``force`` are given, or (without ``force``)
-            it holds other files and no manifest (with ``resume``, a damaged
-            or lost manifest beside a ``chunks/`` directory is rebuilt instead).
+            or both are given, or it holds other files and no manifest (with
+            ``resume``, a damaged or lost manifest is rebuilt instead).
         NotADirectoryError
             If ``path`` exists and is a file.
         RuntimeError
@@ -196,12 +195,7 @@ class RunStore:
                     "or scan differ); rerun with the original config, use --out for a new directory, "
                     "or --force to discard the old results")
         if old is None and not force and not (resume and (mpath.exists() or (path / _CHUNKS).is_dir())):
-            foreign = cls._foreign_entries(path)
-            if foreign:  # as `pmbc study` refuses a directory that is not a study's
-                more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
-                raise ValueError(
-                    f"{str(path)!r} exists and is not a pmbc sweep directory (it holds {foreign[0]!r}{more} "
-                    f"and no {_MANIFEST}); choose a new or empty --out, or --force to write the sweep into it")
+            refuse_foreign(path, "sweep", _MANIFEST, empty_dirs=(_CHUNKS,))
         if force and path.exists():
             cls._clear(path)
             old = None
@@ -246,19 +240,6 @@ class RunStore:
         if not isinstance(m, dict) or m.get("format") != FORMAT:
             raise ValueError(f"{str(mpath)!r} is not a pmbc sweep manifest (format {FORMAT!r} expected)")
         return m
-
-    @staticmethod
-    def _foreign_entries(path: Path) -> list[str]:
-        """What ``path`` holds besides a run's lock, temporaries and an empty ``chunks/`` (sorted names)."""
-        if not path.is_dir():
-            return []
-
-        def ours(p: Path) -> bool:
-            if p.name == LOCK_NAME or _TMP_MARK in p.name:
-                return True
-            return p.name == _CHUNKS and p.is_dir() and not p.is_symlink() and not any(p.iterdir())
-
-        return sorted(p.name for p in path.iterdir() if not ours(p))
 
     @staticmethod
     def _clear(path: Path) -> None:

@@ -113,3 +113,17 @@ def test_the_study_certifies_a_tracking_sweep_with_both_loops_closed(tmp_path):
     assert np.max(_closed_loop_poles(sm["destabilising"], TRACKING.inner).real) < 0  # not by the damping loop
     inner = certified_margin(cfg, model.PAPER_TUBE, TRACKING.inner)
     assert inner["status"] == "certified_to_extent" and inner["lower"] == 2.0
+
+
+def test_a_directory_that_is_not_a_study_is_refused_untouched(tmp_path):
+    from pmbc.reports.documents import StudyError
+    from pmbc.reports.study import run_study
+
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "study.json.tmp-99").write_text("")  # a temporary of an interrupted run is a run's own, not the user's
+    with pytest.raises(StudyError, match=r"not a pmbc study directory \(it holds 'notes.txt' and no study.json\)"):
+        run_study(StudyConfig(out=str(out)), progress=None)
+    assert sorted(p.name for p in out.iterdir()) == [".pmbc-lock", "notes.txt", "study.json.tmp-99"]
+    assert (out / "notes.txt").read_text() == "mine"
