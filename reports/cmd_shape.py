@@ -118,6 +118,14 @@ def _design_from_file(path: Path) -> model.Design:
     return config_call(str(path), model.Design, **{k: data[k] for k in names if k in data})
 
 
+def _count(args: argparse.Namespace, run_cfg: dict, name: str, default: int, lo: int, hi: int | None) -> int:
+    """``--name`` if given, else ``[shaping] name`` or ``default``, checked; the error names where it came from."""
+    flag = getattr(args, name)
+    if flag is not None:
+        return check_int(f"--{name}", flag, lo=lo, hi=hi)
+    return config_call("shaping", check_int, name, run_cfg.get(name, default), lo=lo, hi=hi)
+
+
 def run(args: argparse.Namespace) -> int:
     cfg, locate = _load(args.config)
     out = check_writable_dir(args.out)  # before the solves, not after them
@@ -137,18 +145,20 @@ def run(args: argparse.Namespace) -> int:
         source = config_call("shaping.source", check_choice, "source", run_cfg.get("source", "draws"), SOURCES)
         sign = config_call("shaping.feedback_sign", check_choice, "feedback_sign",
                            run_cfg.get("feedback_sign", 1), (1, -1))
-        n_train = args.train if args.train is not None else run_cfg.get("train", 200)
-        n_fresh = args.fresh if args.fresh is not None else run_cfg.get("fresh", 2000)
-        seed = args.seed if args.seed is not None else run_cfg.get("seed", 0)
-        config_call("train", check_int, "train", n_train, lo=1, hi=10**6)
-        config_call("fresh", check_int, "fresh", n_fresh, lo=1, hi=10**7)
-        config_call("seed", check_int, "seed", seed, lo=0)
+        n_train, n_fresh, seed = (_count(args, run_cfg, name, default, lo, hi) for name, default, lo, hi in
+                                  (("train", 200, 1, 10**6), ("fresh", 2000, 1, 10**7), ("seed", 0, 0, None)))
         loop = args.loop if args.loop is not None else run_cfg.get("loop", "open")
         if not isinstance(loop, str):
             raise ConfigError(f"shaping.loop must be \"open\", \"paper\" or a design file, got {loop!r}",
                               key="shaping.loop")
-        if args.loop is None and loop not in ("open", "paper"):
-            loop = str(base / loop)  # a file named in the config is relative to the config
+        if loop not in ("open", "paper"):
+            named = loop
+            if args.loop is None:
+                loop = str(base / loop)  # a file named in the config is relative to the config
+            if not Path(loop).is_file():
+                where = "--loop" if args.loop is not None else "shaping.loop"
+                raise ConfigError(f"{where} = {named!r} is neither open, paper nor an existing design file "
+                                  f"(a JSON file with g, r_c_over_r and alpha; looked for {loop})", key="shaping.loop")
     except ConfigError as exc:
         raise locate(exc) from None
     if loop == "open":

@@ -63,8 +63,14 @@ def test_design_file_and_bound(tmp_path):
     ("[shaping]\nsource = \"grid\"\n", [], "source"),
     ("[shapeing]\n", [], "shapeing"),
     ("[shaping]\nmax_charge = 1e-12\n", [], "infeasible.*peak_charge"),
-    ("", ["--loop", "nosuch.json"], "nosuch.json"),
-    ("", ["--train", "0"], "train"),
+    # a name that is neither open, paper nor a file says so (not a bare "No such file")
+    ("", ["--loop", "nosuch.json"], "--loop = 'nosuch.json' is neither open, paper nor an existing design file"),
+    ("", ["--loop", "."], "--loop = '.' is neither open, paper nor an existing design file"),
+    ("[shaping]\nloop = \"nothere.json\"\n", [], r":2: shaping.loop = 'nothere.json' is neither open, paper"),
+    # a count names where it came from: the flag, or the config's line
+    ("", ["--train", "0"], r"error: --train = 0 is not allowed"),
+    ("[shaping]\nfresh = -5\n", ["--fresh", "0"], r"error: --fresh = 0 is not allowed"),  # the flag wins
+    ("[shaping]\nseed = -1\n", [], r":2: \[shaping\] seed = -1 is not allowed"),
 ])
 def test_errors_are_one_line_exit_2(tmp_path, capsys, toml, args, match):
     cfg = _write(tmp_path, toml)
