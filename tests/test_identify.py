@@ -425,6 +425,8 @@ def test_band_selection():
     assert sub.band_hz[0] >= 100 and sub.band_hz[1] <= 1000
     with pytest.raises(ValueError, match="no measured frequency"):
         d.band(3000, 4000)
+    with pytest.raises(ValueError, match=r"fmin_hz = 1000 Hz is above fmax_hz = 100 Hz"):
+        d.band(1000, 100)  # the bounds swapped: said so, not "no measured frequency"
 
 
 @pytest.mark.parametrize("fit, n, match", [

@@ -231,6 +231,8 @@ class FRFData:
         """The points with ``fmin_hz <= f <= fmax_hz`` (e.g. to exclude higher modes)."""
         lo = -np.inf if fmin_hz is None else check_real("fmin_hz", fmin_hz, lo=0.0)
         hi = np.inf if fmax_hz is None else check_real("fmax_hz", fmax_hz, lo=0.0)
+        if lo > hi:
+            raise ValueError(f"fmin_hz = {lo:g} Hz is above fmax_hz = {hi:g} Hz; the band is empty (swap them?)")
         keep = (self.freq_hz >= lo) & (self.freq_hz <= hi)
         if not np.any(keep):
             raise ValueError(
