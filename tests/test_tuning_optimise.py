@@ -115,6 +115,11 @@ def test_infeasible_spec_is_a_tuning_error_with_status_and_most_violated_constra
     assert e.most_violated == "decay_rate" and 0 < e.violation < 1
     assert isinstance(e.status, str) and e.status in str(e)
     assert "decay_rate" in str(e) and len(e.attempts) == 4
+    # the shortfall is stated, so that a value that rounds to the bound still reads as a miss
+    import re
+    m = re.search(r"decay_rate = (\S+) (\S+ )?against >= 5000 \(short by (\S+) (\S+ )?on tube 0\)", str(e))
+    assert m, str(e)
+    assert float(m.group(3)) == pytest.approx(5000 - float(m.group(1)), rel=2e-3, abs=1.0)
     assert not any(a.verified for a in e.attempts)
 
 

@@ -269,7 +269,8 @@ def _failure(final: list, starts: tuple, spec: TuningSpec) -> TuningError:
         detail = f"closed loop unstable ({ver.reason})"
     elif mv is not None:
         name, viol = mv.name, -mv.relative_slack
-        detail = f"{mv.name} = {mv.value:.4g} {_unit(mv)}against {mv.sense} {mv.bound:.4g}"
+        detail = (f"{mv.name} = {mv.value:.4g} {_unit(mv)}against {mv.sense} {mv.bound:.4g} "
+                  f"(short by {abs(mv.slack):.3g} {_unit(mv)}on tube {mv.tube})")
     else:
         name, viol = "objective", 0.0
         detail = f"none, but the result could not be verified ({ver.reason or 'IPOPT did not converge'})"
