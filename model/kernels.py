@@ -257,3 +257,59 @@ def _horner(C, y):
     for j in range(1, C.shape[0]):
         acc = acc * y + C[j]
     return acc
+
+
+@_jit
+def _lti_run_kernel(Phi, G0, G1, C, Dff, U, y, x, nx):
+    """Per plant ``p``, from ``x = 0``: ``y_k = C x_k + D u_k``, ``x_{k+1} = Phi x_k + G0 u_k + G1 u_{k+1}``.
+
+    ``u_m`` past the last sample is ``u_{m-1}`` (as the numpy recursion of
+    ``model.simulate`` takes it); ``x`` and ``nx`` are ``(d,)`` scratch.
+    """
+    n, d = G0.shape
+    m = U.shape[1]
+    for p in range(n):
+        for i in range(d):
+            x[i] = 0.0
+        for k in range(m):
+            uk = U[p, k]
+            un = U[p, k + 1] if k + 1 < m else uk
+            s = 0.0
+            for i in range(d):
+                s += C[p, i] * x[i]
+            y[p, k] = s + Dff[p] * uk
+            for i in range(d):
+                s = 0.0
+                for j in range(d):
+                    s += Phi[p, i, j] * x[j]
+                nx[i] = s + G0[p, i] * uk + G1[p, i] * un
+            for i in range(d):
+                x[i] = nx[i]
+
+
+def lti_run(Phi: np.ndarray, G0: np.ndarray, G1: np.ndarray, C: np.ndarray, Dff: np.ndarray,
+            U: np.ndarray) -> np.ndarray:
+    """Compiled twin of the time recursion of :func:`model.simulate` (one compiled loop over the samples).
+
+    Parameters
+    ----------
+    Phi : ndarray (n, d, d)
+        Discrete state matrix per plant.
+    G0, G1 : ndarray (n, d)
+        Input vectors of ``u_k`` and ``u_{k+1}`` (``G1 = 0``: zero-order hold).
+    C : ndarray (n, d)
+    Dff : ndarray (n,)
+    U : ndarray (n, m)
+        Input samples per plant.
+
+    Returns
+    -------
+    ndarray (n, m)
+        The response from rest.
+    """
+    f = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731 - one layout, one compiled signature
+    Phi, G0, G1, C, Dff, U = f(Phi), f(G0), f(G1), f(C), f(Dff), f(U)
+    y = np.empty(U.shape)
+    d = G0.shape[1]
+    _lti_run_kernel(Phi, G0, G1, C, Dff, U, y, np.empty(d), np.empty(d))
+    return y

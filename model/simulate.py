@@ -57,13 +57,26 @@ def _realise(H: Rational, w_ref: np.ndarray):
     return A, B, C, Dff
 
 
+def _recursion_numpy(Phi, G0, G1, C, Dff, U) -> np.ndarray:
+    """The reference of :func:`model.kernels.lti_run`: the time recursion, one numpy step per sample."""
+    n, m = U.shape
+    y = np.empty((n, m))
+    x = np.zeros(G0.shape)
+    for k in range(m):
+        y[:, k] = np.einsum("ij,ij->i", C, x) + Dff * U[:, k]
+        nxt = U[:, k + 1] if k + 1 < m else U[:, k]
+        x = np.einsum("nij,nj->ni", Phi, x) + G0 * U[:, k:k + 1] + G1 * nxt[:, None]
+    return y
+
+
 def simulate(H: Rational, u: np.ndarray, dt: float, *, w_ref: Any = None, hold: str = "zoh") -> np.ndarray:
     """Time response from rest of ``H`` (batched over plants) to sampled input ``u``.
 
     State-space realisation, exact discretisation by the matrix exponential
     with a zero-order (``"zoh"``) or first-order (``"foh"``, exact for
-    piecewise-linear input) hold, then the recursion over time steps
-    vectorised over plants.
+    piecewise-linear input) hold, then the recursion over time steps: one
+    compiled loop (:func:`model.kernels.lti_run`), or with the kernels off
+    its numpy reference, one step per sample vectorised over plants.
 
     Parameters
     ----------
@@ -115,12 +128,11 @@ def simulate(H: Rational, u: np.ndarray, dt: float, *, w_ref: Any = None, hold: 
         E = scipy.linalg.expm(M * h)
         Phi, F1, F2 = E[:, :d, :d], E[:, :d, d], E[:, :d, d + 1] / h[:, :, 0]
         G0, G1 = F1 - F2, F2
-    m = U.shape[1]
-    y = np.empty((n, m))
-    x = np.zeros((n, d))
-    for k in range(m):
-        y[:, k] = np.einsum("ij,ij->i", C, x) + Dff * U[:, k]
-        nxt = U[:, k + 1] if k + 1 < m else U[:, k]
-        x = np.einsum("nij,nj->ni", Phi, x) + G0 * U[:, k:k + 1] + G1 * nxt[:, None]
+    from . import kernels  # here, not at import: numba loads with the first compiled kernel
+
+    if kernels.ENABLED:
+        y = kernels.lti_run(Phi, G0, G1, C, Dff, U)
+    else:
+        y = _recursion_numpy(Phi, G0, G1, C, Dff, U)
     batched = batched_u or max(np.ndim(np.asarray(c)) for c in list(H.num) + list(H.den)) == 1
     return y if batched else y[0]

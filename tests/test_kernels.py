@@ -430,3 +430,25 @@ def test_real_and_read_only_inputs_give_the_same_figures_from_one_compiled_signa
 
     for k in (kernels_crest._front_kernel, kernels_crest._tracking_kernel, kernels._peak_abs_kernel):
         assert len(k.signatures) == (1 if kernels.ENABLED else 0), (k.__name__, k.signatures)
+
+
+@pytest.mark.parametrize("hold", ["foh", "zoh"])
+def test_simulate_recursion_is_the_numpy_one_and_the_closed_form(numpy_path, hold):
+    """``model.simulate``'s compiled time recursion against its numpy reference, batched over plants,
+    and a first-order lag's step response from rest against its closed form written here."""
+    K = model.controller(model.PAPER_DESIGN, model.PAPER_TUBE.params)
+    tubes = model.PAPER_TUBE.perturbed(resonance_factor=np.array([0.95, 1.0, 1.07]), piston_pole=20.0)
+    T = model.ClosedLoop(tubes, K, sign=1).transfer("d")
+    rng = np.random.default_rng(4)
+    u = np.cumsum(rng.normal(size=(3, 3000)), axis=1)
+    dt = 1e-5
+    got = model.simulate(T, u, dt, hold=hold)
+    numpy_path(False)
+    want = model.simulate(T, u, dt, hold=hold)
+    numpy_path(True)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12 * np.max(np.abs(want)))
+    # y' = -a y + a u, u = 1 from t = 0: y = 1 - exp(-a t) at the samples (exact for either hold)
+    a = 37.0
+    t = np.arange(500) * 1e-3
+    y = model.simulate(model.Rational.of([a], [1.0, a]), np.ones_like(t), 1e-3, hold=hold)
+    np.testing.assert_allclose(y, 1.0 - np.exp(-a * t), atol=1e-12)

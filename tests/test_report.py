@@ -507,3 +507,21 @@ def test_worst_case_table_says_unstable_when_a_sampled_loop_is(default_run):
                 seen.add("number")
             break
     assert seen == {"unstable", "number"}, seen
+
+
+def test_start_up_window_is_cut_to_whole_periods_within_the_sample_bound(default_run, monkeypatch):
+    """A fast scan or a fine grid shortens the simulated start-up; it never asks for more memory than the bound."""
+    from pmbc.reports.sections import scans
+
+    run = Run(default_run)
+    name = next(iter(run.designs))
+    spp = run.scan.samples_per_period
+    t, devs, _ = scans._transient(run, name)
+    assert t.size > 3 * spp and t.size % spp == 0  # the default window: several whole periods
+    monkeypatch.setattr(scans, "MAX_TRANSIENT_SAMPLES", 3 * spp + spp // 2)
+    t3, devs3, _ = scans._transient(run, name)
+    assert t3.size == 3 * spp and set(devs3) == set(devs)
+    for k, dev in devs3.items():  # the same simulation from rest, stopped earlier
+        np.testing.assert_allclose(dev, devs[k][:t3.size], rtol=1e-9, atol=1e-12)
+    monkeypatch.setattr(scans, "MAX_TRANSIENT_SAMPLES", 1)
+    assert scans._transient(run, name)[0].size == spp  # at least one period

@@ -17,11 +17,14 @@ from ..drawing import later
 from .fmt import num, pct, table
 from .run import Run
 
-__all__ = ["scans", "settling_time", "SETTLING_BAND"]
+__all__ = ["scans", "settling_time", "SETTLING_BAND", "MAX_TRANSIENT_SAMPLES"]
 
 #: The settling band: the departure from the periodic steady state, as a fraction of the scan amplitude.
 SETTLING_BAND = 0.02
 _MAX_TRANSIENT_S = 4.0
+#: At most this many simulated samples (whole periods, at least one): a fast scan or a fine
+#: time grid shortens the window instead of asking for terabytes
+MAX_TRANSIENT_SAMPLES = 2**20
 
 
 def settling_time(t: np.ndarray, deviation: np.ndarray, band: float = SETTLING_BAND) -> float | None:
@@ -75,6 +78,7 @@ def _transient(run: Run, name: str):
     period = 1.0 / scan.frequency_hz
     dur = min(_MAX_TRANSIENT_S, max(6.0 / max(min(decay), 1e-3), 4 * period))
     n_per = int(np.ceil(dur / period))
+    n_per = max(1, min(n_per, MAX_TRANSIENT_SAMPLES // scan.samples_per_period))
     # the scan's own time grid: a coarser one aliases the shaped reference's upper harmonics (several %)
     dt = period / scan.samples_per_period
     t = np.arange(n_per * scan.samples_per_period) * dt
@@ -121,8 +125,9 @@ def scans(run: Run) -> dict:
                              f"Start-up from rest, nominal tube, {name} design",
                              styles=run.styles(list(devs))),
                 "caption": f"Time-domain simulation from rest (exact discretisation, first-order hold) of the same "
-                           f"reference, minus the periodic steady state. Settling time: the last time the departure "
-                           f"exceeds {pct(SETTLING_BAND)} of the scan amplitude (dashed vertical lines)."}
+                           f"reference, minus the periodic steady state, over {t.size // scan.samples_per_period} "
+                           f"scan periods ({num(t.size * (t[1] - t[0]), 3)} s). Settling time: the last time the "
+                           f"departure exceeds {pct(SETTLING_BAND)} of the scan amplitude (dashed vertical lines)."}
     s = run.summaries.get(run.first) if run.first else None
     worst = (s or {}).get("per_method", {}).get("feedback_shaping", {}).get("worst_samples", {}).get("rms_error")
     if worst and name is not None:
