@@ -44,7 +44,9 @@ def wilson_interval(k: int, n: int, z: float = _Z95) -> tuple[float, float]:
     den = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    # no success (or no failure) bounds the interval at exactly 0 (or 1), as scipy's does: the
+    # difference of the two terms is a rounding error there (it gave 5.6e-17 for 0 of 3)
+    return (0.0 if k <= 0 else max(0.0, centre - half), 1.0 if k >= n else min(1.0, centre + half))
 
 
 def _proportion(k: int, n: int) -> dict:

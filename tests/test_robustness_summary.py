@@ -24,10 +24,12 @@ from pmbc import model
 from pmbc import robustness as rb
 
 
-@pytest.mark.parametrize("k, n", [(0, 10), (3, 10), (10, 10), (52, 3000), (1, 1)])
+@pytest.mark.parametrize("k, n", [(0, 10), (0, 3), (3, 10), (10, 10), (52, 3000), (1, 1), (0, 1)])
 def test_wilson_interval_matches_scipy(k, n):
     ref = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
     np.testing.assert_allclose(rb.wilson_interval(k, n), (ref.low, ref.high), rtol=1e-9, atol=1e-12)
+    lo, hi = rb.wilson_interval(k, n)
+    assert (lo == 0.0) == (k == 0) and (hi == 1.0) == (k == n)  # the ends exact, as the page prints them
 
 
 def test_wilson_interval_of_nothing_is_nan():
