@@ -14,9 +14,10 @@ HELP = "re-render RUN_DIR/report.html from a study's saved results (no stage is 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_dir", metavar="RUN_DIR", help="a study run directory (holds study.json)")
-    parser.add_argument("--jobs", type=int, default=1, metavar="N",
-                        help="draw the figures on N processes: -1 = all usable cores (default 1; same page either way)")
-    parser.epilog = "examples:\n  pmbc report out/study\n  pmbc report out/study --jobs 2\n"
+    parser.add_argument("--jobs", type=int, default=-1, metavar="N",
+                        help="draw the figures on N processes: -1 = all usable cores (default, as pmbc study), "
+                             "1 = this process only; the page is the same either way")
+    parser.epilog = "examples:\n  pmbc report out/study\n  pmbc report out/study --jobs 1\n"
 
 
 def run(args: argparse.Namespace) -> int:
