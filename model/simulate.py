@@ -69,6 +69,23 @@ def _recursion_numpy(Phi, G0, G1, C, Dff, U) -> np.ndarray:
     return y
 
 
+def _check_input(u: Any, n: int) -> np.ndarray:
+    """``u`` as a float array ``(m,)`` or ``(1 or n, m)`` of finite samples, else a ``ValueError`` saying what is wrong."""
+    try:
+        u = np.asarray(u, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"u must be real input samples (an array of numbers), got {type(u).__name__}") from None
+    if u.ndim not in (1, 2) or u.shape[-1] < 1:
+        raise ValueError(f"u must hold at least one sample, as (m,) or one row per plant (n, m); got shape {u.shape}")
+    if u.ndim == 2 and u.shape[0] not in (1, n):
+        raise ValueError(f"u has {u.shape[0]} rows but H has {n} plants; give one row per plant or one input for all")
+    bad = np.flatnonzero(~np.isfinite(u.reshape(-1)))
+    if bad.size:
+        raise ValueError(f"u has {bad.size} non-finite samples (the first at flat index {bad[0]}); "
+                         "the response from rest needs finite input")
+    return u
+
+
 def simulate(H: Rational, u: np.ndarray, dt: float, *, w_ref: Any = None, hold: str = "zoh") -> np.ndarray:
     """Time response from rest of ``H`` (batched over plants) to sampled input ``u``.
 
@@ -110,7 +127,7 @@ def simulate(H: Rational, u: np.ndarray, dt: float, *, w_ref: Any = None, hold: 
     A, B, C, Dff = _realise(H, w_ref)
     n, d = B.shape
     w_ref = np.broadcast_to(w_ref, (n,))
-    u = np.asarray(u, float)
+    u = _check_input(u, n)
     batched_u = u.ndim == 2
     U = np.broadcast_to(np.atleast_2d(u), (n, u.shape[-1]))
     h = (dt * w_ref)[:, None, None]

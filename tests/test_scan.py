@@ -147,6 +147,15 @@ def test_simulate_validates():
         simulate(model.Rational.of([1.0, 0.0, 0.0], [1.0, 1.0]), np.ones(3), 0.1)
     with pytest.raises(ValueError, match="dt"):
         simulate(model.Rational.of([1.0], [1.0, 1.0]), np.ones(3), 0.0)
+    lag = model.Rational.of([1.0], [1.0, 1.0])
+    batch = model.Rational.of([1.0], [np.ones(2), np.array([1.0, 2.0])])  # two plants
+    for u, match in ((np.ones((2, 2, 2)), r"shape \(2, 2, 2\)"), (np.array([]), "at least one sample"),
+                     (["a"], "real input samples"), (np.array([1.0, np.nan, 1.0]), "1 non-finite samples .* index 1")):
+        with pytest.raises(ValueError, match=match):
+            simulate(lag, u, 0.1)
+    with pytest.raises(ValueError, match="3 rows but H has 2 plants"):
+        simulate(batch, np.ones((3, 5)), 0.1)
+    assert simulate(batch, np.ones((2, 5)), 0.1).shape == (2, 5) == simulate(batch, np.ones(5), 0.1).shape
 
 
 def test_default_grid_peaks_are_the_continuous_waveforms_to_the_stated_accuracy():
