@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import textwrap
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -422,4 +423,11 @@ def defaults_toml(config: StudyConfig | None = None) -> str:
                     lines.append(f"{key} = {_toml_value(v)}")
             continue
         _table(lines, name, values, docs[name])
+        if name == "designs" and not d[name].get("custom"):
+            # none by default, so no table to print: show how to add one (the paper's knobs as the example)
+            lines.extend(f"# {line}" for line in textwrap.wrap(docs[name]["custom"] + " For example:", 86))
+            pd = model.PAPER_DESIGN
+            lines.extend(["# [[designs.custom]]", '# name = "mine"', f"# g = {_toml_value(float(pd.g))}",
+                          f"# r_c_over_r = {_toml_value(float(pd.r_c_over_r))}",
+                          f"# alpha = {_toml_value(float(pd.alpha))}"])
     return "\n".join(lines) + "\n"

@@ -32,6 +32,18 @@ def test_show_defaults_round_trips(capsys):
     assert "# " in text and "[uncertainty]" in text  # commented
 
 
+def test_show_defaults_shows_a_custom_design_that_loads_once_uncommented():
+    text = defaults_toml()
+    lines = text.splitlines()
+    start = lines.index("# [[designs.custom]]")
+    example = [ln[2:] for ln in lines[start:start + 5]]
+    assert example[0] == "[[designs.custom]]" and all(ln.startswith("# ") for ln in lines[start:start + 5])
+    cfg = StudyConfig.from_dict(tomllib.loads(text.replace("\n".join(lines[start:start + 5]), "\n".join(example))))
+    (name, design), = cfg.designs.custom
+    assert name == "mine" and (design.g, design.r_c_over_r, design.alpha) == (1.6, 40.0, 10.0)  # Table 2's knobs
+    assert lines.index("[tuning]") > start  # inside the [designs] part of the file
+
+
 def test_a_changed_value_and_a_custom_design(tmp_path):
     f = tmp_path / "s.toml"
     f.write_text('[study]\nname = "mine"\nseed = 3\n[sweep]\nsamples = 500\n'
