@@ -55,7 +55,7 @@ import numpy as np
 from pmbc import model
 from pmbc import robustness as rb
 from pmbc.robustness.pool import warm_workers
-from pmbc.robustness.rundir import refuse_foreign
+from pmbc.robustness.rundir import config_changes, refuse_foreign
 from pmbc.robustness.store import file_sha256, inside, package_versions, run_lock
 from pmbc.robustness.sweep import usable_cores
 
@@ -74,11 +74,15 @@ __all__ = ["run_study", "build_plant", "STAGES", "StudyError", "config_hash", "v
 
 
 
+#: The keys of the configuration that do not determine the numbers (where or how fast they run).
+_UNHASHED = tuple(f"study.{k}" for k in ("out", "jobs", "backend", "scheduler", "name"))
+
+
 def config_hash(config: StudyConfig) -> str:
     """Hash of everything that determines the numbers (not where or how fast they run)."""
     d = config.to_dict()
-    for key in ("out", "jobs", "backend", "scheduler", "name"):
-        d["study"].pop(key, None)
+    for key in _UNHASHED:
+        d["study"].pop(key.split(".", 1)[1], None)
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -100,8 +104,9 @@ class _Manifest:
                 raise StudyError(f"{run_dir} already holds a study; add --resume to continue it or "
                                  "--force to start again, or choose another --out")
             if old.get("config_hash") != h:
-                raise StudyError(f"{run_dir} holds a study of another configuration (hash {old.get('config_hash')}, "
-                                 f"this one {h}); use --force to replace it or choose another --out")
+                what = config_changes(old.get("config"), config.to_dict(), ignore=_UNHASHED) or f"hash {h}"
+                raise StudyError(f"{run_dir} holds a study of another configuration ({what}); use --force to "
+                                 "replace it or choose another --out")
         elif old is None and not force:
             refuse_foreign(run_dir, "study", MANIFEST, error=StudyError)
         self.data = old if (old is not None and not force) else {

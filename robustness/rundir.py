@@ -31,7 +31,7 @@ from importlib import metadata
 from pathlib import Path
 
 __all__ = ["usable_cores", "LOCK_NAME", "DirectoryLocked", "run_lock", "holds_lock", "inside", "remove_inside",
-           "refuse_foreign", "atomic_write", "file_sha256", "package_versions", "now_iso"]
+           "refuse_foreign", "config_changes", "atomic_write", "file_sha256", "package_versions", "now_iso"]
 
 #: The advisory lock file of a run directory (never deleted: deleting a lock file races).
 LOCK_NAME = ".pmbc-lock"
@@ -88,6 +88,35 @@ def refuse_foreign(path: Path, kind: str, manifest: str, *, empty_dirs: tuple = 
 
 #: resolved directory -> [file descriptor, depth]: the locks this process holds (re-entrant).
 _HELD: dict[str, list] = {}
+
+
+def config_changes(old, new, *, ignore: tuple = (), limit: int = 3) -> str:
+    """What differs between two JSON configurations: ``"sweep.samples 200 -> 300, ..."``.
+
+    Nested tables are compared key by key (``ignore`` lists dotted keys that
+    do not count), anything else as a whole; at most ``limit`` changes are
+    named, then how many more. Empty when nothing differs.
+    """
+    import json
+
+    found: list[str] = []
+
+    def short(v) -> str:
+        text = "(none)" if v is None else json.dumps(v, sort_keys=True, default=str)
+        return text if len(text) <= 40 else text[:37] + "..."
+
+    def walk(a, b, key: str) -> None:
+        if key in ignore:
+            return
+        if isinstance(a, dict) and isinstance(b, dict):
+            for k in sorted(set(a) | set(b), key=str):
+                walk(a.get(k), b.get(k), f"{key}.{k}" if key else str(k))
+        elif a != b:
+            found.append(f"{key} {short(a)} -> {short(b)}")
+
+    walk(old, new, "")
+    more = f" and {len(found) - limit} more" if len(found) > limit else ""
+    return ", ".join(found[:limit]) + more
 
 
 def holds_lock(path: str | os.PathLike) -> bool:

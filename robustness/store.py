@@ -45,8 +45,8 @@ import pyarrow.parquet as pq
 
 from pmbc.model import json_safe
 
-from .rundir import (_TMP_MARK, LOCK_NAME, DirectoryLocked, atomic_write, file_sha256, holds_lock, inside,
-                     now_iso, package_versions, refuse_foreign, remove_inside, run_lock, usable_cores)
+from .rundir import (_TMP_MARK, LOCK_NAME, DirectoryLocked, atomic_write, config_changes, file_sha256, holds_lock,
+                     inside, now_iso, package_versions, refuse_foreign, remove_inside, run_lock, usable_cores)
 from .sample_table import DICTIONARY_COLUMNS, arrow_to_columns, to_arrow
 
 __all__ = ["FORMAT", "LOCK_NAME", "RunStore", "DirectoryLocked", "IncompleteRun", "run_lock", "holds_lock",
@@ -189,11 +189,10 @@ class RunStore:
                     f"{old.get('status')}); pass --resume to continue it, --force to overwrite it, "
                     "or --out to write elsewhere")
             if old_hash != config_hash:
+                what = config_changes(old.get("config"), json_safe(config)) or "the same keys, another hash"
                 raise ValueError(
-                    f"cannot resume {str(path)!r}: it holds a sweep of config hash {str(old_hash)[:12]} but this "
-                    f"config hashes to {config_hash[:12]} (samples, seed, chunk size, uncertainty, design "
-                    "or scan differ); rerun with the original config, use --out for a new directory, "
-                    "or --force to discard the old results")
+                    f"cannot resume {str(path)!r}: it holds a sweep of another config ({what}); rerun with the "
+                    "original config, use --out for a new directory, or --force to discard the old results")
         if old is None and not force and not (resume and (mpath.exists() or (path / _CHUNKS).is_dir())):
             refuse_foreign(path, "sweep", _MANIFEST, empty_dirs=(_CHUNKS,))
         if force and path.exists():

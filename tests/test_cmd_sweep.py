@@ -94,13 +94,14 @@ def test_bad_flags(tmp_path, capsys, argv, fragment):
     assert fragment in err
 
 
-def test_resume_with_another_config_is_refused_naming_both_hashes(tmp_path, config, capsys):
+def test_resume_with_another_config_is_refused_naming_what_changed(tmp_path, config, capsys):
     out = tmp_path / "run"
     assert main(["sweep", "--config", str(config), "--out", str(out), "--quiet", "--no-worst-case"]) == 0
     first = _strict_json(out / "manifest.json")["config_hash"]
     err = _error(capsys, ["sweep", "--config", str(config), "--out", str(out), "--quiet", "--resume",
-                          "--seed", "4"])
-    assert first[:12] in err and "hashes to" in err and "--out" in err
+                          "--seed", "4", "--no-worst-case"])
+    seed = _strict_json(out / "manifest.json")["config"]["sweep"]["seed"]
+    assert first and f"another config (sweep.seed {seed} -> 4)" in err and "--out" in err
     err = _error(capsys, ["sweep", "--config", str(config), "--out", str(out), "--quiet"])
     assert "--resume" in err
 

@@ -109,9 +109,13 @@ def test_reopen_rules(tmp_path):
     _open(tmp_path / "run")
     with pytest.raises(ValueError, match="already holds a sweep"):
         _open(tmp_path / "run")
-    with pytest.raises(ValueError, match=r"config hash ffffffffffff .* hashes to 000000000000"):
+    with pytest.raises(ValueError, match=r"another config \(a 1 -> 2, b \(none\) -> \[3, 4\]\)"):
         with run_lock(tmp_path / "run"):
-            RunStore.open(tmp_path / "run", config={}, config_hash="0" * 64, n_chunks=2, resume=True)
+            RunStore.open(tmp_path / "run", config={"a": 2, "b": [3, 4]}, config_hash="0" * 64, n_chunks=2,
+                          resume=True)
+    with pytest.raises(ValueError, match=r"another config \(the same keys, another hash\)"):
+        with run_lock(tmp_path / "run"):
+            RunStore.open(tmp_path / "run", config={"a": 1}, config_hash="0" * 64, n_chunks=2, resume=True)
     again = _open(tmp_path / "run", resume=True)
     assert again.manifest["status"] == "running"
 

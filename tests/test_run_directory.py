@@ -549,3 +549,17 @@ def test_the_study_is_not_marked_complete_when_the_report_fails(study_dir, tmp_p
         _resume(d)
     man = json.loads((d / "study.json").read_text())
     assert man["status"] == "running" and "report" not in man["stages"]
+
+
+def test_config_changes_names_what_differs_nested_and_stops_after_three():
+    from pmbc.robustness.rundir import config_changes
+
+    old = {"sweep": {"samples": 200, "seed": 0, "methods": ["a", "b"]}, "study": {"out": "x", "seed": 1}, "z": 1}
+    new = {"sweep": {"samples": 300, "seed": 0, "methods": ["a"]}, "study": {"out": "y", "seed": 2}, "w": "t"}
+    assert config_changes(old, old) == ""
+    assert config_changes(old, new, ignore=("study.out",), limit=10) == (
+        'study.seed 1 -> 2, sweep.methods ["a", "b"] -> ["a"], sweep.samples 200 -> 300, w (none) -> "t", '
+        'z 1 -> (none)')
+    assert config_changes(old, new) == (  # sorted keys, the first three, then how many more
+        'study.out "x" -> "y", study.seed 1 -> 2, sweep.methods ["a", "b"] -> ["a"] and 3 more')
+    assert config_changes({"k": "v" * 80}, {"k": 1}) == f'k "{"v" * 36}... -> 1'

@@ -113,7 +113,7 @@ def test_resume_reuses_every_stage_and_refuses_without_it(study):
     lines = []
     run_study(cfg, resume=True, progress=lines.append)
     assert sum("reused" in line for line in lines) == 5
-    with pytest.raises(StudyError, match="another configuration"):
+    with pytest.raises(StudyError, match=rf"another configuration \([^)]*study\.seed {cfg.seed} -> {cfg.seed + 1}"):
         run_study(replace(cfg, seed=cfg.seed + 1), resume=True, progress=None)
 
 
