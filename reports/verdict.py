@@ -199,7 +199,8 @@ def decide(schemes: list[SchemeFigures], *, criterion: str = "p95_rms_error",
         ``{scheme: {figure: {parameter: {"first": .., "total": ..}}}}`` (Sobol indices),
         figures ``"rms_error"`` and ``"rms_shape_error"``.
     paired : dict, optional
-        ``{(a, b): frac_a_better}`` over all tubes (unstable = worse).
+        ``{(a, b): frac_a_better}`` over all tubes (unstable = worse), or
+        ``{(a, b): {"frac", "n", "ci"}}`` with the tube count and the Wilson interval.
     tube_note : str, optional
         A sentence about the study's own nominal tube (e.g. the paper's sign erratum),
         given only when it applies to this tube.
@@ -381,18 +382,25 @@ def _paired_sentences(paired: dict, labels: dict[str, str]) -> list[str]:
     """Per reference scheme, the share of tubes on which each scheme tracks better.
 
     The two best are named (all of them when there are three at most), the rest given as a
-    range; every share, with its interval, is in the paired scatter figure's caption.
+    range; every share, with its interval, is in the paired scatter figure's caption. A share
+    given as ``{"frac", "n", "ci"}`` is named with its Wilson interval and the tube count, so
+    that "in 100 %" of three tubes does not read as a certainty.
     """
-    by_ref: dict[str, list[tuple[str, float]]] = {}
-    for (a, b), frac in sorted(paired.items(), key=lambda kv: (kv[0][1], -kv[1], kv[0][0])):
-        by_ref.setdefault(b, []).append((labels.get(a, a), frac))
+    def share(v) -> tuple[float, Any, Any]:
+        return (float(v["frac"]), v.get("n"), v.get("ci")) if isinstance(v, dict) else (float(v), None, None)
+
+    by_ref: dict[str, list[tuple[str, float, Any, Any]]] = {}
+    for (a, b), v in sorted(paired.items(), key=lambda kv: (kv[0][1], -share(kv[1])[0], kv[0][0])):
+        by_ref.setdefault(b, []).append((labels.get(a, a), *share(v)))
     out = []
     for b, parts in by_ref.items():
         named, rest = (parts, []) if len(parts) <= 3 else (parts[:2], parts[2:])
-        text = "; ".join(f"{label} in {pct(frac)}" for label, frac in named)
+        text = "; ".join(f"{label} in {pct(frac)}" + (f" {bounds(*ci)}" if ci else "") for label, frac, _, ci in named)
         if rest:
-            text += f"; the {len(rest)} other schemes in {_span([f for _, f in rest], pct)}"
-        out.append(f"Paired over the same tubes, tracking better than {labels.get(b, b)}: {text} of them "
+            text += f"; the {len(rest)} other schemes in {_span([p[1] for p in rest], pct)}"
+        counts = {p[2] for p in parts}
+        of = f"of the {counts.pop()} tubes" if len(counts) == 1 and None not in counts else "of them"
+        out.append(f"Paired over the same tubes, tracking better than {labels.get(b, b)}: {text} {of} "
                    "(an unstable loop counts as worse; every share in the paired scatter figure).")
     return out
 

@@ -259,3 +259,17 @@ def test_a_long_paired_comparison_names_the_two_best_and_gives_the_others_range(
     assert ("Paired over the same tubes, tracking better than shaping: s1 in 96.9 %; s3 in 25.2 %; the 3 other "
             "schemes in 0.16 %–10 % of them (an unstable loop counts as worse; every share in the paired scatter "
             "figure).") in v.sentences, v.sentences
+
+
+def test_a_paired_share_of_few_tubes_is_named_with_its_interval_and_the_tube_count():
+    from scipy import stats
+
+    # 3 of 3 tubes: "100 %" alone would read as a certainty; its Wilson interval (scipy's) says how sure
+    ci = stats.binomtest(3, 3).proportion_ci(confidence_level=0.95, method="wilson")
+    ci0 = stats.binomtest(0, 3).proportion_ci(confidence_level=0.95, method="wilson")
+    paired = {("a", "shaping"): {"frac": 1.0, "n": 3, "ci": [ci.low, ci.high]},
+              ("b", "shaping"): {"frac": 0.0, "n": 3, "ci": [ci0.low, ci0.high]}}
+    v = decide([S("a", 0.1, n=3), S("b", 0.2, n=3), S("shaping", 0.11, loop=False, n=3)], paired=paired)
+    (line,) = [s for s in v.sentences if s.startswith("Paired")]
+    lo, hi = round(100 * ci.low), round(100 * ci0.high)  # 44 %, 56 %
+    assert f"a in 100 % [{lo} %, 100 %]; b in 0 % [0 %, {hi} %] of the 3 tubes" in line, line

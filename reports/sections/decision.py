@@ -135,8 +135,8 @@ def build_verdict(run: Run) -> Verdict | None:
     if not schemes:
         return None
     sens = {s.key: v for s in run.schemes if (v := _sensitivity(run, s))}
-    paired = {k: v["frac"] for k, v in paired_fractions(run).items()}
-    return decide(schemes, varying=run.varying, sensitivity=sens, paired=paired, tube_note=tube_note(run))
+    return decide(schemes, varying=run.varying, sensitivity=sens, paired=paired_fractions(run),
+                  tube_note=tube_note(run))
 
 
 def ranking_table(verdict: Verdict, hf_factor: float = 10.0) -> dict:
