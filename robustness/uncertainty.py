@@ -173,7 +173,7 @@ class Perturbations:
                 i = int(np.flatnonzero(bad)[0])
                 allowed = ("finite or NaN (absent)" if name == "piston_pole"
                            else ">= 0" if name == "sample" else "finite")
-                raise ValueError(f"{name}[{i}] = {a[i]!r} is not allowed; it must be {allowed}")
+                raise ValueError(f"{name}[{i}] = {a[i].item()!r} is not allowed; it must be {allowed}")
             a = a.copy()
             a.setflags(write=False)
             arrays[name] = a

@@ -161,9 +161,13 @@ def test_distribution_from_dict_none_table():
     ({"resonance_factor": [1.0, 1.0], "gain_factor": [1.0], "damping_factor": [1.0, 1.0],
       "piston_pole": [1.0, 1.0]}, "same length"),
     ({"resonance_factor": [np.inf], "gain_factor": [1.0], "damping_factor": [1.0], "piston_pole": [1.0]},
-     "resonance_factor[0]"),
+     "resonance_factor[0] = inf is not allowed"),
+    ({"resonance_factor": [1.0, 1.0], "gain_factor": [1.0, np.nan], "damping_factor": [1.0, 1.0],
+      "piston_pole": [1.0, 1.0]}, "gain_factor[1] = nan is not allowed; it must be finite"),  # not np.float64(nan)
     ({"resonance_factor": [1.0], "gain_factor": [1.0], "damping_factor": [1.0], "piston_pole": [np.inf]},
-     "piston_pole[0]"),
+     "piston_pole[0] = inf"),
+    ({"resonance_factor": [1.0], "gain_factor": [1.0], "damping_factor": [1.0], "piston_pole": [1.0],
+      "sample": [-2]}, "sample[0] = -2 is not allowed; it must be >= 0"),
     ({"resonance_factor": [1.0, 1.0], "gain_factor": [1.0, 1.0], "damping_factor": [1.0, 1.0],
       "piston_pole": [1.0, 1.0], "sample": [3, 3]}, "unique"),
 ])
