@@ -152,8 +152,9 @@ def check_choice(name: str, value: Any, choices: Iterable[Any]) -> Any:
         close = difflib.get_close_matches(value, [str(c) for c in choices], n=1)
         if close:
             hint = f" (did you mean {close[0]!r}?)"
+    shown = value.item() if isinstance(value, np.generic) else value  # 2, not numpy 2's np.int64(2)
     raise ValueError(
-        f"{name} = {value!r} is not one of {', '.join(repr(c) for c in choices)}{hint}"
+        f"{name} = {shown!r} is not one of {', '.join(repr(c) for c in choices)}{hint}"
     )
 
 

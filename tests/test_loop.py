@@ -139,6 +139,8 @@ def test_peaks_match_exact_stationary_points_and_a_dense_grid(random_batch):
 def test_sign_and_inputs_are_validated(paper_K):
     with pytest.raises(ValueError, match="sign"):
         ClosedLoop(PAPER_TUBE, paper_K, sign=0)
+    with pytest.raises(ValueError, match=r"^sign = 3 is not one of 1, -1$"):  # a numpy integer reads as a number
+        ClosedLoop(PAPER_TUBE, paper_K, sign=np.int64(3))
     with pytest.raises(ValueError, match="controller must be a Rational"):
         ClosedLoop(PAPER_TUBE, "K", sign=1)
     with pytest.raises(ValueError, match="tube must be a Tube"):
