@@ -325,6 +325,7 @@ def _warm_reproduction(scan: model.Scan) -> None:
     a = model.triangle_harmonics(scan)
     model.tracking_metrics(a, np.ones((2, a.size), complex), None, scan)
     reproduce(scan=scan)
+    model.simulate(model.Rational.of([1.0], [1.0, 1.0]), np.ones(4), 0.1, hold="foh")  # the report's start-up
 
 
 def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, progress) -> Path:
