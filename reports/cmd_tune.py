@@ -137,7 +137,8 @@ def table_lines(designs: dict[str, dict], n_scenarios: int) -> list[str]:
     ]
     cells = [[label] + [_fmt(designs[n].get(key)) for n in names] for label, key in rows]
     worst = [("worst damping (dB)", "damping_db"), ("worst modulus margin", "modulus_margin"),
-             ("worst gain margin (dB)", "gain_margin_db"), ("worst phase margin (deg)", "phase_margin_deg"),
+             # the worst case is of the sizes the spec bounds (|GM|, |PM|): a signed -62.7 deg is 62.7 from -1
+             ("worst |gain margin| (dB)", "gain_margin_db"), ("worst |phase margin| (deg)", "phase_margin_deg"),
              ("unstable tubes", "n_unstable"), ("meets spec on all", "meets_spec")]
     cells += [[f"{label} [{n_scenarios}]"] + [_fmt((designs[n].get("worst_case") or {}).get(key)) for n in names]
               for label, key in worst]

@@ -113,3 +113,25 @@ def test_plant_table_is_read_as_a_study_reads_it():
     assert tube.displacement_gain == 2.0
     with pytest.raises(model.ConfigError, match="did you mean"):
         cmd_tune.plant_from_dict({"piston_pol": 3.0})
+
+
+def test_the_worst_margin_rows_are_of_the_sizes_the_spec_bounds():
+    """A stable loop can have a signed phase margin of -62.7 deg; its worst case over the tubes is of |PM|
+    (tuning.verify), so the row says |phase margin| and a worst case above the nominal's signed value reads right."""
+    import numpy as np
+
+    from pmbc.tuning import TuningSpec, scenario_box
+    from pmbc.tuning.nlp_plants import PlantSet
+    from pmbc.tuning.verify import evaluate, worst_case
+
+    spec = TuningSpec()
+    scen = scenario_box(model.PAPER_TUBE, gain_factor=(0.9, 1.1), points_per_axis=2)
+    design = model.Design(5.51, 271.4, 6329.0)  # the nominal optimum: signed PM < 0, |PM| > 45
+    ev = evaluate([design], PlantSet.build(scen.tubes, model.PAPER_TUBE.params), spec)
+    wc = worst_case(ev, 0)
+    pm = np.asarray(ev.phase_margin_deg[0], float)
+    assert np.min(pm) < 0 < wc["phase_margin_deg"] == pytest.approx(np.min(np.abs(pm)))
+    entry = {"worst_case": wc, "phase_margin_deg": float(pm[0])}
+    lines = cmd_tune.table_lines({"nominal": entry}, scen.tubes.batch_size)
+    row = next(line for line in lines if line.startswith("worst |phase margin| (deg)"))
+    assert float(row.split()[-1]) == pytest.approx(wc["phase_margin_deg"], rel=1e-3)

@@ -151,7 +151,7 @@ def tuning(run: Run) -> dict:
                             "phase margin (deg)", "modulus margin", "disk margin", "DC gain change (dB)",
                             "effort max|KS| (C/V)", "worst damping (dB)", "worst modulus margin", "verified",
                             "solver"], rows, (15,)),
-            "facts": table(["design", "unstable scenario tubes", "worst gain margin (dB)", "worst phase margin (deg)",
+            "facts": table(["design", "unstable scenario tubes", "worst |gain margin| (dB)", "worst |phase margin| (deg)",
                             "worst delay margin (s)", "nominal delay margin (s)", f"|K| at {hf:g}× resonance (C/V)",
                             "sensor-noise gain vs the paper's"], facts),
             "constraints": constraints, "note": note}
