@@ -93,9 +93,20 @@ _HELD: dict[str, list] = {}
 def config_changes(old, new, *, ignore: tuple = (), limit: int = 3) -> str:
     """What differs between two JSON configurations: ``"sweep.samples 200 -> 300, ..."``.
 
-    Nested tables are compared key by key (``ignore`` lists dotted keys that
-    do not count), anything else as a whole; at most ``limit`` changes are
-    named, then how many more. Empty when nothing differs.
+    Parameters
+    ----------
+    old, new : dict
+        The configurations (JSON values); nested tables are compared key by
+        key, anything else as a whole.
+    ignore : tuple of str
+        Dotted keys that do not count (e.g. ``"study.out"``).
+    limit : int
+        At most this many changes are named, then how many more.
+
+    Returns
+    -------
+    str
+        The changes in sorted key order; empty when nothing differs.
     """
     import json
 

@@ -174,9 +174,9 @@ def test_refuses_a_directory_of_another_config(tmp_path):
     with pytest.raises(ValueError) as err:
         rb.run_sweep(other, out=out, resume=True)
     msg = str(err.value)
-    h_old = rb.config_hash(CFG, rb.sweep.source_dict(rb.DEFAULT_UNCERTAINTY))[:12]
-    h_new = rb.config_hash(other, rb.sweep.source_dict(rb.DEFAULT_UNCERTAINTY))[:12]
-    assert h_old in msg and h_new in msg and "--out" in msg
+    assert rb.config_hash(CFG, rb.sweep.source_dict(rb.DEFAULT_UNCERTAINTY)) != rb.config_hash(
+        other, rb.sweep.source_dict(rb.DEFAULT_UNCERTAINTY))
+    assert f"another config (sweep.seed {CFG.seed} -> 12)" in msg and "--out" in msg  # what changed, not two hashes
     with pytest.raises(ValueError, match="--resume"):
         rb.run_sweep(CFG, out=out)
     forced = rb.run_sweep(other, out=out, force=True)
