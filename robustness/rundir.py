@@ -24,6 +24,7 @@ import contextlib
 import datetime as _dt
 import fcntl
 import hashlib
+import json
 import os
 import platform
 import sys
@@ -108,8 +109,6 @@ def config_changes(old, new, *, ignore: tuple = (), limit: int = 3) -> str:
     str
         The changes in sorted key order; empty when nothing differs.
     """
-    import json
-
     found: list[str] = []
 
     def short(v) -> str:
