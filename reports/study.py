@@ -5,9 +5,12 @@ cache) a sweep worker compiles the reproduction's kernels while this process tun
 (:func:`_warm_reproduction`), and the stage then loads them. The two stages read
 nothing of each other, so their order changes no result. For the same reason the
 worker, idle while this process tunes on one core, tunes the nominal optimum beside
-the robust one and designs the shape stage's robust inputs as soon as their designs
-are known (:class:`_Early`); the stages take those results, the same calls' (the
-documents are identical with ``jobs = 1``, where every call is made here).
+the robust one, designs the shape stage's robust inputs and sweeps each PMBC design
+(sweep, summary, certificate: :func:`reports.study_sweep.start_sweeps`) as soon as
+their designs are known (:class:`_Early`); the stages take those results, the same
+calls' (the documents and chunks are identical with ``jobs = 1``, where every call is
+made here). Only the tracking loop's sweep, which needs the co-tuning's result, is
+left wholly to the sweep stage.
 
 Each stage writes its output into the run directory and records itself in
 ``study.json`` -- last, after its files are written and read back, with the
@@ -53,10 +56,9 @@ from typing import Any
 import numpy as np
 
 from pmbc import model
-from pmbc import robustness as rb
 from pmbc.robustness.pool import warm_workers
 from pmbc.robustness.rundir import config_changes, refuse_foreign
-from pmbc.robustness.store import file_sha256, inside, package_versions, run_lock
+from pmbc.robustness.store import file_sha256, package_versions, run_lock
 from pmbc.robustness.sweep import usable_cores
 
 from .config import PlantConfig, StudyConfig, defaults_toml
@@ -64,13 +66,12 @@ from .documents import MANIFEST, STAGES, StudyError, designs_from, nominal_tube,
 from .documents import stage_problem as _stage_problem
 from . import report as _report
 from .reproduce import reproduce
-from .shaping import feedforward_from_document
 from .store import read_json, write_json, write_text
-from .study_design import (TRACKING, _Early, _say, _shaping_docs, _stage_shape, _stage_tune,
-                           tracking_design_from)
+from .study_design import _Early, _say, _shaping_docs, _stage_shape, _stage_tune, tracking_design_from
+from .study_sweep import certified_margin, stage_sweep, start_sweeps
 
 __all__ = ["run_study", "build_plant", "STAGES", "StudyError", "config_hash", "versions", "verify_study",
-           "designs_from", "tracking_design_from"]
+           "designs_from", "tracking_design_from", "certified_margin"]
 
 
 
@@ -185,102 +186,6 @@ def _stage_plant(config: StudyConfig, run_dir: Path) -> tuple[dict, tuple]:
     return doc, files
 
 
-def _stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: dict[str, model.Design],
-                 progress, resume: bool, force: bool, prior: dict, shaping: dict | None = None,
-                 tracking: model.TrackingDesign | None = None) -> tuple[dict, tuple, dict]:
-    """One sweep per design on the same samples; pure shaping (design-free) runs with the first.
-
-    ``shaping`` holds the shape stage's documents by name (``open`` and one per
-    design): the open-loop signal is swept as ``robust_shaping`` with the
-    first design (beside pure shaping), each design's own signal as its
-    ``feedback_robust_shaping``. A ``tracking`` design adds one sweep
-    ``sweeps/tracking/`` of ``tracking_loop`` beside pure shaping (so that it
-    is paired with shaping on the same tubes).
-
-    With ``resume`` every sweep is verified chunk by chunk and only missing
-    or damaged chunks are recomputed; a design's summary is reused when no
-    chunk was recomputed and ``summary.json`` matches the hash ``prior``
-    (the last sweep-stage record) holds, else recomputed from the chunks.
-    """
-    shaping = shaping or {}
-    signals = {name: feedforward_from_document(doc) for name, doc in shaping.items()}
-    summaries, records, files = {}, {}, []
-    shaping_rows = None
-    runs: list[tuple[str, model.Design, tuple, dict, Any]] = []
-    for name, design in designs.items():
-        ff = {}
-        if not runs:
-            methods = rb.METHODS
-            if "open" in signals:
-                methods += ("robust_shaping",)
-                ff["robust_shaping"] = signals["open"]
-        else:
-            methods = tuple(m for m in rb.METHODS if m in rb.FEEDBACK_METHODS)
-        if name in signals:
-            methods += ("feedback_robust_shaping",)
-            ff["feedback_robust_shaping"] = signals[name]
-        runs.append((name, design, methods, ff, None))
-    if tracking is not None:
-        runs.append((TRACKING, tracking.inner, ("shaping", "tracking_loop"), {}, tracking))
-    for i, (name, design, methods, ff, td) in enumerate(runs):
-        cfg = config.sweep_config(design, tube, methods=methods, feedforward=ff, tracking_design=td)
-        out = inside(run_dir, run_dir / "sweeps" / name)
-        rel = f"sweeps/{name}/summary.json"
-        _say(progress, f"  sweeping {name}: {cfg.samples} samples, methods {', '.join(cfg.methods)}")
-        run = rb.run_sweep(cfg, config.uncertainty, out, n_jobs=config.n_jobs, backend=config.backend,
-                           scheduler=config.scheduler or None, resume=resume, force=force,
-                           progress=None if progress else False)
-        table = run.table()
-        if i == 0:
-            shaping_rows = table[table["method"].astype(str) == "shaping"]
-        old_sha = ((prior.get("files") or {}).get(rel) if resume else None)
-        summary_path = out / "summary.json"
-        if (old_sha and not run.computed and summary_path.is_file() and file_sha256(summary_path) == old_sha):
-            _say(progress, f"  {name}: chunks and summary verified, reused")
-        else:
-            extra = [f"the worst-case search ({cfg.worst_case_budget} evaluations per objective)"] \
-                if cfg.worst_case else []
-            if getattr(cfg, "sensitivity", False):
-                extra.append("the sensitivity analysis")
-            _say(progress, f"  {name}: summarising" + (" with " + " and ".join(extra) if extra else "") + " ...")
-            t_sum = time.perf_counter()
-            summary = rb.summarise_run(run, cfg, config.uncertainty, n_jobs=config.n_jobs)
-            _say(progress, f"  {name}: summary done in {time.perf_counter() - t_sum:.1f} s")
-            if "shaping" not in cfg.methods and "feedback_shaping" in cfg.methods:
-                # the same seed and uncertainty give the same tubes, so sample i of every sweep is one tube
-                both = _concat(table[table["method"].astype(str) == "feedback_shaping"], shaping_rows)
-                pair_cfg = cfg.with_overrides(methods=("shaping", "feedback_shaping"), feedforward={})
-                summary["feedback_vs_shaping"] = rb.summarise(both, pair_cfg)["feedback_vs_shaping"]
-            summary["design_name"] = name
-            summary["run"] = run.run_info(config.backend, config.n_jobs)
-            _say(progress, f"  {name}: certifying the robust stability margin over the drift box"
-                 + (" (both loops closed)" if td is not None else ""))
-            summary["stability_margin"] = certified_margin(config, tube, design, td)
-            write_json(summary_path, summary, root=run_dir)
-        files.append(rel)
-        records[name] = {"config_hash": run.store.config_hash}
-        summaries[name] = {"samples": cfg.samples, "methods": list(cfg.methods), "seconds": run.seconds}
-    return summaries, tuple(files), records
-
-
-def certified_margin(config: StudyConfig, tube: model.Tube, design: model.Design,
-                     tracking: model.TrackingDesign | None = None) -> dict:
-    """The certified k* of one sweep's loop (:func:`robustness.margin_summary`) over the study's drift box.
-
-    A damping loop is certified with the study's feedback sign; a tracking
-    sweep with both of its loops closed, with the sign its design carries.
-    """
-    if tracking is None:
-        return rb.margin_summary(design, config.uncertainty, tube=tube, sign=config.designs.feedback_sign)
-    return rb.margin_summary(tracking, config.uncertainty, tube=tube)
-
-
-def _concat(a, b):
-    import pandas as pd
-
-    return pd.concat([a, b], ignore_index=True)
-
-
 def run_study(config: StudyConfig, *, resume: bool = False, force: bool = False,
               progress: Callable[[str], None] | None = print) -> Path:
     """Run (or resume) a whole study and write its report.
@@ -355,27 +260,38 @@ def _run_study(config: StudyConfig, run_dir: Path, resume: bool, force: bool, pr
         write_json(run_dir / "reproduction.json", reproduce(scan=config.scan), root=run_dir)
         return None, ("reproduction.json",)
 
-    # calls of the tune and shape stages that the idle worker makes while this process tunes
+    # calls of the later stages that the idle worker makes while this process tunes
     early = _Early(config.n_jobs if config.backend == "loky" and not config.scheduler else 1)
+    prior = dict(man.data["stages"].get("sweep") or {})
+    shape_early = not (resume and man.done("shape"))
+    sweeps_early = None
+    if early.on and not (resume and man.done("sweep")) and (shape_early or not config.shaping.enabled):
+        # a reused shape stage's inputs are its files: the sweeps that drive them wait for the sweep stage
+        sweeps_early = functools.partial(start_sweeps, config, run_dir, tube, early, resume=resume, force=force,
+                                         prior=prior)
     try:
         tuning_doc = stage("tune", lambda: _stage_tune(config, run_dir, tube, progress, early,
-                                                       shape_early=not (resume and man.done("shape"))),
+                                                       shape_early=shape_early, sweeps_early=sweeps_early),
                            lambda: read_json(run_dir / "tuning.json"))
         stage("reproduce", _reproduce, lambda: None)
         designs = designs_from(tuning_doc)
         tracking = tracking_design_from(tuning_doc) if config.tracking.enabled else None
         shaping = stage("shape", lambda: _stage_shape(config, run_dir, tube, designs, progress, early),
                         lambda: _shaping_docs(run_dir, man.data["stages"].get("shape")))
+        for key in early.keys("shape"):  # inputs no stage took: the worker is the sweeps' now
+            early.drop(key)
+
+        def _sweep():
+            summaries, files, records = stage_sweep(config, run_dir, tube, designs, progress, resume, force, prior,
+                                                    shaping=shaping, tracking=tracking, early=early)
+            return summaries, files, {"designs": records}
+
+        stage("sweep", _sweep, lambda: None)
+    except BaseException:
+        early.close(abandon=True)  # no sweep of the worker's goes on writing after the study fails
+        raise
     finally:
         early.close()
-    prior = dict(man.data["stages"].get("sweep") or {})
-
-    def _sweep():
-        summaries, files, records = _stage_sweep(config, run_dir, tube, designs, progress, resume, force, prior,
-                                                 shaping=shaping, tracking=tracking)
-        return summaries, files, {"designs": records}
-
-    stage("sweep", _sweep, lambda: None)
     _say(progress, "[report] ...")
     t0 = time.perf_counter()
     # verifies every stage's files before drawing anything; writes verdict.json, then report.html

@@ -9,6 +9,7 @@ inputs (:class:`_Early`), and the stages take those results.
 from __future__ import annotations
 
 import functools
+import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -72,6 +73,8 @@ class _Early:
     def __init__(self, n_jobs: int):
         self.n_jobs = n_jobs
         self._calls: dict = {}
+        #: this study's mark on the results a worker keeps for its later calls (:func:`_kept`)
+        self.token = uuid.uuid4().hex
 
     @property
     def on(self) -> bool:
@@ -91,11 +94,59 @@ class _Early:
         started = self._calls.pop(key, None)
         return call() if started is None else started.take()
 
-    def close(self) -> None:
-        """Cancel what no stage took (a reused shape stage), so that the sweeps find the worker free."""
+    def keys(self, kind: str) -> list:
+        """The keys of the calls of ``kind`` (a key's first item) not yet taken, in the order started."""
+        return [key for key in self._calls if key[0] == kind]
+
+    def drop(self, key: tuple) -> bool:
+        """Drop the call under ``key`` if the worker has not started it; whether it was dropped."""
+        if self._calls[key].cancel():
+            del self._calls[key]
+            return True
+        return False
+
+    def busy(self) -> bool:
+        """Whether the worker still holds a started call (a chunk handed to it now would wait behind it)."""
+        return any(started.running() for started in self._calls.values())
+
+    def wait(self, key: tuple) -> tuple[bool, Any]:
+        """Wait for the started call under ``key``: ``(True, result)``, or ``(False, None)`` if it failed there."""
+        return self._calls.pop(key).wait()
+
+    def close(self, abandon: bool = False) -> None:
+        """Cancel what no stage took (a reused shape stage), so that the sweeps find the worker free.
+
+        ``abandon`` (the study is failing): a call the worker has started and
+        not finished is stopped with its worker, so that no sweep goes on
+        writing into the run directory after the study has let go of it.
+        """
+        if abandon and self.busy():
+            from joblib.externals.loky import get_reusable_executor
+
+            get_reusable_executor(max_workers=self.n_jobs - 1).shutdown(wait=True, kill_workers=True)
         for started in self._calls.values():
             started.cancel()
         self._calls.clear()
+
+
+#: In a worker: this study's results kept for its later calls (the shaped inputs its early sweeps drive), by key.
+_KEPT: dict = {}
+
+
+def _kept(token: str, key: tuple, call: Callable[[], Any]) -> Any:
+    """``call()``, kept under ``key`` for the later calls of the study ``token`` in this process (one study's at a time)."""
+    if _KEPT.get("token") != token:
+        _KEPT.clear()
+        _KEPT["token"] = token
+    _KEPT[key] = value = call()
+    return value
+
+
+def _recall(token: str, key: tuple, call: Callable[[], Any]) -> Any:
+    """The result :func:`_kept` kept under ``key`` for the study ``token``, else ``call()`` (the same call)."""
+    if _KEPT.get("token") == token and key in _KEPT:
+        return _KEPT[key]
+    return call()
 
 
 def _shaping_box(config: StudyConfig, tube: model.Tube) -> tuning.ScenarioSet | None:
@@ -115,15 +166,20 @@ def _start_shaping(config: StudyConfig, tube: model.Tube, early: _Early, named: 
     if config.shaping.enabled and early.on:
         box = _shaping_box(config, tube)
         for name, design in named:
-            early.start(("shape", name, design), _shaping_call(config, tube, box, design))
+            key = ("shape", name, design)
+            early.start(key, functools.partial(_kept, early.token, key, _shaping_call(config, tube, box, design)))
 
 
 def _stage_tune(config: StudyConfig, run_dir: Path, tube: model.Tube, progress, early: _Early | None = None,
-                shape_early: bool = False) -> dict:
+                shape_early: bool = False, sweeps_early: Callable[[dict], None] | None = None) -> dict:
     """Tune the designs (and the tracking loop); ``early`` starts the next stages' calls on the worker.
 
     ``shape_early``: the shape stage will run, so its robust inputs are
-    started as soon as each design is known.
+    started as soon as each design is known. ``sweeps_early(designs)``
+    starts the sweeps of ``designs`` (every design before them included, in
+    the sweep stage's order) on the worker: the paper's and the user's
+    designs at once, the tuned optima once they are known
+    (:func:`reports.study_sweep.start_sweeps`).
     """
     early = early or _Early(1)
     d = config.designs
@@ -135,6 +191,8 @@ def _stage_tune(config: StudyConfig, run_dir: Path, tube: model.Tube, progress, 
                                         model.PAPER_DESIGN.alpha, spec.c_t)
     if shape_early:
         _start_shaping(config, tube, early, [("open", None), *designs.items(), *d.custom])
+    if sweeps_early is not None and d.paper:  # the paper's loop comes first whatever the tuning gives
+        sweeps_early({**designs, **dict(d.custom)})
     tr = config.tracking
     scen = scenarios_for(config, tube) if (d.robust or d.nominal or tr.enabled or tr.pareto_points) else None
     calls = {"nominal": functools.partial(tuning.tune, tube, spec),
@@ -158,6 +216,8 @@ def _stage_tune(config: StudyConfig, run_dir: Path, tube: model.Tube, progress, 
         designs[name] = design
     if shape_early:  # designed by the worker while this process co-tunes
         _start_shaping(config, tube, early, [(name, designs[name]) for name in wanted if name in designs])
+    if sweeps_early is not None:  # and their sweeps after them
+        sweeps_early(designs)
     doc = tuning_document(tube, spec, designs, results, scen)
     robust = results.get("robust") if isinstance(results.get("robust"), tuning.TuningResult) else None
     co_spec = tr.cotune_spec(d.feedback_sign)

@@ -237,6 +237,26 @@ class Ahead:
             ok, value = False, None
         return value if ok else self._call()
 
-    def cancel(self) -> None:
-        """Drop the call if the worker has not started it (one that has runs to its end, unread)."""
-        self._future.cancel()
+    def cancel(self) -> bool:
+        """Drop the call if the worker has not started it (one that has runs to its end, unread).
+
+        Returns whether it was dropped: False once the worker has started it
+        (or holds it next in its queue) or finished it.
+        """
+        return self._future.cancel()
+
+    def running(self) -> bool:
+        """Whether the worker holds the call and has not finished it."""
+        return not self._future.done()
+
+    def wait(self) -> tuple[bool, object]:
+        """Wait for the worker: ``(True, result)``, or ``(False, None)`` if the call raised there or its worker was lost.
+
+        For a call whose side effects the caller must not race (it writes
+        files the caller reads next): :meth:`take` makes an unfinished call
+        again instead, this waits for it.
+        """
+        try:
+            return self._future.result()
+        except Exception:  # noqa: BLE001 - the worker died or its result could not come back
+            return False, None

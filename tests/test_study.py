@@ -196,7 +196,8 @@ def test_small_study_tunes_shapes_and_sweeps_the_new_methods_and_resumes_without
     cfg_file = tmp_path / "study.toml"
     cfg_file.write_text("[designs]\nnominal = false\n[sweep]\nsamples = 64\nchunk_size = 32\nworst_case = false\n"
                         "sensitivity = false\n[shaping]\ntrain = 30\nfresh = 50\n[tracking]\npareto_points = 0\n")
-    cfg = load_config(cfg_file).with_overrides(out=str(tmp_path / "run"))
+    # one stream: the spy sees only this process's calls, and with two the worker certifies the PMBC sweeps
+    cfg = load_config(cfg_file).with_overrides(out=str(tmp_path / "run"), jobs=1)
     run_dir = run_study(cfg, progress=None)
     man = json.loads((run_dir / "study.json").read_text())
     tun = json.loads((run_dir / "tuning.json").read_text())

@@ -61,3 +61,96 @@ def test_one_stream_starts_nothing(tmp_path):
     early = _Early(1)
     _start_shaping(_config(tmp_path), model.PAPER_TUBE, early, [("open", None)])
     assert early.take(("shape", "open", None), lambda: "made here") == "made here"
+
+
+# ---------------------------------------------------------------- sweeps started on the worker
+
+def _sweep_config(tmp_path) -> StudyConfig:
+    cfg = _config(tmp_path)
+    return replace(cfg, sweep=cfg.sweep.with_overrides(samples=96, chunk_size=32, worst_case_budget=40,
+                                                       sensitivity=False))
+
+
+def _swept(cfg, out, designs, early=None):
+    """The sweep stage's summaries (untimed, without their ``run`` entry), the ``run`` entries, and chunk hashes."""
+    from pmbc.reports.study_sweep import stage_sweep
+
+    out.mkdir(parents=True, exist_ok=True)
+    docs, _ = _stage_shape(cfg, out, model.PAPER_TUBE, designs, None)
+    stage_sweep(cfg, out, model.PAPER_TUBE, designs, None, False, False, {}, shaping=docs, early=early)
+    summaries, runs, chunks = {}, {}, {}
+    for name in designs:
+        s = json.loads((out / "sweeps" / name / "summary.json").read_text())
+        runs[name] = s.pop("run")
+        summaries[name] = _untimed(s)
+        chunks[name] = sorted((p.name, p.read_bytes()) for p in (out / "sweeps" / name).rglob("*.parquet"))
+    return summaries, runs, chunks
+
+
+def test_sweeps_made_on_the_worker_are_the_sweeps_made_here(tmp_path):
+    from pmbc.reports.study_sweep import start_sweeps
+
+    cfg = _sweep_config(tmp_path)
+    designs = {"paper": PAPER, "other": OTHER}
+    here, runs_here, chunks_here = _swept(cfg, tmp_path / "here", designs)
+    assert {r["stage"] for r in runs_here.values()} == {"sweep"}
+    assert here["paper"] != here["other"], "the two designs must sweep differently for this check"
+
+    out = tmp_path / "early"
+    early = _Early(2)
+    _start_shaping(cfg, model.PAPER_TUBE, early, [("open", None), *designs.items()])
+    start_sweeps(cfg, out, model.PAPER_TUBE, early, designs, resume=False, force=False, prior={})
+    assert early.keys("sweep")[0][1] == "paper" and len(early.keys("sweep")) == 2
+    for key in early.keys("sweep"):
+        finished(early._calls[key], timeout=300)
+    got, runs, chunks = _swept(cfg, out, designs, early)
+    assert got == here and chunks == chunks_here
+    assert all(r["stage"] == "tune" and r["n_jobs"] == 1 for r in runs.values()), runs
+    assert not early.keys("sweep")
+    early.close()
+
+
+def test_a_sweep_started_for_another_design_is_swept_again_here(tmp_path):
+    from pmbc.reports.study_sweep import start_sweeps
+
+    cfg = _sweep_config(tmp_path)
+    here, _, chunks_here = _swept(cfg, tmp_path / "here", {"paper": PAPER})
+    out = tmp_path / "early"
+    early = _Early(2)
+    # the worker sweeps "paper" for another design (its chunks land in sweeps/paper/)
+    start_sweeps(cfg, out, model.PAPER_TUBE, early, {"paper": OTHER}, resume=False, force=False, prior={})
+    finished(early._calls[early.keys("sweep")[0]], timeout=300)
+    got, runs, chunks = _swept(cfg, out, {"paper": PAPER}, early)
+    assert got == here and chunks == chunks_here
+    assert runs["paper"]["stage"] == "sweep"
+    early.close()
+
+
+def _half_swept_then_failed(cfg, out, job):
+    """In the worker: the first chunk of ``job``'s sweep written, then a failure (a lost worker's leftovers)."""
+    import pmbc.robustness as rb
+
+    from pmbc.reports.study_sweep import _early_sweep  # noqa: F401 - the worker imports the stage's module
+
+    rb.run_sweep(cfg.sweep_config(job.design, model.PAPER_TUBE, methods=job.methods), cfg.uncertainty,
+                 out / "sweeps" / job.name, chunks=[0], progress=False)
+    raise RuntimeError("the worker failed half way")
+
+
+def test_a_sweep_that_failed_on_the_worker_is_swept_again_here(tmp_path):
+    import functools
+
+    from pmbc.reports.config_tables import ShapingConfig
+    from pmbc.reports.study_sweep import sweep_jobs
+    from pmbc.robustness.pool import Ahead
+
+    cfg = replace(_sweep_config(tmp_path), shaping=ShapingConfig(enabled=False))
+    here, _, chunks_here = _swept(cfg, tmp_path / "here", {"paper": PAPER})
+    out = tmp_path / "early"
+    (job,) = sweep_jobs({"paper": PAPER}, ())
+    early = _Early(2)
+    early._calls[("sweep", "paper", job)] = finished(Ahead(2, functools.partial(_half_swept_then_failed, cfg, out,
+                                                                                  job)), timeout=300)
+    assert (out / "sweeps" / "paper").is_dir(), "the failed call should have left its first chunk"
+    got, runs, chunks = _swept(cfg, out, {"paper": PAPER}, early)
+    assert got == here and chunks == chunks_here and runs["paper"]["stage"] == "sweep"

@@ -118,7 +118,8 @@ def provenance(run: Run) -> dict:
     for name, s in run.summaries.items():
         r = s.get("run", {})
         rows.append([f"sweep {name}", f"{s['samples']} samples, {num(r.get('samples_per_second'), 3)} samples/s, "
-                                      f"{r.get('backend')}, {r.get('n_jobs')} jobs, {num(r.get('seconds'), 3)} s"])
+                                      f"{r.get('backend')}, {r.get('n_jobs')} jobs, {num(r.get('seconds'), 3)} s"
+                                      + (", on the worker during the tune stage" if r.get("stage") == "tune" else "")])
     # the versions of the stack; pmbc's own is the row above unless they differ
     rows += [[k, str(v)] for k, v in (man.get("versions") or {}).items() if not (k == "pmbc" and v == man.get("pmbc"))]
     return {"table": table(["item", "value"], rows, (1,)), "config": run.config_text}
