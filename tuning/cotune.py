@@ -44,6 +44,7 @@ import numpy as np
 from pmbc import model
 from pmbc.model.twoloop import OuterLoop, TrackingDesign, tracking_samples
 
+from . import interrupts
 from .cotune_problem import CotuneProblem, _band_grid, _key, _outer_from
 # the spec, result and NLP live in cotune_spec and cotune_problem; their public names stay importable here
 from .cotune_spec import BOUND_FIELDS, COTUNE_OBJECTIVES, TIGHTEN_EXTRA, TIGHTEN_ROUNDS, CotuneResult, CotuneSpec
@@ -242,7 +243,7 @@ def cotune(scenarios: ScenarioSet, spec: CotuneSpec | None = None, *, scan: mode
         ubg = nlp.ubg.copy()
         iters = 0
         for rnd in range(TIGHTEN_ROUNDS + 1):
-            sol = nlp.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=nlp.lbg, ubg=ubg)
+            sol = interrupts.solve(nlp.solver, x0=x0, lbx=lbx, ubx=ubx, lbg=nlp.lbg, ubg=ubg)
             stats = nlp.solver.stats()
             iters += stats["iter_count"]
             x = np.asarray(sol["x"]).ravel()

@@ -15,6 +15,7 @@ import casadi as ca
 import numpy as np
 
 from . import formulas as fm
+from . import interrupts
 from .nlp_numpy import ProblemNumpy
 from .nlp_plants import PlantSet, SolveOutcome
 from .nlp_rows import BACKOFF, PHI_MAX, bounded_terms
@@ -373,7 +374,7 @@ class Problem(ProblemNumpy):
         x0 = np.clip(x0, lbx, ubx)
         t0 = time.perf_counter()
         solver = self.warm_solver if warm else self.solver
-        res = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        res = interrupts.solve(solver, x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         seconds = time.perf_counter() - t0
         st = solver.stats()
         status = str(st.get("return_status", "unknown"))
