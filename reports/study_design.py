@@ -17,7 +17,7 @@ from typing import Any
 from pmbc import model
 from pmbc import tuning
 from pmbc.model import json_safe
-from pmbc.robustness.pool import Ahead
+from pmbc.robustness.pool import Ahead, interrupt_workers
 from pmbc.tuning.cotune import cotune
 from pmbc.tuning.shaping import ShapingError
 
@@ -117,13 +117,12 @@ class _Early:
         """Cancel what no stage took (a reused shape stage), so that the sweeps find the worker free.
 
         ``abandon`` (the study is failing): a call the worker has started and
-        not finished is stopped with its worker, so that no sweep goes on
+        not finished is interrupted and waited for
+        (:func:`robustness.pool.interrupt_workers`), so that no sweep goes on
         writing into the run directory after the study has let go of it.
         """
         if abandon and self.busy():
-            from joblib.externals.loky import get_reusable_executor
-
-            get_reusable_executor(max_workers=self.n_jobs - 1).shutdown(wait=True, kill_workers=True)
+            interrupt_workers(self.n_jobs, running=tuple(self._calls.values()))
         for started in self._calls.values():
             started.cancel()
         self._calls.clear()

@@ -23,11 +23,14 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import os
 import queue
+import signal
 import threading
+import time
 from typing import Callable, Iterator
 
-__all__ = ["Ahead", "ChunkQueue", "shared_results", "warm_workers"]
+__all__ = ["Ahead", "ChunkQueue", "interrupt_workers", "shared_results", "warm_workers"]
 
 
 class ChunkQueue:
@@ -185,6 +188,30 @@ def warm_workers(n_jobs: int, first: Callable[[], object] | None = None) -> None
         pool.submit(_warm_up)
 
 
+def interrupt_workers(n_jobs: int, timeout: float = 10.0, running: tuple = ()) -> None:
+    """Stop the calls the ``n_jobs - 1`` loky workers are running, as Ctrl-C in a terminal does.
+
+    Each worker gets SIGINT: the call it runs raises KeyboardInterrupt there
+    (a sweep writes what it finished first) and loky keeps the worker. The
+    ``running`` :class:`Ahead` calls are then waited for, ``timeout`` seconds
+    in all; a worker still busy after that (stuck in a call that ignores the
+    signal) is killed with the pool.
+    """
+    from joblib.externals.loky import get_reusable_executor
+
+    pool = get_reusable_executor(max_workers=max(1, n_jobs - 1))
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        try:
+            os.kill(proc.pid, signal.SIGINT)
+        except (OSError, AttributeError):
+            pass
+    deadline = time.monotonic() + timeout
+    for started in running:
+        started.wait(timeout=max(0.0, deadline - time.monotonic()))
+    if any(started.running() for started in running):
+        pool.shutdown(wait=True, kill_workers=True)
+
+
 def _guarded(call: Callable[[], object]) -> tuple[bool, object]:
     """In a worker: ``(True, call())``, or ``(False, None)`` when it raised (:class:`Ahead` makes it again)."""
     try:
@@ -249,14 +276,17 @@ class Ahead:
         """Whether the worker holds the call and has not finished it."""
         return not self._future.done()
 
-    def wait(self) -> tuple[bool, object]:
+    def wait(self, timeout: float | None = None) -> tuple[bool, object]:
         """Wait for the worker: ``(True, result)``, or ``(False, None)`` if the call raised there or its worker was lost.
 
         For a call whose side effects the caller must not race (it writes
         files the caller reads next): :meth:`take` makes an unfinished call
-        again instead, this waits for it.
+        again instead, this waits for it (at most ``timeout`` seconds, then
+        ``(False, None)`` with the call still running).
         """
         try:
-            return self._future.result()
-        except Exception:  # noqa: BLE001 - the worker died or its result could not come back
+            # the call's own exception (a KeyboardInterrupt there included) is not raised here
+            failed = self._future.exception(timeout=timeout)
+        except (concurrent.futures.TimeoutError, concurrent.futures.CancelledError):
             return False, None
+        return (False, None) if failed is not None else self._future.result()

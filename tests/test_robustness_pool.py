@@ -236,3 +236,21 @@ def test_a_warmed_worker_leaves_its_start_up_objects_out_of_later_collections():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     frozen, tracked = map(int, res.stdout.split())
     assert frozen > 10000 and tracked < frozen / 10, (frozen, tracked)
+
+
+def test_interrupted_workers_stop_their_calls_and_stay_usable():
+    import functools
+
+    from joblib.externals.loky import get_reusable_executor
+
+    from pmbc.robustness.pool import Ahead, interrupt_workers
+
+    get_reusable_executor(max_workers=1).submit(_pid_after, 0.0).result(timeout=120)  # the worker is up
+    long = finished(Ahead(2, functools.partial(_pid_after, 120.0)), timeout=1.0)  # started, far from done
+    assert long.running()
+    t0 = time.monotonic()
+    interrupt_workers(2, timeout=60.0, running=(long,))
+    assert not long.running() and long.wait() == (False, None), "the call should have been stopped, not finished"
+    assert time.monotonic() - t0 < 60.0
+    # loky keeps a worker whose call raised: the next call runs there
+    assert get_reusable_executor(max_workers=1).submit(_pid_after, 0.0).result(timeout=120) != os.getpid()
