@@ -354,7 +354,7 @@ MUTANTS: tuple[Mutant, ...] = (
            "design.sign, box, design.outer)\n", "design.sign, box, None)\n",
            ("tests/test_robustness_certify.py",),
            "a tracking design is certified as its damping loop alone (k* of the wrong loop)"),
-    Mutant("study_certifies_tracking_inner_loop", "reports/study.py",
+    Mutant("study_certifies_tracking_inner_loop", "reports/study_sweep.py",
            "    return rb.margin_summary(tracking, config.uncertainty, tube=tube)\n",
            "    return rb.margin_summary(tracking.inner, config.uncertainty, tube=tube)\n",
            ("tests/test_study_wiring.py",), "the study certifies the tracking sweep's damping loop, not both loops closed"),
