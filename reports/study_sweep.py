@@ -111,11 +111,16 @@ def _old_sha(prior: dict, name: str, resume: bool) -> str | None:
     return (prior.get("files") or {}).get(f"sweeps/{name}/summary.json") if resume else None
 
 
+def _config_of(config: StudyConfig, tube: model.Tube, job: SweepJob, feedforward: dict):
+    """The sweep config of ``job`` with the shaped inputs ``feedforward`` (by method)."""
+    return config.sweep_config(job.design, tube, methods=job.methods, feedforward=feedforward,
+                               tracking_design=job.tracking)
+
+
 def _sweep_one(config: StudyConfig, run_dir: Path, tube: model.Tube, job: SweepJob, feedforward: dict, *,
                n_jobs: int, resume: bool, force: bool, old_sha: str | None, progress=None) -> Swept:
     """Sweep ``job`` into ``sweeps/<name>/``, then summarise and certify it unless its recorded summary holds."""
-    cfg = config.sweep_config(job.design, tube, methods=job.methods, feedforward=feedforward,
-                              tracking_design=job.tracking)
+    cfg = _config_of(config, tube, job, feedforward)
     out = inside(run_dir, run_dir / "sweeps" / job.name)
     _say(progress, f"  sweeping {job.name}: {cfg.samples} samples, methods {', '.join(cfg.methods)}")
     run = rb.run_sweep(cfg, config.uncertainty, out, n_jobs=n_jobs, backend=config.backend,
@@ -193,7 +198,12 @@ def stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: d
     early = early or _Early(1)
     signals = {name: feedforward_from_document(doc) for name, doc in shaping.items()}
     jobs = sweep_jobs(designs, tuple(shaping), tracking)
-    started = {key[1]: key for key in early.keys("sweep") if not early.drop(key)}
+    started: dict[str, tuple] = {}
+    for key in early.keys("sweep"):
+        if not early.drop(key):  # the worker has begun it (its chunks are being written): taken below
+            if key[1] in started:  # a second call for one name: let the first end before anything else
+                early.wait(started[key[1]])
+            started[key[1]] = key
     swept: dict[str, Swept] = {}
 
     def here(job: SweepJob, fresh: bool = False, discard: bool = False) -> Swept:
@@ -208,9 +218,8 @@ def stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: d
             swept[job.name] = here(job)
     for job in jobs:
         if job.name in started:
-            want = sweep_config_hash(config.sweep_config(
-                job.design, tube, methods=job.methods, feedforward={m: signals[d] for m, d in job.signals}),
-                source_dict(config.uncertainty))
+            ff = {method: signals[doc] for method, doc in job.signals}
+            want = sweep_config_hash(_config_of(config, tube, job, ff), source_dict(config.uncertainty))
             got, again = _taken(early, started.pop(job.name), job, want)
             if got is not None:
                 _say(progress, f"  {job.name}: swept, summarised and certified on the worker during the tune "
