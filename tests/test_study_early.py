@@ -130,8 +130,6 @@ def _half_swept_then_failed(cfg, out, job):
     """In the worker: the first chunk of ``job``'s sweep written, then a failure (a lost worker's leftovers)."""
     import pmbc.robustness as rb
 
-    from pmbc.reports.study_sweep import _early_sweep  # noqa: F401 - the worker imports the stage's module
-
     rb.run_sweep(cfg.sweep_config(job.design, model.PAPER_TUBE, methods=job.methods), cfg.uncertainty,
                  out / "sweeps" / job.name, chunks=[0], progress=False)
     raise RuntimeError("the worker failed half way")
