@@ -206,10 +206,12 @@ def stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: d
             started[key[1]] = key
     swept: dict[str, Swept] = {}
 
+    def inputs(job: SweepJob) -> dict:
+        return {method: signals[doc] for method, doc in job.signals}
+
     def here(job: SweepJob, fresh: bool = False, discard: bool = False) -> Swept:
-        ff = {method: signals[doc] for method, doc in job.signals}
         # after a failed call (fresh), whatever it left is resumed or, in a new study, discarded
-        return _sweep_one(config, run_dir, tube, job, ff, n_jobs=1 if early.busy() else config.n_jobs,
+        return _sweep_one(config, run_dir, tube, job, inputs(job), n_jobs=1 if early.busy() else config.n_jobs,
                           resume=resume and not discard, force=force or discard or (fresh and not resume),
                           old_sha=_old_sha(prior, job.name, resume), progress=progress)
 
@@ -218,8 +220,7 @@ def stage_sweep(config: StudyConfig, run_dir: Path, tube: model.Tube, designs: d
             swept[job.name] = here(job)
     for job in jobs:
         if job.name in started:
-            ff = {method: signals[doc] for method, doc in job.signals}
-            want = sweep_config_hash(_config_of(config, tube, job, ff), source_dict(config.uncertainty))
+            want = sweep_config_hash(_config_of(config, tube, job, inputs(job)), source_dict(config.uncertainty))
             got, again = _taken(early, started.pop(job.name), job, want)
             if got is not None:
                 _say(progress, f"  {job.name}: swept, summarised and certified on the worker during the tune "
